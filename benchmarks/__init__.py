@@ -1,0 +1,1 @@
+"""Benchmarks: crowdsim-bench (sampling-rate robustness) and the performance scripts."""

@@ -1,0 +1,17 @@
+"""crowdsim: simulated crowds and a faithful SICK S300 for 2D-LiDAR person detection.
+
+Importing the package registers the Gymnasium environment ``crowdsim/Crowd-v0``.
+"""
+from __future__ import annotations
+
+__version__ = "0.1.0"
+
+import gymnasium as _gym
+
+from crowdsim.ground_truth import AgentClass, GroundTruth, Part
+from crowdsim.scanner import PRESETS as SCANNER_PRESETS, ScannerSpec, get_scanner
+
+if "crowdsim/Crowd-v0" not in _gym.registry:
+    _gym.register(id="crowdsim/Crowd-v0", entry_point="crowdsim.env:CrowdEnv", max_episode_steps=500)
+
+__all__ = ["AgentClass", "GroundTruth", "Part", "SCANNER_PRESETS", "ScannerSpec", "get_scanner", "__version__"]

@@ -1,0 +1,105 @@
+"""Exact ground truth of one scan, and the label codes shared by the simulator, the data files and the tests."""
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from enum import IntEnum
+
+import numpy as np
+
+
+class AgentClass(IntEnum):
+    """What an agent is. The DROW annotation files are, in this order, ``.wp``, ``.wa`` and ``.wc``."""
+
+    PERSON = 0       # walking or standing person (DROW .wp)
+    WALKER = 1       # person with a walking aid / rollator (DROW .wa)
+    WHEELCHAIR = 2   # person in a wheelchair (DROW .wc)
+
+
+DROW_SUFFIX = {AgentClass.PERSON: "wp", AgentClass.WALKER: "wa", AgentClass.WHEELCHAIR: "wc"}
+
+
+class Part(IntEnum):
+    """What one beam hit (``GroundTruth.beam_part``)."""
+
+    NOTHING = 0      # no return
+    WALL = 1         # static map
+    LEFT_LEG = 2
+    RIGHT_LEG = 3
+    AID = 4          # walker tubes, wheelchair wheels and frame
+
+
+NO_OBJECT = -1       # ``beam_object`` for beams that hit a wall or nothing
+
+
+@dataclass(frozen=True, eq=False)
+class GroundTruth:
+    """The exact state of the world behind one scan.
+
+    Everything positional is in the laser frame (x forward, y left) at the scan's reference time
+    (the middle beam), P agents, N beams. ``beam_object`` and ``beam_part`` describe what each beam
+    actually hit, at that beam's own time. Equality compares every array (so gymnasium's checker and
+    vector envs can compare infos that hold different numbers of agents).
+    """
+
+    time: float                  # the scan's reference time, s since the episode start
+    ids: np.ndarray              # (P,) int64, stable over an episode
+    classes: np.ndarray          # (P,) int8, AgentClass
+    centers: np.ndarray          # (P, 2) float64, centre on the floor (midpoint of the legs; aid users: of the footprint)
+    velocities: np.ndarray       # (P, 2) float64, ground velocity expressed in laser-frame axes
+    headings: np.ndarray         # (P,) float64, walking direction in the laser frame
+    legs: np.ndarray             # (P, 2, 2) float64, left and right leg centres
+    leg_radii: np.ndarray        # (P, 2) float64
+    beam_hits: np.ndarray        # (P,) int32, how many beams hit the agent (legs or aid)
+    beam_object: np.ndarray      # (N,) int64, the id of the agent each beam hit, or NO_OBJECT
+    beam_part: np.ndarray        # (N,) int8, Part
+    centers_world: np.ndarray    # (P, 2) float64, the same centres in the world frame
+    scanner_pose: np.ndarray     # (3,) float64, true (x, y, theta) of the scanner in the world at the reference time
+    odom_pose: np.ndarray        # (3,) float64, the robot's odometry estimate of the same pose
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, GroundTruth):
+            return NotImplemented
+        for f in fields(self):
+            a, b = getattr(self, f.name), getattr(other, f.name)
+            if isinstance(a, np.ndarray):
+                if a.dtype != np.asarray(b).dtype or not np.array_equal(a, b, equal_nan=True):
+                    return False
+            elif a != b:
+                return False
+        return True
+
+    __hash__ = None  # type: ignore[assignment]
+
+    @property
+    def num_agents(self) -> int:
+        return int(self.ids.shape[0])
+
+    @property
+    def ranges(self) -> np.ndarray:
+        """Distance of each agent's centre from the scanner, (P,)."""
+        return np.hypot(self.centers[:, 0], self.centers[:, 1])
+
+    @property
+    def angles(self) -> np.ndarray:
+        """Bearing of each agent's centre, (P,), CCW positive from the x axis."""
+        return np.arctan2(self.centers[:, 1], self.centers[:, 0])
+
+    def polar(self) -> np.ndarray:
+        """``(r, phi)`` of each agent, (P, 2): the DROW annotation form."""
+        return np.stack([self.ranges, self.angles], axis=1)
+
+    def select(self, mask: np.ndarray) -> "GroundTruth":
+        """The same scan restricted to the agents where ``mask`` is true (per-beam arrays unchanged)."""
+        mask = np.asarray(mask, dtype=bool)
+        per_agent = {"ids", "classes", "centers", "velocities", "headings", "legs", "leg_radii", "beam_hits",
+                     "centers_world"}
+        kw = {f.name: (getattr(self, f.name)[mask] if f.name in per_agent else getattr(self, f.name))
+              for f in fields(self)}
+        return GroundTruth(**kw)
+
+    def of_class(self, cls: AgentClass) -> "GroundTruth":
+        return self.select(self.classes == int(cls))
+
+    def in_view(self, fov: float, max_range: float = 15.0) -> np.ndarray:
+        """Mask of agents inside the field of view (|phi| <= fov/2) and within ``max_range``."""
+        return (np.abs(self.angles) <= fov / 2 + 1e-12) & (self.ranges <= max_range)

@@ -1,0 +1,19 @@
+"""detector: DROW3 and DR-SPAAM person detectors for 2D range data, the DROW data format and evaluation.
+
+The numpy-only modules (``detector.drow``, ``detector.evaluation``, ``detector.postprocess``,
+``detector.cutout``) never import torch; the torch parts (``detector.models``, ``detector.Detector``)
+are imported on first use, so ``import detector`` stays light for the simulator.
+"""
+from __future__ import annotations
+
+import importlib
+
+__all__ = ["Detector", "DrowNet", "DrSpaam"]
+
+_LAZY = {"Detector": "detector.detector", "DrowNet": "detector.models", "DrSpaam": "detector.models"}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'detector' has no attribute {name!r}")
