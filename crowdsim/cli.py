@@ -1,0 +1,134 @@
+"""``crowdsim-sim``: run a scenario with its built-in robot controller, record it, summarise what the laser saw.
+
+Example::
+
+    crowdsim-sim --scenario hall --seconds 30 --rerun run.rrd --png scene.png
+
+Bad input (unknown scenario or scanner, unreadable file, bad numbers) prints one line naming the problem
+and exits with status 2, without a traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+PROG = "crowdsim-sim"
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--scenario", default="hall", help="scenario preset name or a scenario .toml file")
+    p.add_argument("--seconds", type=float, default=30.0, help="simulated seconds to run")
+    p.add_argument("--scanner", default="drow", help="scanner preset (drow, s300_full, jrdb_like) or a .toml/.json file")
+    p.add_argument("--pedestrians", type=int, default=None, help="override the scenario's number of pedestrians")
+    p.add_argument("--seed", type=int, default=0, help="random seed of the world")
+    p.add_argument("--rerun", type=Path, default=None, metavar="RUN.rrd", help="write a rerun recording here")
+    p.add_argument("--png", type=Path, default=None, metavar="SCENE.png", help="save a top-down image of the last scan")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    return p
+
+
+def _fail(msg: str) -> int:
+    print(f"{PROG}: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def _summary_table(rows: list[tuple[str, np.ndarray]]) -> str:
+    """A small aligned table: quantity, mean, min, max over scans."""
+    head = ("per scan", "mean", "min", "max")
+    body = [(name, f"{v.mean():.2f}", f"{v.min():g}", f"{v.max():g}") if v.size else (name, "-", "-", "-")
+            for name, v in rows]
+    w = [max(len(r[i]) for r in [head, *body]) for i in range(4)]
+    line = lambda r: "  ".join([r[0].ljust(w[0])] + [c.rjust(w[i]) for i, c in enumerate(r[1:], 1)])  # noqa: E731
+    return "\n".join([line(head), "  ".join("-" * x for x in w), *map(line, body)])
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    if not (math.isfinite(args.seconds) and args.seconds > 0):
+        return _fail(f"--seconds {args.seconds!r} must be a positive number")
+    if args.pedestrians is not None and args.pedestrians < 0:
+        return _fail(f"--pedestrians {args.pedestrians!r} must not be negative")
+    for opt, path in (("--rerun", args.rerun), ("--png", args.png)):
+        if path is not None and not path.resolve().parent.is_dir():
+            return _fail(f"{opt} {str(path)!r}: folder {str(path.resolve().parent)!r} does not exist")
+
+    from tqdm import tqdm
+
+    from crowdsim.env import make_world
+    from crowdsim.ground_truth import NO_OBJECT, AgentClass
+    from crowdsim.scanner import get_scanner
+
+    try:
+        scanner = get_scanner(args.scanner)
+        world = make_world(args.scenario, scanner, seed=args.seed, num_pedestrians=args.pedestrians)
+        scenario = world.scenario
+    except (ValueError, KeyError, OSError) as e:
+        msg = e.args[0] if isinstance(e, KeyError) and e.args else e
+        return _fail(str(msg))
+
+    steps = max(1, int(round(args.seconds / scanner.scan_period)))
+    recorder = None
+    if args.rerun is not None:
+        from crowdsim.recording import SimRecorder
+
+        recorder = SimRecorder(args.rerun, fov=scanner.fov)
+    in_view = np.zeros(steps, dtype=np.int64)
+    persons_in_view = np.zeros(steps, dtype=np.int64)
+    hit = np.zeros(steps, dtype=np.int64)
+    beams_on = np.zeros(steps, dtype=np.int64)
+    collisions = 0
+    scan = gt = None
+    t0 = time.perf_counter()
+    sim_seconds = 0.0
+    try:
+        for k in tqdm(range(steps), desc=f"{PROG} {getattr(scenario, 'name', args.scenario)}", unit="scan",
+                      disable=args.no_progress, file=sys.stderr):
+            ts = time.perf_counter()
+            scan, gt = world.step()
+            sim_seconds += time.perf_counter() - ts
+            view = gt.in_view(scanner.fov)
+            in_view[k] = np.count_nonzero(view)
+            persons_in_view[k] = np.count_nonzero(view & (gt.classes == int(AgentClass.PERSON)))
+            hit[k] = np.count_nonzero(gt.beam_hits > 0)
+            beams_on[k] = np.count_nonzero(np.asarray(gt.beam_object) != NO_OBJECT)
+            collisions += bool(world.robot_collided)
+            if recorder is not None:
+                recorder.log_world(world, scan, gt)
+    finally:
+        if recorder is not None:
+            recorder.close()
+    wall = time.perf_counter() - t0
+
+    print(f"{steps} scans ({steps * scanner.scan_period:.2f} s simulated, scanner {scanner.name}, "
+          f"{len(gt.ids)} agents): {steps / max(sim_seconds, 1e-12):.1f} scans/s simulated, "
+          f"{steps / max(wall, 1e-12):.1f} scans/s including recording")
+    print(_summary_table([
+        ("persons in view (<= 15 m)", persons_in_view),
+        ("agents in view (<= 15 m)", in_view),
+        ("agents hit by >= 1 beam", hit),
+        ("beams on people", beams_on),
+    ]))
+    print(f"robot collisions: {collisions} scan(s) with contact")
+    if recorder is not None:
+        print(f"rerun recording: {args.rerun}")
+    if args.png is not None:
+        from crowdsim.render import render_scene
+
+        try:
+            render_scene(world, scan, gt, path=args.png)
+        except ValueError as e:
+            return _fail(str(e))
+        print(f"image of the last scan: {args.png}")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
