@@ -17,6 +17,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from crowdsim.ground_truth import NO_OBJECT, Part
+from crowdsim.raycast import _cast_c, _subrays
+
 try:  # Python >= 3.11
     import tomllib
 except ModuleNotFoundError:  # pragma: no cover - Python 3.10
@@ -41,6 +44,7 @@ class ScannerSpec:
     beam_divergence: float = 0.012         # full angle of the beam spot; the spot is wider than the spacing
     mixed_pixels: bool = True              # a spot straddling a depth edge returns a range in between
     mixed_pixel_threshold: float = 0.05    # depth gap inside one spot above which it counts as an edge
+    mixed_pixel_subrays: int = 5           # rays cast across one beam spot for mixed pixels (odd: one is the centre)
     dropout_prob: float = 0.0              # probability that a beam returns nothing
     mounting_height: float = 0.37          # above the floor: what a person looks like depends on it
     time_skew: bool = True                 # beams measured one after another as the mirror turns
@@ -59,6 +63,9 @@ class ScannerSpec:
             bad("num_beams", "must be an integer >= 2")
         if not isinstance(self.rotations_per_scan, int) or self.rotations_per_scan < 1:
             bad("rotations_per_scan", "must be an integer >= 1")
+        k = self.mixed_pixel_subrays
+        if not isinstance(k, int) or isinstance(k, bool) or k < 1 or k % 2 == 0 or k > 63:
+            bad("mixed_pixel_subrays", "must be an odd integer in [1, 63] (the middle sub-ray is the beam's centre)")
         if not 0 < self.angle_increment:
             bad("angle_increment", "must be positive")
         if (self.num_beams - 1) * self.angle_increment >= 2 * math.pi + 1e-9:
@@ -75,6 +82,8 @@ class ScannerSpec:
             bad("min_range", f"must be below max_range = {self.max_range}")
         if self.mounting_height <= 0 or self.mounting_height > 2.5:
             bad("mounting_height", "must lie in (0, 2.5] m")
+        if self.beam_divergence >= 0.5:
+            bad("beam_divergence", "must be below 0.5 rad (a full angle; real scanners: about 0.01)")
 
     # --- geometry and timing -------------------------------------------------------------
     @property
@@ -183,3 +192,342 @@ def get_scanner(name_or_path: str | Path | ScannerSpec) -> ScannerSpec:
     if p.suffix in (".toml", ".json"):
         return ScannerSpec.from_file(p)
     raise ValueError(f"unknown scanner {key!r}: use a preset {sorted(PRESETS)} or a .toml/.json scanner file")
+
+
+# =====================================================================================================
+# The measurement: one sweep of the laser over a world, with the sensor's imperfections.
+# =====================================================================================================
+
+
+def _arr(owner: str, name: str, value: Any, dtype: Any, shape: tuple) -> np.ndarray:
+    """``value`` as a C-contiguous array of ``dtype`` with ``shape`` (-1: any length), else ValueError."""
+    if type(value) is np.ndarray and value.dtype == dtype and value.flags.c_contiguous:
+        a = value
+    else:
+        try:
+            a = np.ascontiguousarray(value, dtype=dtype)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{owner}: field {name!r}: cannot convert to {np.dtype(dtype).name}: {e}") from None
+    if a.ndim != len(shape) or any(w != -1 and w != n for w, n in zip(shape, a.shape)):
+        want = "(" + ", ".join("n" if w == -1 else str(w) for w in shape) + ("," if len(shape) == 1 else "") + ")"
+        raise ValueError(f"{owner}: field {name!r} must have shape {want}, got {a.shape}")
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class SweepGeometry:
+    """Everything the laser can see during one sweep, in the world frame.
+
+    S static segments (walls; polygons are given as their edges, see ``crowdsim.raycast.polygon_edges``)
+    and C circles (legs, walking-aid tubes, pillars). Arrays are converted to C-contiguous float64 /
+    int64 / int8 on construction; bad shapes raise ValueError naming the field.
+    """
+
+    seg_a: np.ndarray          # (S, 2) float64, static wall segments
+    seg_b: np.ndarray          # (S, 2)
+    circ_center: np.ndarray    # (C, 2) float64, circle centres at the scan's reference time
+    circ_velocity: np.ndarray  # (C, 2) float64; positions at beam time t are center + velocity * (t - t_ref)
+    circ_radius: np.ndarray    # (C,) float64, positive
+    circ_object: np.ndarray    # (C,) int64, agent id, or NO_OBJECT for static circles (pillars)
+    circ_part: np.ndarray      # (C,) int8, Part (LEFT_LEG / RIGHT_LEG / AID / WALL for pillars)
+    scanner_pose: np.ndarray   # (3,) float64, (x, y, theta) of the laser in the world at the reference time
+    scanner_twist: np.ndarray  # (3,) float64, (vx, vy, omega) world frame: pose at beam time = pose + twist * dt
+
+    def __post_init__(self) -> None:
+        own = "SweepGeometry"
+        set_ = object.__setattr__
+        set_(self, "seg_a", _arr(own, "seg_a", self.seg_a, np.float64, (-1, 2)))
+        S = self.seg_a.shape[0]
+        set_(self, "seg_b", _arr(own, "seg_b", self.seg_b, np.float64, (S, 2)))
+        set_(self, "circ_center", _arr(own, "circ_center", self.circ_center, np.float64, (-1, 2)))
+        C = self.circ_center.shape[0]
+        set_(self, "circ_velocity", _arr(own, "circ_velocity", self.circ_velocity, np.float64, (C, 2)))
+        set_(self, "circ_radius", _arr(own, "circ_radius", self.circ_radius, np.float64, (C,)))
+        set_(self, "circ_object", _arr(own, "circ_object", self.circ_object, np.int64, (C,)))
+        set_(self, "circ_part", _arr(own, "circ_part", self.circ_part, np.int8, (C,)))
+        set_(self, "scanner_pose", _arr(own, "scanner_pose", self.scanner_pose, np.float64, (3,)))
+        set_(self, "scanner_twist", _arr(own, "scanner_twist", self.scanner_twist, np.float64, (3,)))
+        if C and not self.circ_radius.min() > 0:
+            k = int(np.flatnonzero(~(self.circ_radius > 0))[0])
+            raise ValueError(f"{own}: field 'circ_radius'[{k}] = {self.circ_radius[k]!r}: radii must be positive")
+        # one sum per array is the cheap test (one is built per scan); nan/inf anywhere make it non-finite
+        for name in ("seg_a", "seg_b", "circ_center", "circ_velocity", "scanner_pose", "scanner_twist"):
+            a = getattr(self, name)
+            if not math.isfinite(float(a.sum())) and not np.all(np.isfinite(a)):
+                raise ValueError(f"{own}: field {name!r} holds non-finite values")
+
+    @classmethod
+    def build(cls, *, seg_a: Any = None, seg_b: Any = None, circ_center: Any = None, circ_velocity: Any = None,
+              circ_radius: Any = None, circ_object: Any = None, circ_part: Any = None,
+              scanner_pose: Any = (0.0, 0.0, 0.0), scanner_twist: Any = (0.0, 0.0, 0.0)) -> "SweepGeometry":
+        """Convenience constructor: missing walls/circles are empty, velocities zero, objects NO_OBJECT,
+        parts WALL (so a bare list of circles is a set of pillars)."""
+        seg_a = np.zeros((0, 2)) if seg_a is None else seg_a
+        seg_b = np.zeros((0, 2)) if seg_b is None else seg_b
+        cc = np.zeros((0, 2)) if circ_center is None else np.asarray(circ_center, dtype=np.float64)
+        C = cc.shape[0] if cc.ndim == 2 else 0
+        return cls(seg_a=seg_a, seg_b=seg_b, circ_center=cc,
+                   circ_velocity=np.zeros((C, 2)) if circ_velocity is None else circ_velocity,
+                   circ_radius=np.zeros(C) if circ_radius is None else circ_radius,
+                   circ_object=np.full(C, NO_OBJECT) if circ_object is None else circ_object,
+                   circ_part=np.full(C, int(Part.WALL)) if circ_part is None else circ_part,
+                   scanner_pose=scanner_pose, scanner_twist=scanner_twist)
+
+    @property
+    def _complex(self) -> tuple:
+        """(seg_a, seg_b, circ_center, circ_velocity) as complex128 views, and circ_radius, for the raycaster."""
+        c = lambda a: a.view(np.complex128).reshape(a.shape[0])  # noqa: E731
+        return c(self.seg_a), c(self.seg_b), c(self.circ_center), c(self.circ_velocity), self.circ_radius
+
+    @property
+    def num_segments(self) -> int:
+        return int(self.seg_a.shape[0])
+
+    @property
+    def num_circles(self) -> int:
+        return int(self.circ_center.shape[0])
+
+
+@dataclass(frozen=True, eq=False)
+class Scan:
+    """One delivered scan: what the sensor reports, and the exact truth behind every beam.
+
+    N beams, beam 0 the rightmost (SPEC section 2). ``exact_ranges``, ``beam_object`` and ``beam_part``
+    describe the geometry along each beam's centre ray at that beam's own time (labels are kept for beams
+    the sensor dropped or reported as no return, e.g. nearer than ``min_range``: mask them with
+    ``ranges == spec.no_return`` where needed). Equality compares every array.
+    """
+
+    time: float                # reference time (the middle beam)
+    ranges: np.ndarray         # (N,) float64, what the sensor reports (no_return where nothing returned)
+    exact_ranges: np.ndarray   # (N,) float64, the true distance along the centre ray (no_return where none)
+    beam_object: np.ndarray    # (N,) int64, agent id hit by the centre ray, or NO_OBJECT
+    beam_part: np.ndarray      # (N,) int8, Part
+    beam_angles: np.ndarray | None = None   # (N,) float64 laser-frame beam directions (spec.beam_angles())
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Scan):
+            return NotImplemented
+        for f in dataclasses.fields(self):
+            a, b = getattr(self, f.name), getattr(other, f.name)
+            if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+                if a is None or b is None:
+                    return False
+                if a.dtype != np.asarray(b).dtype or not np.array_equal(a, b, equal_nan=True):
+                    return False
+            elif a != b:
+                return False
+        return True
+
+    __hash__ = None  # type: ignore[assignment]
+
+    @property
+    def num_beams(self) -> int:
+        return int(self.ranges.shape[0])
+
+    def points(self, angles: np.ndarray | None = None) -> np.ndarray:
+        """(N, 2) float64 laser-frame ``(x, y)`` of every beam's reported range (no-return beams included,
+        at ``no_return``), using ``beam_angles`` (or ``angles`` when given)."""
+        a = self.beam_angles if angles is None else np.asarray(angles, dtype=np.float64)
+        if a is None:
+            raise ValueError("Scan.points: this scan has no beam_angles; pass angles=spec.beam_angles()")
+        if a.shape != self.ranges.shape:
+            raise ValueError(f"Scan.points: angles must have shape {self.ranges.shape}, got {a.shape}")
+        return np.stack([self.ranges * np.cos(a), self.ranges * np.sin(a)], axis=1)
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """What a spec's sweeps share, computed once per spec (all arrays read-only)."""
+
+    angles: np.ndarray      # (N,) beam angles in the laser frame
+    dt: np.ndarray          # (N,) beam time offsets
+    offsets: np.ndarray | None  # (K,) sub-ray angles across the spot, or None without mixed pixels
+    sub: tuple | None       # raycast._subrays(offsets)
+    centre: int             # index of the centre sub-ray (K // 2; 0 without sub-rays)
+    step: float             # angle increment between beams
+
+
+_PLANS: dict[ScannerSpec, _Plan] = {}
+
+
+def _plan(spec: ScannerSpec) -> _Plan:
+    p = _PLANS.get(spec)
+    if p is not None:
+        return p
+    angles = spec.beam_angles()
+    dt = spec.beam_time_offsets()
+    K = spec.mixed_pixel_subrays
+    offsets = None
+    if spec.mixed_pixels and K > 1 and spec.beam_divergence > 0:
+        # K sub-rays at the centres of K equal slices of the spot (full angle beam_divergence); the middle
+        # one has offset exactly 0, so it is bitwise the centre ray.
+        offsets = ((np.arange(K) + 0.5) / K - 0.5) * spec.beam_divergence
+        offsets[K // 2] = 0.0
+    for a in (angles, dt, offsets):
+        if a is not None:
+            a.flags.writeable = False
+    p = _Plan(angles=angles, dt=dt, offsets=offsets, sub=None if offsets is None else _subrays(offsets),
+              centre=0 if offsets is None else K // 2, step=spec.angle_increment)
+    if len(_PLANS) < 256:
+        _PLANS[spec] = p
+    return p
+
+
+def _sweep(spec: ScannerSpec, geometry: SweepGeometry):
+    """Centre rays of one sweep as complex arrays, plus the raycaster's broad-phase hint."""
+    plan = _plan(spec)
+    x, y, th = geometry.scanner_pose.tolist()
+    vx, vy, om = geometry.scanner_twist.tolist()
+    dt = plan.dt
+    N = dt.shape[0]
+    o = np.empty(N, dtype=np.complex128)
+    moving = spec.time_skew and (vx != 0.0 or vy != 0.0)
+    if moving:
+        o.real = x + vx * dt
+        o.imag = y + vy * dt
+    else:
+        o[:] = complex(x, y)
+    turning = spec.time_skew and om != 0.0
+    world = ((th + om * dt) + plan.angles) if turning else (th + plan.angles)
+    d = np.empty(N, dtype=np.complex128)
+    d.real = np.cos(world)
+    d.imag = np.sin(world)
+    # Broad-phase hint: the origins lie on a segment (linear motion), so their bounding circle is known;
+    # beam angles relative to the middle beam increase with the mirror unless the robot turns against it
+    # faster than the mirror (2 pi / mirror_period, 157 rad/s for the S300), which is checked.
+    a_ref = float(world[N // 2])
+    rel = world - a_ref
+    hint = None
+    if (not turning or plan.step + om * spec.beam_period > 0) and -math.pi <= rel[0] and rel[-1] <= math.pi:
+        if moving:
+            c = 0.5 * (float(dt[0]) + float(dt[-1]))
+            o_ref = complex(x + vx * c, y + vy * c)
+            d_o = math.hypot(vx, vy) * 0.5 * (float(dt[-1]) - float(dt[0])) * (1 + 1e-12)
+        else:
+            o_ref, d_o = complex(x, y), 0.0
+        hint = (o_ref, d_o, a_ref, rel, None, float(dt[0]), float(dt[-1]))
+    return o, d, dt, world, hint
+
+
+def sweep_rays(spec: ScannerSpec, geometry: SweepGeometry) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The centre rays of one sweep in the world frame.
+
+    Beam ``i`` is measured at ``t_ref + dt_i`` (``spec.beam_time_offsets()``); the scanner has then moved
+    to ``pose + twist dt_i``. Returns ``origins (N, 2)``, ``directions (N, 2)`` unit, ``dt (N,)`` and the
+    world angles ``(N,)`` of the directions. The sub-rays of a beam (mixed pixels) turn its direction by
+    ``sweep_offsets(spec)`` (see ``crowdsim.raycast.cast_spots``).
+    """
+    o, d, dt, world, _ = _sweep(spec, geometry)
+    N = dt.shape[0]
+    return o.view(np.float64).reshape(N, 2), d.view(np.float64).reshape(N, 2), dt, world
+
+
+def sweep_offsets(spec: ScannerSpec) -> np.ndarray | None:
+    """(K,) angles of the mixed-pixel sub-rays relative to each beam's centre ray, or None when off."""
+    return _plan(spec).offsets
+
+
+def measure(spec: ScannerSpec, geometry: SweepGeometry, time: float,
+            rng: np.random.Generator | None) -> Scan:
+    """Simulate one scan of ``spec`` over ``geometry`` with reference time ``time`` (its middle beam).
+
+    The pipeline, per beam:
+
+    1. Geometry (exact, float64, ``crowdsim.raycast``): the beam's centre ray from where the scanner is at
+       the beam's time, against walls and against each circle where it is at that time. Gives
+       ``exact_ranges`` and the labels (what the centre ray hit).
+    2. Mixed pixels (``spec.mixed_pixels``): ``K = spec.mixed_pixel_subrays`` sub-rays across the spot
+       (full angle ``spec.beam_divergence``, at the centres of K equal slices; the middle one is the centre
+       ray), each from the beam's origin at the beam's time. The spot straddles a depth edge when two
+       successive sub-rays that hit something hit different surfaces at depths more than
+       ``spec.mixed_pixel_threshold`` apart; then the return is the mean depth of the sub-rays that hit
+       something: for two surfaces, the near range plus the fraction of the spot on the far surface times
+       the gap. Why: the S300 is a pulsed time-of-flight sensor; a spot straddling an edge returns the sum
+       of two echoes, and the time its receiver detects moves from the near to the far echo as the far
+       echo's share grows, which strings the SICK "veiling points" between a leg and the wall behind it.
+       Sub-rays that see nothing within range send no echo: they neither pull the range outward nor count
+       as a far surface, so a leg edge against empty space gives no veiling points; nor does a spot return
+       anything unless its centre ray hits (for one convex object: unless at least half of the spot lies on
+       it, a stand-in for the receiver's detection threshold). Surfaces that meet inside the spot at about
+       the same depth (a wall corner) are no edge, and a spot on one surface keeps the centre range however
+       oblique. Labels stay the centre ray's.
+    3. ``+ range_bias``, ``+ N(0, noise_sigma)``, dropout (no return with ``dropout_prob``), rounding to
+       the nearest multiple of ``range_resolution``, then anything ``< min_range``, ``> max_range`` or not
+       positive becomes no return. No return is exactly ``spec.no_return``.
+
+    With ``spec.ideal()`` the reported ranges equal ``exact_ranges`` (exact to 1e-9 m) wherever the surface
+    is not nearer than ``min_range``. Randomness only from ``rng`` (noise first, then dropout, each drawn
+    for all N beams when enabled), so equal inputs give equal scans; ``rng`` may be None when the spec
+    needs none.
+    """
+    if not isinstance(spec, ScannerSpec):
+        raise ValueError(f"measure: spec must be a ScannerSpec, got {type(spec).__name__}")
+    if not isinstance(geometry, SweepGeometry):
+        raise ValueError(f"measure: geometry must be a SweepGeometry, got {type(geometry).__name__}")
+    time = float(time)
+    needs_rng = spec.noise_sigma > 0 or spec.dropout_prob > 0
+    if needs_rng and not isinstance(rng, np.random.Generator):
+        raise ValueError(f"measure: spec {spec.name!r} has noise or dropout and needs a numpy Generator, "
+                         f"got {type(rng).__name__}")
+    plan = _plan(spec)
+    N = spec.num_beams
+    g = geometry
+    o, d, dt, world, hint = _sweep(spec, g)
+    t, hit = _cast_c(o, d, plan.sub, dt, world, *g._complex, spec.max_range, True, hint)   # (N, K) views
+    c = plan.centre
+    t_c, hit_c = t[:, c], hit[:, c]
+    r = t_c.copy()
+    if plan.sub is not None:
+        _mix(r, t, hit, c, spec.mixed_pixel_threshold)
+    has = np.isfinite(t_c)
+    exact = np.where(has, t_c, spec.no_return)
+    S = g.seg_a.shape[0]
+    on_circle = hit_c >= S
+    if g.circ_object.shape[0]:
+        k = np.where(on_circle, hit_c - S, 0)
+        beam_object = np.where(on_circle, g.circ_object[k], NO_OBJECT)
+        beam_part = np.where(on_circle, g.circ_part[k], np.where(has, np.int8(Part.WALL), np.int8(Part.NOTHING)))
+    else:
+        beam_object = np.full(N, NO_OBJECT, dtype=np.int64)
+        beam_part = np.where(has, np.int8(Part.WALL), np.int8(Part.NOTHING))
+
+    if spec.range_bias != 0.0:
+        r += spec.range_bias
+    if spec.noise_sigma > 0:
+        r += rng.normal(0.0, spec.noise_sigma, N)
+    bad = ~has
+    if spec.dropout_prob > 0:
+        bad |= rng.random(N) < spec.dropout_prob
+    if spec.range_resolution > 0:
+        r = np.round(r / spec.range_resolution) * spec.range_resolution
+    with np.errstate(invalid="ignore"):
+        bad |= ~((r >= spec.min_range) & (r <= spec.max_range) & (r > 0.0))
+    ranges = np.where(bad, spec.no_return, r)
+    return Scan(time=time, ranges=ranges, exact_ranges=exact, beam_object=beam_object, beam_part=beam_part,
+                beam_angles=plan.angles)
+
+
+def _mix(r: np.ndarray, t: np.ndarray, hit: np.ndarray, centre: int, threshold: float) -> None:
+    """Mixed pixels, in place on ``r`` (N,): see :func:`measure`. ``t``, ``hit``: (N, K) sub-ray results,
+    (N, K) views of C-contiguous (K, N) arrays as the raycaster returns them."""
+    tk, hk = t.T, hit.T                 # (K, N): reductions over the sub-rays run along contiguous memory
+    h_c = hk[centre]
+    # candidates: the centre ray hits, and some sub-ray hits another primitive
+    cand = np.flatnonzero(((hk != h_c) & (hk >= 0)).any(axis=0) & (h_c >= 0))
+    F = cand.shape[0]
+    if F == 0:
+        return
+    hk = hk[:, cand]
+    fin = hk >= 0
+    tk = np.where(fin, tk[:, cand], 0.0)    # misses: no echo, no depth
+    # a depth edge: successive sub-rays that hit something (misses skipped) hit different primitives at
+    # depths that differ by more than the threshold
+    K = tk.shape[0]
+    last = np.maximum.accumulate(np.where(fin, np.arange(K)[:, None], -1), axis=0)   # last hit at or before k
+    prev = np.maximum(last[:-1], 0) * F + np.arange(F)                              # flat index into (K, F)
+    jump = (fin[1:] & (last[:-1] >= 0) & (hk[1:] != hk.ravel()[prev])
+            & (np.abs(tk[1:] - tk.ravel()[prev]) > threshold))
+    edge = np.flatnonzero(jump.any(axis=0))
+    if edge.size:
+        r[cand[edge]] = tk[:, edge].sum(axis=0) / fin[:, edge].sum(axis=0)

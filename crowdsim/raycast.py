@@ -1,0 +1,401 @@
+"""Exact, vectorised float64 raycasting against static segments and moving circles (pure geometry, numpy only).
+
+The laser is simulated here rather than with pymunk queries: pymunk sees one state of the world at a
+time, while a time-skewed sweep needs every beam to see the world at its own instant (STACK.md, section 2).
+pymunk's ``segment_query_first`` stays the test oracle (``tests/test_raycast.py``).
+
+Two entry points share one implementation:
+
+- :func:`cast_rays`: ``B`` independent rays, each with its own origin, direction and time;
+- :func:`cast_spots`: ``N`` beams of ``K`` rays each (the sub-rays across one beam spot, at fixed angular
+  offsets from the beam's direction), the rays of a beam sharing its origin and time. The scanner's
+  mixed pixels run the same code: the broad phase and the gathering are done once per beam, not per ray.
+
+Algorithm
+---------
+1. Broad phase (angular). All rays of one call are assumed to leave from near one point (the scanner
+   during one sweep; the result is exact anyway, only slower, if they do not). Around a reference
+   origin ``o_ref`` (the centre of the origins' bounding box) every primitive gets the interval of
+   directions under which any ray could see it:
+
+   - a circle becomes the disc that contains it at every ray time of the call, grown by ``d_o``, the
+     largest distance of a ray origin from ``o_ref`` (a ray from ``o`` hitting a disc is a ray from
+     ``o_ref`` hitting that disc shifted by ``o_ref - o``); its interval is ``bearing +- asin(R / dist)``;
+   - a segment is grown the same way into a capsule of radius ``d_o``. The tangent rays from ``o_ref`` to
+     a capsule touch one of its two end discs, so its interval runs from the outer tangent of one end
+     disc to the outer tangent of the other, the way the segment itself lies (a segment subtends less
+     than pi from any point off it); the end discs' half-widths are bounded by ``asin(d_o / dist)``
+     with ``dist`` the distance from ``o_ref`` to the segment.
+
+   Primitives that contain ``o_ref`` once grown see every ray; those farther than ``max_range`` see none.
+   Beam angles (relative to the middle beam) are sorted once (a scanner sweep already is). An interval,
+   widened by the spot's half-width, becomes a run of sorted positions found with ``searchsorted`` in the
+   angles repeated over two turns, which handles the wrap-around at +-pi without special cases; runs
+   become (beam, primitive) candidate pairs with ``repeat``/``cumsum``. The intervals carry a 1e-9 rad
+   margin: the broad phase never drops a hit, it only saves work (``broad_phase=False`` tests all pairs
+   and gives the same hits and the same distances to within a few ulps: numpy's SIMD loops may round
+   one product differently depending on its position in the array).
+2. Narrow phase, float64, per candidate pair, in the beam's own frame (points are multiplied by the
+   conjugate of the unit direction, as complex numbers, so the beam runs along the positive real axis;
+   a sub-ray's frame is one more fixed turn):
+
+   - segment ``a``-``b``: the ray meets it iff the two ends lie on opposite sides of the ray's line (or
+     one on it), ``cross(d, a) cross(d, b) <= 0``, at the distance ``s = cross(a, b) / cross(d, b - a)``
+     if that is not negative. A ray parallel to the segment misses it, also when colinear.
+   - circle at its position at the ray's time, ``c + v dt``: with ``z = (c + v dt - o) conj(d)`` the hit is
+     at ``s = Re z - sqrt(r^2 - (Im z)^2)``; the absolute error is a few ulps of the range (no
+     cancellation that matters at 1e-9 m). ``s > 0`` holds exactly when the circle is ahead and does not
+     contain the origin: a circle that contains the ray's origin is ignored (a laser inside an object
+     cannot see it; pymunk instead reports a hit at alpha 0 there, STACK.md gotcha 4).
+3. Reduction: the nearest hit per ray with ``np.minimum.at``; exact ties (a ray through the shared
+   corner of two walls) go to the lowest primitive index; a nearest hit beyond ``max_range`` is none.
+
+Everything is computed on complex128 views of the ``(n, 2)`` float64 inputs (no copies): one gather or
+one arithmetic call then handles both coordinates. The cost of a scan is mostly the number of numpy
+calls (about 100, a few microseconds each), not the number of pairs; see ``benchmarks/perf_sim.py``.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+TWO_PI = 2.0 * math.pi
+_ANGLE_MARGIN = 1e-9     # rad: keeps the broad phase conservative against rounding in atan2/asin
+_DIST_MARGIN = 1e-9      # m
+_EMPTY_I = np.zeros(0, dtype=np.int64)
+
+
+def polygon_edges(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The closed edges of a polygon as segments: ``(V, 2)`` vertices -> ``(a, b)``, each ``(V, 2)`` float64."""
+    v = np.asarray(vertices, dtype=np.float64)
+    if v.ndim != 2 or v.shape[1] != 2 or v.shape[0] < 2:
+        raise ValueError(f"polygon_edges: vertices must have shape (V>=2, 2), got {v.shape}")
+    return v.copy(), np.roll(v, -1, axis=0)
+
+
+# --- input handling --------------------------------------------------------------------------------
+def _cplx(name: str, x: np.ndarray, n: int | None = None) -> np.ndarray:
+    """(n, 2) float64 -> (n,) complex128 view (a copy only if the input is not C-contiguous float64)."""
+    a = np.asarray(x, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 2 or (n is not None and a.shape[0] != n):
+        want = f"({n}, 2)" if n is not None else "(n, 2)"
+        raise ValueError(f"crowdsim.raycast: {name} must have shape {want}, got {a.shape}")
+    if not a.flags.c_contiguous:
+        a = np.ascontiguousarray(a)
+    return a.view(np.complex128).reshape(a.shape[0])
+
+
+def _real1(name: str, x: np.ndarray, n: int) -> np.ndarray:
+    a = np.asarray(x, dtype=np.float64)
+    if a.shape != (n,):
+        raise ValueError(f"crowdsim.raycast: {name} must have shape ({n},), got {a.shape}")
+    return a
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    """Angles into [-pi, pi] (either end may occur; ``%`` on floats is three times slower)."""
+    return a - TWO_PI * np.round(a * (1.0 / TWO_PI))
+
+
+def _check_max_range(max_range: float) -> float:
+    if not (isinstance(max_range, (int, float, np.floating, np.integer)) and max_range > 0
+            and math.isfinite(max_range)):
+        raise ValueError(f"crowdsim.raycast: max_range must be a positive finite number, got {max_range!r}")
+    return float(max_range)
+
+
+# --- public API ------------------------------------------------------------------------------------
+def cast_rays(origins: np.ndarray, directions: np.ndarray, beam_dt: np.ndarray,
+              seg_a: np.ndarray, seg_b: np.ndarray,
+              circ_center: np.ndarray, circ_velocity: np.ndarray, circ_radius: np.ndarray,
+              max_range: float, *, ray_angles: np.ndarray | None = None,
+              broad_phase: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest hit of each ray within ``max_range``.
+
+    Args:
+        origins: (B, 2) float64 ray starts (world frame).
+        directions: (B, 2) float64 unit directions (``t`` is a distance only if they are unit).
+        beam_dt: (B,) float64 time of each ray relative to the reference time of ``circ_center``:
+            ray ``j`` sees circle ``k`` at ``circ_center[k] + circ_velocity[k] * beam_dt[j]``.
+        seg_a, seg_b: (S, 2) float64 segment end points (static).
+        circ_center, circ_velocity: (C, 2) float64; circ_radius: (C,) float64, positive.
+        max_range: hits farther than this are ignored.
+        ray_angles: optional (B,) float64 ``atan2`` of ``directions`` (any multiple of 2 pi added): saves
+            computing it when the caller has it. It must be consistent with ``directions``.
+        broad_phase: False tests every (ray, primitive) pair (for tests): the same hits, the same
+            distances to a few ulps.
+
+    Returns:
+        t: (B,) float64 distance to the nearest hit, ``inf`` where nothing is hit within ``max_range``.
+        hit: (B,) int64 index of what was hit: ``0..S-1`` segments, ``S..S+C-1`` circles, ``-1`` none.
+    """
+    o = _cplx("origins", origins)
+    B = o.shape[0]
+    d = _cplx("directions", directions, B)
+    if ray_angles is not None:
+        ray_angles = _real1("ray_angles", ray_angles, B)
+    t, hit = _cast(o, d, None, _real1("beam_dt", beam_dt, B), ray_angles,
+                   seg_a, seg_b, circ_center, circ_velocity, circ_radius, max_range, broad_phase)
+    return t.reshape(B), hit.reshape(B)
+
+
+def cast_spots(origins: np.ndarray, directions: np.ndarray, beam_dt: np.ndarray,
+               seg_a: np.ndarray, seg_b: np.ndarray,
+               circ_center: np.ndarray, circ_velocity: np.ndarray, circ_radius: np.ndarray,
+               max_range: float, *, offsets: np.ndarray, beam_angles: np.ndarray | None = None,
+               broad_phase: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest hits of ``N`` beams of ``K`` rays each: the sub-rays across each beam's spot.
+
+    Ray ``k`` of beam ``j`` leaves from ``origins[j]`` at time ``beam_dt[j]`` in the direction
+    ``directions[j]`` turned by ``offsets[k]`` (counter-clockwise), i.e. ``d_jk = d_j * exp(1j offsets[k])``
+    as complex numbers; that is how the directions are computed here, and tests should use the same form.
+
+    Args:
+        origins: (N, 2) float64; directions: (N, 2) float64 unit; beam_dt: (N,) float64: per beam, as in
+            :func:`cast_rays`.
+        offsets: (K,) float64 angles of the sub-rays relative to the beam direction, |offset| < pi / 2.
+        beam_angles: optional (N,) float64 ``atan2`` of ``directions`` (any multiple of 2 pi added).
+        Other arguments as in :func:`cast_rays`.
+
+    Returns:
+        t: (N, K) float64 distances (``inf``: no hit); hit: (N, K) int64 indices as in :func:`cast_rays`.
+    """
+    o = _cplx("origins", origins)
+    N = o.shape[0]
+    d = _cplx("directions", directions, N)
+    off = np.asarray(offsets, dtype=np.float64)
+    if off.ndim != 1 or off.size < 1 or not np.all(np.abs(off) < 0.5 * math.pi):
+        raise ValueError(f"crowdsim.raycast: offsets must be a (K>=1,) array of angles within +-pi/2, got {off!r}")
+    if beam_angles is not None:
+        beam_angles = _real1("beam_angles", beam_angles, N)
+    return _cast(o, d, off, _real1("beam_dt", beam_dt, N), beam_angles,
+                 seg_a, seg_b, circ_center, circ_velocity, circ_radius, max_range, broad_phase)
+
+
+# --- implementation --------------------------------------------------------------------------------
+def _prims(seg_a, seg_b, circ_center, circ_velocity, circ_radius):
+    """Validated complex views of the primitives: sa, sb (S,), cc, cv (C,) complex; cr (C,) float."""
+    sa = _cplx("seg_a", seg_a)
+    sb = _cplx("seg_b", seg_b, sa.shape[0])
+    cc = _cplx("circ_center", circ_center)
+    C = cc.shape[0]
+    return sa, sb, cc, _cplx("circ_velocity", circ_velocity, C), _real1("circ_radius", circ_radius, C)
+
+
+def _cast(o, d, off, dt, ang, seg_a, seg_b, circ_center, circ_velocity, circ_radius, max_range, broad_phase):
+    """Validate the primitives, then :func:`_cast_c`."""
+    sa, sb, cc, cv, cr = _prims(seg_a, seg_b, circ_center, circ_velocity, circ_radius)
+    return _cast_c(o, d, None if off is None else _subrays(off), dt, ang, sa, sb, cc, cv, cr,
+                   _check_max_range(max_range), broad_phase)
+
+
+def _subrays(offsets: np.ndarray) -> tuple[np.ndarray, float]:
+    """``(turn, halfwidth)`` of sub-ray offsets: ``exp(-1j offsets)`` as a (K, 1) column (it turns a
+    point from the beam's frame into each sub-ray's) and the largest |offset|; for callers of the
+    internal raycaster that reuse them across calls."""
+    off = np.asarray(offsets, dtype=np.float64)
+    turn = np.empty((off.shape[0], 1), dtype=np.complex128)
+    turn.real = np.cos(off)[:, None]
+    turn.imag = -np.sin(off)[:, None]
+    return turn, float(np.max(np.abs(off)))
+
+
+def _cast_c(o, d, sub, dt, ang, sa, sb, cc, cv, cr, max_range, broad_phase=True, hint=None):
+    """The raycaster on validated inputs (complex views): (N, K) views ``(t, hit)`` of (K, N) arrays.
+
+    o (N,) complex origins, d (N,) complex unit directions, dt (N,), ang (N,) beam angles or None;
+    sub: :func:`_subrays` of the K sub-ray offsets, or None (K = 1). ``hint``: optional tuple for the
+    broad phase from a caller that knows it (the scanner), as :func:`_sweep_hint` computes it: ``rel``
+    (N,) non-decreasing within [-pi, pi] (``perm`` None) or sorted with ``perm`` the order,
+    ``rel = ang - a_ref`` modulo 2 pi, ``|o - o_ref| <= d_o`` for every origin, ``dt_lo <= dt <= dt_hi``.
+    """
+    N = d.shape[0]
+    S = sa.shape[0]
+    C = cc.shape[0]
+    K, halfwidth = (1, 0.0) if sub is None else (sub[0].shape[0], sub[1])
+    if N == 0 or S + C == 0:
+        beams = prims = _EMPTY_I
+    elif broad_phase:
+        if hint is None:
+            hint = _sweep_hint(o, np.angle(d) if ang is None else ang, dt)
+        beams, prims = _candidate_pairs(hint, halfwidth, dt, sa, sb, cc, cv, cr, max_range)
+    else:
+        beams = np.tile(np.arange(N, dtype=np.int64), S + C)
+        prims = np.repeat(np.arange(S + C, dtype=np.int64), N)
+    t, hit = _narrow(o, np.conj(d), dt, beams, prims, sa, sb, cc, cv, cr, max_range, sub, N)
+    # (K, N) layout, returned as (N, K) views: reductions over each beam's sub-rays run along
+    # contiguous memory
+    return t.reshape(K, N).T, hit.reshape(K, N).T
+
+
+def _narrow(o, cd, dt, beams, prims, sa, sb, cc, cv, cr, max_range, sub, N):
+    """Narrow phase and reduction over candidate pairs: flat (K N,) ``t`` and ``hit``, ray k of beam j at
+    k N + j. ``cd``: conjugated unit directions (multiplying by them turns into the beam's frame)."""
+    S = sa.shape[0]
+    if sub is None:
+        K = 1
+    else:
+        # turns into each sub-ray's frame as a (K, 1) column: the (K, n) arrays below keep the pairs
+        # along the contiguous axis (an inner axis of length K would make numpy loop per pair)
+        turn = sub[0]
+        K = turn.shape[0]
+    t_out = np.full(K * N, np.inf)
+    hit_out = np.full(K * N, -1, dtype=np.int64)
+    n = beams.shape[0]
+    if n == 0:
+        return t_out, hit_out
+
+    # Both kinds write into one (K, n) buffer of distances and one of hit flags.
+    n_seg = int(np.searchsorted(prims, S))              # pairs are primitive-major, segments first
+    dist = np.empty((K, n))
+    ok = np.empty((K, n), dtype=bool)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if n_seg:
+            jb, kp = beams[:n_seg], prims[:n_seg]
+            rot = cd[jb]
+            za = (sa[kp] - o[jb]) * rot                 # segment start a in the beam frame
+            w = (sb - sa)[kp] * rot                     # segment vector b - a in the beam frame
+            ax, ay, wx, wy = za.real, za.imag, w.real, w.imag
+            cab = ax * wy - ay * wx                     # cross(a, b) = cross(a, b - a)
+            if K > 1:                                   # cross(d_k, a) and cross(d_k, b - a) per sub-ray
+                ca = (za * turn).imag
+                den = (w * turn).imag
+            else:
+                ca, den = ay, wy
+            # the ray meets the segment iff its ends lie on opposite sides of it (or one on it):
+            # cross(d, a) cross(d, b) <= 0; then at distance cross(a, b) / cross(d, b - a)
+            s = np.divide(cab, den, out=dist[:, :n_seg])
+            np.less_equal(ca * (ca + den), 0.0, out=ok[:, :n_seg])
+            ok[:, :n_seg] &= s >= 0.0                   # (the range limit is applied after the reduction)
+        if n_seg < n:
+            jb, kp = beams[n_seg:], prims[n_seg:] - S
+            f = cc[kp] - o[jb]
+            if np.any(cv) and np.any(dt):               # moving circles: where they are at the beam's time
+                f += cv[kp] * dt.astype(np.complex128)[jb]
+            z = f * cd[jb]                              # circle centre in the beam frame
+            zx, zy = z.real, z.imag
+            rk = cr[kp]
+            if K > 1:                                   # along and across each sub-ray
+                zk = z * turn
+                along, perp = zk.real, zk.imag
+            else:
+                along, perp = zx, zy
+            s = np.subtract(along, np.sqrt(rk * rk - perp * perp), out=dist[:, n_seg:])
+            # s > 0: ahead and the origin outside; nan (the line misses the circle) fails
+            np.greater(s, 0.0, out=ok[:, n_seg:])
+
+    idx = np.flatnonzero(ok)                            # idx = k n + pair
+    if idx.size == 0:
+        return t_out, hit_out
+    s_hit = dist.ravel()[idx]
+    if K > 1:
+        ray = (beams + (np.arange(K) * N)[:, None]).ravel()[idx]
+    else:
+        ray = beams[idx]
+    np.minimum.at(t_out, ray, s_hit)
+    # Pairs are primitive-major, so among exact ties the lowest primitive index comes first in each
+    # sub-ray's run: write the winners in reverse so that it is the last write (numpy keeps the last of
+    # repeated indices).
+    w = np.flatnonzero(s_hit == t_out[ray])[::-1]
+    hit_out[ray[w]] = (np.concatenate([prims] * K) if K > 1 else prims)[idx[w]]
+    far = t_out > max_range                             # the nearest hit is out of range: none in range
+    if far.any():
+        t_out[far] = np.inf
+        hit_out[far] = -1
+    return t_out, hit_out
+
+
+def _sweep_hint(o, ang, dt):
+    """``(o_ref, d_o, a_ref, rel, perm, dt_lo, dt_hi)`` for the broad phase from origins, beam angles (any
+    order) and beam times."""
+    N = o.shape[0]
+    ox, oy = o.real, o.imag
+    x0, x1, y0, y1 = float(ox.min()), float(ox.max()), float(oy.min()), float(oy.max())
+    o_ref = complex(0.5 * (x0 + x1), 0.5 * (y0 + y1))
+    d_o = 0.5 * math.hypot(x1 - x0, y1 - y0)            # bounds |o - o_ref| for every origin
+    a_ref = float(ang[N // 2])
+    rel = _wrap(ang - a_ref)
+    perm = None
+    if N > 1 and not np.all(rel[1:] >= rel[:-1]):
+        perm = np.argsort(rel, kind="stable")
+        rel = rel[perm]
+    return o_ref, d_o, a_ref, rel, perm, float(dt.min()), float(dt.max())
+
+
+def _candidate_pairs(hint, halfwidth, dt, sa, sb, cc, cv, cr, max_range):
+    """Broad phase: (beam, primitive) pairs that may hit, primitive-major (segments first, then circles).
+
+    ``hint`` as :func:`_sweep_hint` returns it; ``halfwidth``: largest angle of a beam's sub-rays from
+    its direction. Returns ``(beams, prims)``, two int64 arrays of equal length; ``prims`` is
+    non-decreasing, segments ``0..S-1``, circles ``S..S+C-1``. Every actual hit is among them.
+    """
+    o_ref, d_o, a_ref, rel, perm, dt_lo, dt_hi = hint
+    N = rel.shape[0]
+    S = sa.shape[0]
+    C = cc.shape[0]
+    d_o = d_o + _DIST_MARGIN
+    ext = np.concatenate([rel, rel + TWO_PI])
+
+    # Every primitive as a capsule pa-pb of radius rho around o_ref (circles: pa == pb).
+    if C:
+        pc = cc - o_ref
+        rho_c = cr + d_o
+        if dt_hi > dt_lo and np.any(cv):                # the disc that holds the circle during the sweep
+            if dt_hi + dt_lo != 0.0:
+                pc = pc + cv * (0.5 * (dt_lo + dt_hi))
+            rho_c = rho_c + np.abs(cv) * (0.5 * (dt_hi - dt_lo))
+        if S:
+            pa = np.concatenate([sa - o_ref, pc])
+            pb = np.concatenate([sb - o_ref, pc])
+            rho = np.concatenate([np.full(S, d_o), rho_c])
+        else:
+            pa = pb = pc
+            rho = rho_c
+    else:
+        pa, pb, rho = sa - o_ref, sb - o_ref, np.full(S, d_o)
+    e = pb - pa
+    ee = np.abs(e) ** 2
+    u = np.clip((pa * np.conj(e)).real / -(ee + 1e-300), 0.0, 1.0)
+    dist = np.abs(pa + u * e)                           # distance from o_ref to the segment
+    ang_a = np.angle(pa)
+    beta = ang_a - a_ref
+    delta = _wrap(np.angle(pb) - ang_a)                 # the segment's own extent, less than pi
+    # half-width of the end discs' tangents; dist <= |pa|, |pb| makes it conservative for both ends
+    hw = np.arcsin(np.minimum(rho / dist, 1.0)) + (halfwidth + _ANGLE_MARGIN)
+    lo = beta + np.minimum(delta, 0.0) - hw
+    hi = beta + np.maximum(delta, 0.0) + hw             # (a run longer than N beams is capped below)
+
+    # Shift each interval to start in [-pi, pi): it then ends below 3 pi, inside `ext`.
+    shift = TWO_PI * np.floor((lo + math.pi) * (1.0 / TWO_PI))
+    start = np.searchsorted(ext, lo - shift, side="left")
+    count = np.minimum(np.searchsorted(ext, hi - shift, side="right") - start, N)
+    full = dist <= rho                                   # o_ref inside the capsule: every beam
+    if full.any():
+        start = np.where(full, 0, start)
+        count = np.where(full, N, count)
+    count = np.where(dist - rho <= max_range, count, 0)
+
+    total = int(count.sum())
+    if total == 0:
+        return _EMPTY_I, _EMPTY_I
+    prims = np.repeat(np.arange(S + C, dtype=np.int64), count)
+    first = np.cumsum(count) - count                     # where each primitive's run begins in the pair list
+    pos = np.arange(total, dtype=np.int64) + np.repeat(start - first, count)
+    if perm is None:
+        return _twice_arange(N)[pos], prims
+    return np.concatenate([perm, perm])[pos], prims
+
+
+_TWICE: dict[int, np.ndarray] = {}
+
+
+def _twice_arange(n: int) -> np.ndarray:
+    """``[0..n-1, 0..n-1]``, cached (read-only): maps positions in the doubled angle list to beams."""
+    a = _TWICE.get(n)
+    if a is None:
+        a = np.concatenate([np.arange(n, dtype=np.int64)] * 2)
+        a.flags.writeable = False
+        if len(_TWICE) < 64:
+            _TWICE[n] = a
+    return a
