@@ -1,0 +1,166 @@
+"""Per-stage timings and frames per second of the streaming ``detector.Detector`` on the golden scans.
+
+Run: ``.venv/bin/python -m benchmarks.perf_detector [--rounds 30] [--threads 2] [--no-bf16] [--json out.json]``
+
+For DROW3 and DR-SPAAM (w17), float32 and bfloat16, on the CPU (and CUDA when available), it times,
+per call on the golden 450-beam scans (fed in order, again and again, so DR-SPAAM's template stays warm):
+
+* ``cutout``: scan checks + ``scans_to_cutout`` of the new scan;
+* ``network``: the forward pass with sigmoid, results back on the host;
+* ``nms`` and ``voting``: the two groupings of the same predictions;
+* ``call``: a whole ``detector(scan)`` (cutout, network, NMS), timed on its own, and FPS = 1000 / call.
+
+The variants run interleaved call by call (timings.md: this VM's jitter is +-25 %, so only
+interleaved numbers compare). The in-run baseline is the same Detector with the network's module path
+(``use_fast_path = False``: ``nn.Conv1d`` / ``nn.BatchNorm1d`` per layer, the published layout), fp32.
+Ratios are given against it and against the reference code's figures on the 2-core reference VM
+(shared/reference/timings.md: cutout 3.90 ms, DR-SPAAM network 147 ms, DROW3 network 166 ms, NMS
+1.18 ms, voting 2.65 ms, whole call DR-SPAAM 161.85 ms / DROW3 148.36 ms); those were measured on
+another machine (with AMX), so they compare only roughly. Goals (2 cores): DR-SPAAM fp32 call at least
+1.3x faster than 161.85 ms, bf16 under 50 ms.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from detector.detector import Detector
+from detector.postprocess import PostprocessConfig
+
+GOLDEN = Path(__file__).resolve().parent.parent / "tests" / "golden"
+STATE = {"DROW3": GOLDEN / "golden_drow3_state.pt", "DR-SPAAM": GOLDEN / "golden_dr_spaam_state.pt"}
+REF = {"cutout": 3.90, "nms": 1.18, "voting": 2.65,
+       "network": {"DR-SPAAM": 147.05, "DROW3": 166.49}, "call": {"DR-SPAAM": 161.85, "DROW3": 148.36}}
+STAGES = ("cutout", "network", "nms", "voting", "call")
+NMS, VOTING = PostprocessConfig(method="nms"), PostprocessConfig(method="voting")
+
+
+def cpu_flags() -> set[str]:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("flags"):
+                return set(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return set()
+
+
+def sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+
+
+def time_stages(det: Detector, scan: np.ndarray) -> dict[str, float]:
+    """One staged call (cutout, network, nms, voting) and one whole call; seconds."""
+    dev = det.device
+    out = {}
+    t0 = time.perf_counter()
+    s = det.check_scan(scan)
+    ct = det.make_cutout(s)
+    t1 = time.perf_counter()
+    cls, reg = det.run_network(ct)      # ends with .cpu(): synchronises a CUDA device
+    sync(dev)
+    t2 = time.perf_counter()
+    det.postprocess_predictions(s, cls, reg, NMS)
+    t3 = time.perf_counter()
+    det.postprocess_predictions(s, cls, reg, VOTING)
+    t4 = time.perf_counter()
+    out.update(cutout=t1 - t0, network=t2 - t1, nms=t3 - t2, voting=t4 - t3)
+    t5 = time.perf_counter()
+    det(scan)
+    sync(dev)
+    out["call"] = time.perf_counter() - t5
+    return out
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rounds", type=int, default=30, help="timed rounds (each variant once per round)")
+    ap.add_argument("--warmup", type=int, default=5)
+    ap.add_argument("--threads", type=int, default=2, help="torch intra-op threads (reference: 2)")
+    ap.add_argument("--no-bf16", action="store_true", help="skip bfloat16 (slow on CPUs without bf16 units)")
+    ap.add_argument("--no-cuda", action="store_true")
+    ap.add_argument("--models", default="DROW3,DR-SPAAM")
+    ap.add_argument("--json", default=None, help="write the medians here")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    warnings.filterwarnings("ignore", message="Detector: precision='bfloat16'", category=RuntimeWarning)
+    with np.load(GOLDEN / "golden_io.npz") as f:
+        scans, phi = f["scans"], f["detector_scan_phi"]
+
+    flags = cpu_flags()
+    bf16_hw = sorted(flags & {"avx512_bf16", "amx_bf16", "amx_tile"})
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; CPU bf16 units: "
+          f"{', '.join(bf16_hw) if bf16_hw else 'none (bf16 is emulated: expect it slower than fp32)'}")
+    devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() and not args.no_cuda else [])
+    precisions = ["float32"] + ([] if args.no_bf16 else ["bfloat16"])
+    variants: dict[str, Detector] = {}
+    for model in args.models.split(","):
+        for dev in devices:
+            if dev == "cpu":
+                base = Detector(STATE[model], model=model, beam_angles=phi, device=dev)
+                base.net.use_fast_path = False
+                variants[f"{model} {dev} fp32 baseline"] = base
+            for p in precisions:
+                variants[f"{model} {dev} {'fp32' if p == 'float32' else 'bf16'}"] = \
+                    Detector(STATE[model], model=model, beam_angles=phi, device=dev, precision=p)
+
+    times = {k: {s: [] for s in STAGES} for k in variants}
+    for r in range(args.warmup + args.rounds):
+        scan = scans[r % len(scans)]
+        for k, det in variants.items():
+            t = time_stages(det, scan)
+            if r >= args.warmup:
+                for s in STAGES:
+                    times[k][s].append(t[s])
+
+    med = {k: {s: float(np.median(v[s]) * 1e3) for s in STAGES} for k, v in times.items()}
+    p90 = {k: {s: float(np.percentile(v[s], 90) * 1e3) for s in STAGES} for k, v in times.items()}
+    w = max(len(k) for k in variants)
+    print(f"\nmedian ms over {args.rounds} interleaved rounds (p90 of the whole call in brackets)")
+    print(f"{'variant':<{w}}  {'cutout':>7}  {'network':>8}  {'nms':>6}  {'voting':>7}  {'call':>8} {'(p90)':>9}"
+          f"  {'FPS':>6}  {'vs ref':>7}  {'vs base':>7}")
+    for k in variants:
+        m = med[k]
+        model = k.split()[0]
+        base = med.get(f"{model} cpu fp32 baseline")
+        print(f"{k:<{w}}  {m['cutout']:7.2f}  {m['network']:8.2f}  {m['nms']:6.2f}  {m['voting']:7.2f}  "
+              f"{m['call']:8.2f} ({p90[k]['call']:7.2f})  {1e3 / m['call']:6.1f}  "
+              f"x{REF['call'][model] / m['call']:5.2f}  " + (f"x{base['call'] / m['call']:5.2f}" if base else ""))
+    print(f"{'reference (timings.md)':<{w}}  {REF['cutout']:7.2f}  {'147/166':>8}  {REF['nms']:6.2f}  "
+          f"{REF['voting']:7.2f}  {'162/148':>8}")
+
+    print("\nstage ratios vs the reference code (x > 1: ours faster):")
+    for k in variants:
+        model, m = k.split()[0], med[k]
+        print(f"  {k:<{w}}  cutout x{REF['cutout'] / m['cutout']:.1f}  network x{REF['network'][model] / m['network']:.2f}"
+              f"  nms x{REF['nms'] / m['nms']:.2f}  voting x{REF['voting'] / m['voting']:.2f}")
+
+    goals = {}
+    if "DR-SPAAM cpu fp32" in med:
+        c = med["DR-SPAAM cpu fp32"]["call"]
+        goals["dr_spaam_fp32_call_ms"] = c
+        goals["dr_spaam_fp32_goal_met"] = REF["call"]["DR-SPAAM"] / c >= 1.3
+        print(f"\ngoal DR-SPAAM fp32 call <= {REF['call']['DR-SPAAM'] / 1.3:.1f} ms (1.3x the reference): "
+              f"{c:.1f} ms, x{REF['call']['DR-SPAAM'] / c:.2f} -> {'MET' if goals['dr_spaam_fp32_goal_met'] else 'MISSED'}")
+    if "DR-SPAAM cpu bf16" in med:
+        c = med["DR-SPAAM cpu bf16"]["call"]
+        goals["dr_spaam_bf16_call_ms"] = c
+        goals["dr_spaam_bf16_goal_met"] = c < 50.0
+        print(f"goal DR-SPAAM bf16 call < 50 ms: {c:.1f} ms -> {'MET' if c < 50 else 'MISSED'}"
+              + ("" if bf16_hw else " (this CPU has no bf16 units)"))
+    result = {"threads": torch.get_num_threads(), "rounds": args.rounds, "cpu_bf16_units": bf16_hw,
+              "median_ms": med, "p90_ms": p90, "reference_ms": REF, "goals": goals}
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+    return result
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,187 @@
+"""Saving and loading detector checkpoints.
+
+File format (one ``torch.save`` dict, readable with ``torch.load(path, weights_only=True)``):
+
+* ``"model_state"``: the network's ``state_dict``. This is the one key the published DR-SPAAM /
+  DROW3 code reads (``torch.load(path)["model_state"]``), so our checkpoints load there too.
+* everything else is our metadata, in plain types only (str, int, float, bool, None, lists, tuples,
+  dicts, tensors), so that the safe ``weights_only`` unpickler accepts it:
+  ``"format"`` (``"crowdsim-detector/1"``), ``"model"`` (``"DR-SPAAM"``, ``"DROW3"`` or ``"DROW"``),
+  ``"model_config"`` (constructor kwargs plus ``num_scans``), ``"epoch"``, ``"global_step"``,
+  ``"optimizer_state"``, ``"scheduler_state"``, ``"rng_state"``, ``"seed"``, ``"train_set"``,
+  ``"best_val_ap"``, ``"half"`` and any ``extra`` keys.
+
+``half=True`` stores the floating-point tensors of ``model_state`` (and of the optimizer state) as
+float16, which halves the file (DR-SPAAM: 7.9 MB -> 4.0 MB); :func:`load_checkpoint` converts them
+back to float32. The published loader copes with it as well: ``load_state_dict`` copies into the
+float32 parameters. Rounding to float16 moves weights by up to 2^-11 relative, so a half checkpoint
+is for shipping, not for resuming a training run exactly.
+
+Writes are atomic: the dict goes to a temporary file in the target's directory, is fsync'ed and
+then ``os.replace``'d over the target, so an interrupted save never leaves a truncated checkpoint.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Mapping
+
+import torch
+
+__all__ = ["FORMAT", "save_checkpoint", "load_checkpoint", "load_model_state", "CheckpointError"]
+
+FORMAT = "crowdsim-detector/1"
+
+_META_KEYS = ("model", "model_config", "epoch", "global_step", "optimizer_state", "scheduler_state",
+              "rng_state", "seed", "train_set", "best_val_ap")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file is unreadable or does not fit the network it is loaded into."""
+
+
+def _map_floats(obj: Any, dtype: torch.dtype, only: torch.dtype | None = None) -> Any:
+    """Recursively cast floating tensors (optionally only those of dtype ``only``) inside containers."""
+    if isinstance(obj, torch.Tensor):
+        if obj.is_floating_point() and (only is None or obj.dtype == only):
+            return obj.to(dtype)
+        return obj
+    if isinstance(obj, Mapping):
+        return {k: _map_floats(v, dtype, only) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_map_floats(v, dtype, only) for v in obj]
+    if isinstance(obj, tuple):
+        return tuple(_map_floats(v, dtype, only) for v in obj)
+    return obj
+
+
+def save_checkpoint(path: str | os.PathLike, model_state: Mapping[str, torch.Tensor], *, model: str,
+                    model_config: Mapping[str, Any] | None = None, epoch: int | None = None,
+                    global_step: int | None = None, optimizer_state: Mapping[str, Any] | None = None,
+                    scheduler_state: Mapping[str, Any] | None = None, rng_state: Mapping[str, Any] | None = None,
+                    seed: int | None = None, train_set: Mapping[str, Any] | None = None,
+                    best_val_ap: float | None = None, half: bool = False,
+                    extra: Mapping[str, Any] | None = None) -> Path:
+    """Write a checkpoint atomically and return its path.
+
+    Args:
+        path: target file; its directory is created if needed.
+        model_state: ``model.state_dict()``; tensors are detached and moved to the CPU.
+        model: ``"DR-SPAAM"``, ``"DROW3"`` or ``"DROW"``.
+        model_config: plain-typed constructor kwargs (and ``num_scans``) of the network.
+        epoch, global_step: training progress (completed epochs / optimizer steps).
+        optimizer_state: ``optimizer.state_dict()``.
+        scheduler_state: plain dict describing the learning-rate schedule and its position.
+        rng_state: plain dict of RNG states (torch ByteTensors, numpy bit-generator dicts, ...).
+        seed: the run's seed. train_set: description of the training data (root, split, sizes).
+        best_val_ap: best validation AP0.5 so far.
+        half: store floating tensors as float16 (see module doc).
+        extra: more plain-typed keys; must not clash with the ones above.
+    """
+    path = Path(path)
+    state = {k: v.detach().cpu() for k, v in model_state.items()}
+    ckpt: dict[str, Any] = {
+        "model_state": state,
+        "format": FORMAT,
+        "model": str(model),
+        "model_config": dict(model_config or {}),
+        "epoch": epoch,
+        "global_step": global_step,
+        "optimizer_state": optimizer_state,
+        "scheduler_state": dict(scheduler_state) if scheduler_state is not None else None,
+        "rng_state": dict(rng_state) if rng_state is not None else None,
+        "seed": seed,
+        "train_set": dict(train_set) if train_set is not None else None,
+        "best_val_ap": None if best_val_ap is None else float(best_val_ap),
+        "half": bool(half),
+    }
+    if extra:
+        clash = sorted(set(extra) & set(ckpt))
+        if clash:
+            raise ValueError(f"save_checkpoint({path}): extra keys {clash} clash with the standard keys")
+        ckpt.update(extra)
+    if half:
+        ckpt["model_state"] = _map_floats(ckpt["model_state"], torch.float16, only=torch.float32)
+        if optimizer_state is not None:
+            ckpt["optimizer_state"] = _map_floats(optimizer_state, torch.float16, only=torch.float32)
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(ckpt, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, _file_mode())            # mkstemp makes 0600; give it the usual umask mode
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    return path
+
+
+def _file_mode() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """Read a checkpoint with the safe ``weights_only`` unpickler.
+
+    Works for ours and for the published ``{"model_state": ...}`` files (whose missing metadata keys
+    come back as ``None``). Tensors stored as float16 by ``save_checkpoint(..., half=True)`` are
+    converted back to float32.
+
+    Raises:
+        CheckpointError: the file is missing, unreadable, or has no ``model_state`` dict.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path}: no such file")
+    try:
+        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as e:  # noqa: BLE001 - re-raised with the file name
+        raise CheckpointError(f"checkpoint {path}: cannot be read with torch.load(weights_only=True): {e}") from e
+    if not isinstance(ckpt, dict) or not isinstance(ckpt.get("model_state"), Mapping):
+        keys = sorted(ckpt)[:10] if isinstance(ckpt, dict) else type(ckpt).__name__
+        raise CheckpointError(f"checkpoint {path}: expected a dict with a 'model_state' state dict, got {keys}")
+    out = dict(ckpt)
+    for k in _META_KEYS + ("format", "half"):
+        out.setdefault(k, None)
+    if out.get("half"):
+        out["model_state"] = _map_floats(out["model_state"], torch.float32, only=torch.float16)
+        if out.get("optimizer_state") is not None:
+            out["optimizer_state"] = _map_floats(out["optimizer_state"], torch.float32, only=torch.float16)
+    return out
+
+
+def load_model_state(module: torch.nn.Module, state: Mapping[str, torch.Tensor], source: str | os.PathLike) -> None:
+    """``module.load_state_dict(state, strict=True)`` with an error that names the file and the keys.
+
+    Raises:
+        CheckpointError: missing or unexpected keys, or tensors of the wrong shape; the message lists
+        them (up to 10 of each) and names ``source``.
+    """
+    own = module.state_dict()
+    missing = [k for k in own if k not in state]
+    unexpected = [k for k in state if k not in own]
+    shapes = [f"{k}: file {tuple(state[k].shape)} vs model {tuple(own[k].shape)}"
+              for k in own if k in state and tuple(state[k].shape) != tuple(own[k].shape)]
+    if missing or unexpected or shapes:
+        def some(items: list[str]) -> str:
+            return ", ".join(items[:10]) + (f", ... ({len(items)} in all)" if len(items) > 10 else "")
+
+        parts = []
+        if missing:
+            parts.append(f"missing keys: {some(missing)}")
+        if unexpected:
+            parts.append(f"unexpected keys: {some(unexpected)}")
+        if shapes:
+            parts.append(f"shape mismatch: {some(shapes)}")
+        raise CheckpointError(f"checkpoint {source} does not fit {type(module).__name__}: " + "; ".join(parts))
+    module.load_state_dict(state, strict=True)

@@ -1,0 +1,327 @@
+"""The streaming person detector: one call per new laser scan.
+
+    >>> det = Detector("dr_spaam.pt", model="DR-SPAAM")         # DROW scanner: 450 beams, 224.5 deg
+    >>> for scan in scans:                                     # (450,) ranges in metres, oldest first
+    ...     dets_xy, dets_cls, instance_mask = det(scan)
+    >>> det.reset()                                            # before the next, unrelated sequence
+
+Each call cuts the scan into per-point cutouts (:mod:`detector.cutout`), runs the network and groups
+the regressed centres into detections (:mod:`detector.postprocess`, distance NMS by default like the
+published detector, or DROW voting).
+
+Models:
+
+* ``"DR-SPAAM"``: one cutout per point of the new scan; the network's spatial-attention template is
+  carried from call to call (``inference=True`` path), so the detector sees the whole sequence.
+* ``"DROW3"``: single-scan DROW (T = 1).
+* ``"DROW"``: the DROW (T = ``num_scans``, default 5) baseline. The detector keeps a ring buffer of the
+  last T scans and cuts all of them with windows sized and placed by the *newest* scan
+  (``fixed=False``). Until T scans have been seen, the first scan of the sequence fills the missing
+  older slots (so the first call sees T copies of scan 0, the second T-1 copies of scan 0 and scan 1, ...).
+
+Beam angles: pass ``beam_angles`` ((N,) radians, increasing, beam 0 rightmost) or the field of view
+from first to last beam as ``fov`` (radians) or ``fov_deg`` (degrees; the published detector's
+``set_laser_fov(224.5)`` is ``fov_deg=224.5``); with neither, the DROW SICK S300 preset (450 beams,
+0.5 deg apart, 224.5 deg) is used. ``fov`` gives float64 angles ``linspace(-fov/2, fov/2, N)``; the
+published detector used a float32 linspace, and since the cutout arithmetic follows the dtype of the
+angles, reproducing its output exactly needs ``beam_angles=np.linspace(..., dtype=np.float32)``.
+
+``stride`` is the *spatial* stride of the published detector: only every ``stride``-th beam gets a
+cutout and can become a detection (``instance_mask`` then has ``ceil(N / stride)`` entries). For
+temporal sub-sampling, feed every n-th scan.
+
+Input checking: a scan of the wrong length, or with a NaN, infinite or negative range raises
+ValueError naming the first offending beam and its value; ranges above 29.99 m are clipped to
+29.99 m (the DROW "no return" padding value). A range of 0 is accepted.
+
+Precision: ``"float32"`` (default) or ``"bfloat16"``: the network runs under
+``torch.autocast(dtype=torch.bfloat16)`` on CPU or CUDA, cutouts and post-processing stay float32.
+bf16 pays off only with bf16 hardware (CUDA, or CPUs with AVX512-BF16 / AMX); other CPUs emulate it,
+about 4x slower than float32, and the Detector then warns (RuntimeWarning).
+Measured on the golden scans (random golden weights, 10 frames, CPU): per-point scores within 0.0044
+of float32, regressed centres within a median 5 mm (99th percentile 2 cm, max 8 cm); 74-94 % of the
+float32 NMS detections have a bf16 twin within 5 cm, with scores within 0.01 (the rest move because
+near-equal scores swap and NMS keeps another point of the same cluster). Tested with about 2x margin
+in tests/test_detector.py::test_bfloat16_agrees_with_float32.
+"""
+from __future__ import annotations
+
+import contextlib
+import math
+import warnings
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from detector.checkpoint import CheckpointError, load_checkpoint, load_model_state
+from detector.cutout import CutoutConfig, scans_to_cutout
+from detector.postprocess import PostprocessConfig, postprocess
+
+__all__ = ["Detector", "MODEL_NAMES", "canonical_model_name", "build_model", "DROW_FOV_DEG", "DROW_NUM_BEAMS",
+           "MAX_RANGE"]
+
+MODEL_NAMES = ("DR-SPAAM", "DROW3", "DROW")
+DROW_NUM_BEAMS = 450
+DROW_FOV_DEG = 224.5           # first to last beam of the 450 DROW keeps (0.5 deg steps)
+MAX_RANGE = 29.99              # larger ranges are clipped to the cutout padding value
+DEFAULT_NUM_SCANS = {"DR-SPAAM": 1, "DROW3": 1, "DROW": 5}
+
+
+def canonical_model_name(name: str) -> str:
+    """``"dr_spaam"``, ``"DRSPAAM"``, ``"dr-spaam"`` -> ``"DR-SPAAM"``; likewise ``DROW3``, ``DROW``."""
+    key = str(name).upper().replace("_", "").replace("-", "").replace(" ", "")
+    table = {"DRSPAAM": "DR-SPAAM", "DROW3": "DROW3", "DROW": "DROW"}
+    if key not in table:
+        raise ValueError(f"unknown model {name!r}; expected one of {MODEL_NAMES}")
+    return table[key]
+
+
+def build_model(model: str, *, window_size: int = 17, panoramic_scan: bool = False,
+                dropout: float = 0.5) -> torch.nn.Module:
+    """A fresh network for ``model`` ("DR-SPAAM" -> DrSpaam, "DROW3"/"DROW" -> DrowNet)."""
+    from detector.models import DrowNet, DrSpaam
+
+    model = canonical_model_name(model)
+    if model == "DR-SPAAM":
+        return DrSpaam(dropout=dropout, num_pts=56, embedding_length=128, alpha=0.5,
+                       window_size=int(window_size), panoramic_scan=bool(panoramic_scan))
+    return DrowNet(dropout=dropout)
+
+
+def _parse_precision(precision: str) -> torch.dtype:
+    p = str(precision).lower()
+    if p in ("float32", "fp32", "f32"):
+        return torch.float32
+    if p in ("bfloat16", "bf16"):
+        return torch.bfloat16
+    raise ValueError(f"precision must be 'float32' or 'bfloat16', got {precision!r}")
+
+
+def cpu_has_bf16() -> bool:
+    """Whether this CPU has bfloat16 arithmetic units (AVX512-BF16 or AMX); without them oneDNN
+    emulates bf16 and a bf16 network runs about 4x *slower* than float32 (measured on AVX-512 Ice Lake)."""
+    try:
+        import torch.cpu as tc
+
+        return bool(tc._is_avx512_bf16_supported() or tc._is_amx_tile_supported())
+    except Exception:  # noqa: BLE001 - private torch helpers; unknown means "assume yes"
+        return True
+
+
+def _parse_device(device: str | torch.device) -> torch.device:
+    dev = torch.device(device)
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {str(device)!r}: CUDA is not available in this torch build / machine")
+    if dev.type not in ("cpu", "cuda"):
+        raise ValueError(f"device must be 'cpu' or 'cuda', got {str(device)!r}")
+    return dev
+
+
+class Detector:
+    """Streaming DR-SPAAM / DROW3 / DROW person detector (see the module docstring).
+
+    Args:
+        ckpt_path: checkpoint with a ``"model_state"`` state dict (published or ours); loaded strictly.
+        model: ``"DR-SPAAM"``, ``"DROW3"`` or ``"DROW"`` (case and ``-``/``_`` do not matter).
+        num_scans: DROW only: scans fused per detection (default: the checkpoint's, else 5).
+        window_size: DR-SPAAM attention window in cutouts (default: the checkpoint's ``model_config``,
+            else 17 as in the released detector; the paper trained with 11). The window holds no
+            weights, so any value loads any DR-SPAAM checkpoint.
+        device: ``"cpu"`` or ``"cuda"``.
+        stride: spatial stride: cut around (and detect at) every ``stride``-th beam only.
+        beam_angles: ``(N,)`` beam angles in radians; or ``fov`` (radians) / ``fov_deg`` (degrees) with
+            ``num_beams`` (default 450); see the module docstring.
+        precision: ``"float32"`` or ``"bfloat16"`` (autocast for the network).
+        postprocess: a :class:`~detector.postprocess.PostprocessConfig` (default: distance NMS 0.5 m).
+        panoramic_scan: DR-SPAAM: the scan closes a full circle (attention wraps around).
+    """
+
+    def __init__(self, ckpt_path: str | Path, model: str = "DR-SPAAM", *, num_scans: int | None = None,
+                 window_size: int | None = None, device: str | torch.device = "cpu", stride: int = 1,
+                 beam_angles: np.ndarray | None = None, fov: float | None = None, fov_deg: float | None = None,
+                 num_beams: int | None = None, precision: str = "float32",
+                 postprocess: PostprocessConfig | None = None, panoramic_scan: bool = False) -> None:
+        self.model_name = canonical_model_name(model)
+        self.device = _parse_device(device)
+        self.dtype = _parse_precision(precision)
+        if self.dtype == torch.bfloat16 and self.device.type == "cpu" and not cpu_has_bf16():
+            warnings.warn("Detector: precision='bfloat16' on a CPU without bf16 units (no AVX512-BF16 / AMX): "
+                          "bf16 is emulated and about 4x slower than float32 here", RuntimeWarning, stacklevel=2)
+        if isinstance(stride, bool) or not isinstance(stride, (int, np.integer)) or stride < 1:
+            raise ValueError(f"Detector: stride must be an integer >= 1, got {stride!r}")
+        self.stride = int(stride)
+        self.postprocess_config = PostprocessConfig() if postprocess is None else postprocess
+        if not isinstance(self.postprocess_config, PostprocessConfig):
+            raise ValueError(f"Detector: postprocess must be a PostprocessConfig, got {type(postprocess).__name__}")
+        self.beam_angles = self._resolve_angles(beam_angles, fov, fov_deg, num_beams)
+        self.num_beams = int(self.beam_angles.shape[0])
+
+        ckpt = load_checkpoint(ckpt_path, map_location="cpu")
+        saved = ckpt.get("model")
+        if saved is not None:
+            try:
+                saved_c = canonical_model_name(saved)
+            except ValueError:
+                saved_c = None
+            # DROW3 and DROW share the network; only DR-SPAAM vs DrowNet is a real mismatch
+            if saved_c is not None and (saved_c == "DR-SPAAM") != (self.model_name == "DR-SPAAM"):
+                raise CheckpointError(f"checkpoint {ckpt_path} holds a {saved} model, not {self.model_name}")
+        cfg = ckpt.get("model_config") or {}
+
+        if self.model_name == "DROW":
+            n = num_scans if num_scans is not None else cfg.get("num_scans", DEFAULT_NUM_SCANS["DROW"])
+        else:
+            if num_scans not in (None, 1):
+                raise ValueError(f"Detector: num_scans={num_scans!r} is for model 'DROW' only; "
+                                 f"{self.model_name} takes one new scan per call")
+            n = 1
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise ValueError(f"Detector: num_scans must be an integer >= 1, got {n!r}")
+        self.num_scans = int(n)
+        if window_size is None:
+            window_size = cfg.get("window_size", 17)
+        if isinstance(window_size, bool) or not isinstance(window_size, (int, np.integer)) or window_size < 1:
+            raise ValueError(f"Detector: window_size must be an integer >= 1, got {window_size!r}")
+        self.window_size = int(window_size)
+        self.cutout_config = CutoutConfig(fixed=self.model_name != "DROW", stride=self.stride)
+
+        net = build_model(self.model_name, window_size=self.window_size, panoramic_scan=panoramic_scan)
+        load_model_state(net, ckpt["model_state"], ckpt_path)
+        self.net = net.to(self.device).eval()
+        self.checkpoint_info = {k: v for k, v in ckpt.items()
+                                if k not in ("model_state", "optimizer_state", "rng_state")}
+        self._buffer: deque[np.ndarray] = deque(maxlen=self.num_scans)
+
+    # --- set-up helpers -------------------------------------------------------------------
+    @staticmethod
+    def _resolve_angles(beam_angles, fov, fov_deg, num_beams) -> np.ndarray:
+        given = [x is not None for x in (beam_angles, fov, fov_deg)]
+        if sum(given) > 1:
+            raise ValueError("Detector: give at most one of beam_angles, fov (radians) and fov_deg (degrees)")
+        if beam_angles is not None:
+            phi = np.asarray(beam_angles)
+            if phi.ndim != 1 or phi.shape[0] < 2 or not np.issubdtype(phi.dtype, np.floating):
+                raise ValueError(f"Detector: beam_angles must be a 1-D float array of >= 2 angles, "
+                                 f"got shape {phi.shape} dtype {phi.dtype}")
+            if num_beams is not None and num_beams != phi.shape[0]:
+                raise ValueError(f"Detector: num_beams={num_beams} but beam_angles has {phi.shape[0]} entries")
+            if not np.all(np.isfinite(phi)):
+                i = int(np.flatnonzero(~np.isfinite(phi))[0])
+                raise ValueError(f"Detector: beam_angles[{i}] = {phi[i]!r} is not finite")
+            d = np.diff(phi.astype(np.float64))
+            if not np.all(d > 0):
+                i = int(np.flatnonzero(d <= 0)[0])
+                raise ValueError(f"Detector: beam_angles must increase; beam_angles[{i + 1}] = {phi[i + 1]!r} "
+                                 f"<= beam_angles[{i}] = {phi[i]!r}")
+            return phi.copy()
+        n = DROW_NUM_BEAMS if num_beams is None else num_beams
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
+            raise ValueError(f"Detector: num_beams must be an integer >= 2, got {num_beams!r}")
+        if fov is None:
+            fov = math.radians(DROW_FOV_DEG if fov_deg is None else float(fov_deg))
+        fov = float(fov)
+        if not (math.isfinite(fov) and 0 < fov <= 2 * math.pi):
+            raise ValueError(f"Detector: field of view must lie in (0, 2 pi] rad, got {fov!r} rad")
+        return np.linspace(-0.5 * fov, 0.5 * fov, int(n), dtype=np.float64)
+
+    # --- the stages (public so that benchmarks can time them) ------------------------------
+    def check_scan(self, scan: Any) -> np.ndarray:
+        """Validate one scan and return it as float32 ``(N,)`` with ranges clipped to 29.99 m."""
+        a = np.asarray(scan)
+        if a.ndim != 1 or a.shape[0] != self.num_beams:
+            raise ValueError(f"Detector: scan must have shape ({self.num_beams},), got {a.shape}")
+        if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+            raise ValueError(f"Detector: scan must hold numbers, got dtype {a.dtype}")
+        bad = ~np.isfinite(a) | (a < 0)
+        if bad.any():
+            idx = np.flatnonzero(bad)
+            i = int(idx[0])
+            raise ValueError(f"Detector: scan beam {i} has range {a[i]!r} (ranges must be finite and >= 0)"
+                             + (f"; {idx.size} bad beams in all" if idx.size > 1 else ""))
+        return np.minimum(a, MAX_RANGE).astype(np.float32)
+
+    def make_cutout(self, scan: np.ndarray) -> np.ndarray:
+        """Cutouts ``(N', T, M)`` of a checked scan; for DROW this pushes the scan into the ring buffer."""
+        if self.num_scans == 1:
+            stack = scan[None]
+        else:
+            self._push(scan)
+            stack = np.stack(self._buffer)
+        return scans_to_cutout(stack, self.beam_angles, self.cutout_config)
+
+    def _push(self, scan: np.ndarray) -> None:
+        if not self._buffer:                  # a new sequence: its first scan fills every slot
+            self._buffer.extend([scan] * self.num_scans)
+        else:
+            self._buffer.append(scan)
+
+    def _autocast(self):
+        if self.dtype == torch.float32:
+            return contextlib.nullcontext()
+        return torch.autocast(device_type=self.device.type, dtype=self.dtype)
+
+    def run_network(self, cutout: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Network on ``(N', T, M)`` cutouts -> (person probability ``(N',)``, offsets ``(N', 2)``), float32.
+
+        DR-SPAAM carries its template to the next call.
+        """
+        x = torch.from_numpy(cutout).to(self.device)[None]
+        with torch.inference_mode(), self._autocast():
+            if self.model_name == "DR-SPAAM":
+                logits, reg, _ = self.net(x, inference=True)
+            else:
+                logits, reg = self.net(x)
+        cls = torch.sigmoid(logits[0, :, 0].float())
+        return cls.cpu().numpy(), reg[0].float().cpu().numpy()
+
+    def postprocess_predictions(self, scan: np.ndarray, pred_cls: np.ndarray, pred_reg: np.ndarray,
+                                config: PostprocessConfig | None = None):
+        """Group per-point predictions of a checked scan into ``(dets_xy, dets_cls, instance_mask)``."""
+        s = self.stride
+        return postprocess(scan[::s], self.beam_angles[::s], pred_cls, pred_reg,
+                           self.postprocess_config if config is None else config)
+
+    # --- the public streaming API ---------------------------------------------------------
+    def predict(self, scan: Any) -> tuple[np.ndarray, np.ndarray]:
+        """Advance the sequence by one scan and return the raw per-point ``(pred_cls (N',), pred_reg (N', 2))``."""
+        return self.run_network(self.make_cutout(self.check_scan(scan)))
+
+    def observe(self, scan: Any) -> None:
+        """Advance the sequence by one scan without detecting.
+
+        DROW / DROW3 only store the scan in the ring buffer (no network run: their state is the
+        buffer); DR-SPAAM has to run the network to update its template. Afterwards the detector is
+        in the same state as after ``det(scan)``.
+        """
+        s = self.check_scan(scan)
+        if self.model_name == "DR-SPAAM":
+            self.run_network(self.make_cutout(s))
+        elif self.num_scans > 1:
+            self._push(s)
+
+    def __call__(self, scan: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Detect persons in the next scan of the sequence.
+
+        Args:
+            scan: ``(N,)`` ranges in metres, beam 0 rightmost.
+
+        Returns:
+            ``dets_xy (K, 2)`` detection centres (x forward, y left, metres), ``dets_cls (K,)`` scores,
+            ``instance_mask (N',)`` the detection each point voted for (see :mod:`detector.postprocess`).
+        """
+        s = self.check_scan(scan)
+        cls, reg = self.run_network(self.make_cutout(s))
+        return self.postprocess_predictions(s, cls, reg)
+
+    def reset(self) -> None:
+        """Forget the sequence: DR-SPAAM's template and DROW's scan buffer."""
+        self._buffer.clear()
+        if hasattr(self.net, "reset"):
+            self.net.reset()
+
+    def __repr__(self) -> str:
+        return (f"Detector(model={self.model_name!r}, num_scans={self.num_scans}, num_beams={self.num_beams}, "
+                f"stride={self.stride}, device={str(self.device)!r}, precision={str(self.dtype)[6:]!r})")

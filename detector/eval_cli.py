@@ -1,0 +1,385 @@
+"""``crowdsim-eval``: score a detector checkpoint on a DROW-format split with the DROW protocol.
+
+    crowdsim-eval DATA_DIR --split test --ckpt dr_spaam.pt --model DR-SPAAM --out results/
+    crowdsim-eval DATA_DIR --ckpt drow5.pt --model DROW --stride 3 --out results/stride3
+    crowdsim-eval DATA_DIR --ckpt dr_spaam.pt --tune-postprocess --trials 100 --out results/tuned
+
+The streaming :class:`detector.Detector` runs over every recording. With temporal stride ``S``
+(the paper's Table V: keep every S-th scan) and context ``K`` (``--context``), each annotated scan
+``j`` is scored after a fresh sequence of the scans ``j - (K-1) S, ..., j - S, j`` (those that exist:
+a recording's first annotated scans get fewer); this is the paper's protocol ("a temporal context of
+10 past frames for each test scan", the default K for DR-SPAAM; DROW's default K is its T and
+DROW3's 1). ``--context 0`` streams instead: the whole recording is fed in S interleaved sequences
+(scans ``p, p + S, p + 2S, ...`` for each phase ``p``) and each annotated scan is scored with all of
+its phase's previous scans as context, as a deployed detector would run.
+
+Results: AP0.3, AP0.5, peak-F1 and EER (those two at 0.5 m, as in the paper) per recording and
+overall (:mod:`detector.evaluation`), printed as a table, written to ``OUT/results.json`` with the
+precision-recall curves in ``OUT/curves.npz``, and plotted like the paper's Fig. 3 in
+``OUT/pr_curve.png`` (0.5 m solid, 0.3 m dashed).
+
+``--tune-postprocess`` searches the DROW voting parameters (bin size, blur sigma, vote radius,
+minimum score) with Optuna's seeded TPE sampler on the validation split (``--tune-split``),
+maximising AP0.5 as the paper did with Hyperopt; the network runs once per split and every trial
+only re-groups the cached predictions. The default voting configuration is always trial 0. The best
+configuration is used on ``--split`` and written to the JSON under ``"postprocess"`` / ``"tuning"``.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+
+from detector.evaluation import EvalResult, evaluate
+from detector.postprocess import PostprocessConfig, postprocess
+
+__all__ = ["evaluate_frames", "ScanPrediction", "RecordingPredictions", "predict_recording", "predict_split",
+           "score_predictions", "context_rows", "tune_voting", "main", "VOTING_BIN_SIZES"]
+
+#: bin sizes the tuner may pick: each splits the default grid (30 m x 20 m) into whole bins
+VOTING_BIN_SIZES = (0.05, 0.08, 0.1, 0.125, 0.2, 0.25)
+DEFAULT_CONTEXT = {"DR-SPAAM": 10, "DROW3": 1}
+
+
+def rphi_to_xy(rphi: np.ndarray) -> np.ndarray:
+    rphi = np.asarray(rphi, dtype=np.float64).reshape(-1, 2)
+    return np.stack([rphi[:, 0] * np.cos(rphi[:, 1]), rphi[:, 0] * np.sin(rphi[:, 1])], axis=1)
+
+
+def evaluate_frames(frames: Iterable[tuple[np.ndarray, np.ndarray, np.ndarray]],
+                    radii: Sequence[float] = (0.3, 0.5)) -> EvalResult:
+    """DROW evaluation of ``[(dets_xy (K, 2), dets_cls (K,), persons (P, 2) as (r, phi)), ...]``, one per frame."""
+    dxy, dsc, dfr, gxy, gfr = [], [], [], [], []
+    for f, (xy, cls, persons) in enumerate(frames):
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        dxy.append(xy)
+        dsc.append(np.asarray(cls, dtype=np.float64).reshape(-1))
+        dfr.append(np.full(len(xy), f, dtype=np.int64))
+        g = rphi_to_xy(persons)
+        gxy.append(g)
+        gfr.append(np.full(len(g), f, dtype=np.int64))
+
+    def cat(parts, shape):
+        return np.concatenate(parts) if parts else np.zeros(shape)
+
+    return evaluate(cat(dxy, (0, 2)), cat(dsc, (0,)), cat(dfr, (0,)).astype(np.int64),
+                    cat(gxy, (0, 2)), cat(gfr, (0,)).astype(np.int64), radii=radii)
+
+
+# --------------------------------------------------------------------------------------------
+# running the detector
+
+
+@dataclass(frozen=True)
+class ScanPrediction:
+    """Network output for one annotated scan: the checked scan (N,), pred_cls (N',), pred_reg (N', 2)."""
+
+    row: int
+    seq: int
+    scan: np.ndarray
+    pred_cls: np.ndarray
+    pred_reg: np.ndarray
+    persons: np.ndarray
+
+
+@dataclass(frozen=True)
+class RecordingPredictions:
+    name: str
+    scans: tuple[ScanPrediction, ...]
+
+
+def context_rows(row: int, stride: int, context: int) -> list[int]:
+    """Rows fed for annotated row ``row`` with ``context`` K > 0: ``row - (K-1) S, ..., row`` (>= 0), oldest first."""
+    return [r for r in range(row - (context - 1) * stride, row + 1, stride) if r >= 0]
+
+
+def predict_recording(detector, rec, stride: int = 1, context: int = 1) -> RecordingPredictions:
+    """Run ``detector`` over a :class:`detector.drow.Recording`; predictions for its annotated scans.
+
+    ``detector`` needs ``reset()``, ``observe(scan)``, ``predict(scan)`` and ``check_scan(scan)``
+    (:class:`detector.Detector` has them). See the module docstring for ``stride`` and ``context``.
+    """
+    if stride < 1 or context < 0:
+        raise ValueError(f"predict_recording: stride {stride} must be >= 1 and context {context} >= 0")
+    ann_rows = rec.annotation_index()
+    out: dict[int, ScanPrediction] = {}
+
+    def record(a: int, row: int, pred) -> None:
+        out[a] = ScanPrediction(row=row, seq=int(rec.seqs[row]), scan=detector.check_scan(rec.scans[row]),
+                                pred_cls=pred[0], pred_reg=pred[1], persons=np.array(rec.persons[a]))
+
+    if context > 0:
+        for a, row in enumerate(ann_rows.tolist()):
+            detector.reset()
+            rows = context_rows(row, stride, context)
+            for r in rows[:-1]:
+                detector.observe(rec.scans[r])
+            record(a, row, detector.predict(rec.scans[row]))
+    else:
+        wanted = {}
+        for a, row in enumerate(ann_rows.tolist()):
+            wanted[row] = a
+        for phase in range(stride):
+            rows = [r for r in wanted if r % stride == phase]
+            if not rows:
+                continue
+            detector.reset()
+            last = max(rows)
+            for r in range(phase, last + 1, stride):
+                if r in wanted:
+                    record(wanted[r], r, detector.predict(rec.scans[r]))
+                else:
+                    detector.observe(rec.scans[r])
+    return RecordingPredictions(rec.name, tuple(out[a] for a in range(len(ann_rows))))
+
+
+def predict_split(detector, root: str | Path, split: str, stride: int = 1, context: int = 1,
+                  progress: bool = True) -> list[RecordingPredictions]:
+    """:func:`predict_recording` over every recording of ``ROOT/<split>``."""
+    from tqdm import tqdm
+
+    from detector.drow import list_recordings, read_recording
+
+    paths = list_recordings(Path(root) / split)
+    if not paths:
+        raise ValueError(f"crowdsim-eval: no recordings in {Path(root) / split}")
+    preds = []
+    for p in tqdm(paths, desc=f"{split}", disable=not progress, leave=False):
+        preds.append(predict_recording(detector, read_recording(p), stride=stride, context=context))
+    return preds
+
+
+def score_predictions(preds: Sequence[RecordingPredictions], detector, config: PostprocessConfig,
+                      radii: Sequence[float] = (0.3, 0.5)) -> tuple[EvalResult, dict[str, EvalResult]]:
+    """Group the cached predictions with ``config`` and evaluate overall and per recording."""
+    per_rec: dict[str, list] = {}
+    for rp in preds:
+        frames = []
+        for sp in rp.scans:
+            xy, cls, _ = detector.postprocess_predictions(sp.scan, sp.pred_cls, sp.pred_reg, config)
+            frames.append((xy, cls, sp.persons))
+        per_rec[rp.name] = frames
+    overall = evaluate_frames([f for frames in per_rec.values() for f in frames], radii)
+    return overall, {name: evaluate_frames(frames, radii) for name, frames in per_rec.items()}
+
+
+# --------------------------------------------------------------------------------------------
+# tuning the voting
+
+
+def tune_voting(preds: Sequence[RecordingPredictions], detector, trials: int, seed: int = 0,
+                base: PostprocessConfig | None = None) -> tuple[PostprocessConfig, dict[str, Any]]:
+    """Optuna TPE search of the voting parameters maximising AP0.5 over ``preds``.
+
+    Returns the best config and a JSON-ready summary (trials, best and default AP0.5, the search space).
+    """
+    import optuna
+
+    base = dataclasses.replace(base or PostprocessConfig(), method="voting")
+    space = {"bin_size": list(VOTING_BIN_SIZES), "blur_sigma": [0.0, 2.5], "vote_radius": [0.05, 0.6],
+             "min_score": [1e-5, 0.5]}
+
+    def config_of(params: dict[str, Any]) -> PostprocessConfig:
+        return dataclasses.replace(base, bin_size=float(params["bin_size"]), blur_sigma=float(params["blur_sigma"]),
+                                   vote_radius=float(params["vote_radius"]), min_score=float(params["min_score"]))
+
+    def objective(trial: "optuna.Trial") -> float:
+        params = {"bin_size": trial.suggest_categorical("bin_size", space["bin_size"]),
+                  "blur_sigma": trial.suggest_float("blur_sigma", *space["blur_sigma"]),
+                  "vote_radius": trial.suggest_float("vote_radius", *space["vote_radius"]),
+                  "min_score": trial.suggest_float("min_score", *space["min_score"], log=True)}
+        ap = score_predictions(preds, detector, config_of(params), radii=(0.5,))[0][0.5].ap
+        return -1.0 if ap is None or math.isnan(ap) else float(ap)
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.create_study(direction="maximize", sampler=optuna.samplers.TPESampler(seed=seed))
+    default = PostprocessConfig(method="voting")
+    study.enqueue_trial({"bin_size": default.bin_size, "blur_sigma": default.blur_sigma,
+                         "vote_radius": default.vote_radius, "min_score": default.min_score})
+    study.optimize(objective, n_trials=max(1, int(trials)))
+    best = config_of(study.best_trial.params)
+    summary = {"trials": len(study.trials), "seed": seed, "best_ap_0_5": float(study.best_value),
+               "default_voting_ap_0_5": float(study.trials[0].value), "best_trial": study.best_trial.number,
+               "best_params": dict(study.best_trial.params), "search_space": space}
+    return best, summary
+
+
+# --------------------------------------------------------------------------------------------
+# output
+
+
+def _fmt(v: float | None) -> str:
+    return "   -  " if v is None or (isinstance(v, float) and math.isnan(v)) else f"{100 * v:6.1f}"
+
+
+def format_table(overall: EvalResult, per_rec: dict[str, EvalResult], counts: dict[str, int]) -> str:
+    """A text table: per recording and overall AP0.3, AP0.5, peak-F1 and EER (0.5 m), in percent."""
+    names = list(per_rec)
+    w = max([len("recording"), len("overall")] + [len(n) for n in names])
+    head = f"{'recording':<{w}}  {'scans':>6}  {'GT':>6}  {'AP0.3':>6}  {'AP0.5':>6}  {'p-F1':>6}  {'EER':>6}"
+    lines = [head, "-" * len(head)]
+
+    def row(name: str, res: EvalResult, n: int) -> str:
+        r3, r5 = res[0.3], res[0.5]
+        return (f"{name:<{w}}  {n:>6d}  {r5.num_gt:>6d}  {_fmt(r3.ap)}  {_fmt(r5.ap)}  {_fmt(r5.peak_f1)}  "
+                f"{_fmt(r5.eer)}")
+
+    for n in names:
+        lines.append(row(n, per_rec[n], counts[n]))
+    lines.append("-" * len(head))
+    lines.append(row("overall", overall, sum(counts.values())))
+    return "\n".join(lines)
+
+
+def plot_pr(overall: EvalResult, path: Path, label: str) -> None:
+    """Precision over recall at 0.5 m (solid) and 0.3 m (dashed), like the paper's Fig. 3."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 5), dpi=120)
+    ax.plot([0, 1], [0, 1], color="gray", linestyle="--", linewidth=0.8)
+    for radius, style in ((0.5, "-"), (0.3, "--")):
+        r = overall[radius]
+        c = r.curve
+        if c.num_dets and c.num_gt:
+            ax.plot(c.recalls, c.precisions, style, color="C0", linewidth=2 if style == "-" else 1.2,
+                    label=f"{label} {radius:g} m (AP {100 * r.ap:.1f})")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_xlabel("Recall")
+    ax.set_ylabel("Precision")
+    ax.grid(True, linewidth=0.3)
+    ax.legend(loc="lower left", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _json_safe(obj: Any) -> Any:
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {str(k): _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return _json_safe(obj.item())
+    return obj
+
+
+# --------------------------------------------------------------------------------------------
+# the command
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="crowdsim-eval", description=__doc__.split("\n\n")[0].replace("``", ""),
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("data_dir", help="DROW-format dataset root")
+    p.add_argument("--split", default="test")
+    p.add_argument("--ckpt", required=True, help="checkpoint ({'model_state': ...}: published or ours)")
+    p.add_argument("--model", default="DR-SPAAM", help="DR-SPAAM, DROW3 or DROW")
+    p.add_argument("--num-scans", type=int, default=None, help="DROW: scans fused (default: checkpoint's, else 5)")
+    p.add_argument("--window-size", type=int, default=None, help="DR-SPAAM window (default: checkpoint's, else 17)")
+    p.add_argument("--stride", type=int, default=1, help="temporal stride: use every S-th scan")
+    p.add_argument("--context", type=int, default=None,
+                   help="scans per fresh sequence, the scored one included; 0: stream whole recordings "
+                        "(default: 10 DR-SPAAM, T for DROW, 1 DROW3)")
+    p.add_argument("--out", required=True, help="output folder (results.json, curves.npz, pr_curve.png)")
+    p.add_argument("--postprocess", choices=["nms", "voting"], default="nms", help="grouping (when not tuned)")
+    p.add_argument("--tune-postprocess", action="store_true", help="tune the voting on --tune-split with Optuna")
+    p.add_argument("--tune-split", default="val")
+    p.add_argument("--trials", type=int, default=50)
+    p.add_argument("--seed", type=int, default=0, help="seed of the tuner")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--precision", choices=["float32", "bfloat16", "fp32", "bf16"], default="float32")
+    p.add_argument("--no-progress", action="store_true")
+    return p
+
+
+def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
+    """``crowdsim-eval`` as a function; returns the JSON dict it writes."""
+    from detector.detector import Detector, canonical_model_name
+    from detector.drow import laser_phi, list_recordings, read_recording
+
+    a = build_parser().parse_args(argv)
+    model = canonical_model_name(a.model)
+    if a.stride < 1:
+        raise ValueError(f"crowdsim-eval: --stride {a.stride} must be >= 1")
+    if a.trials < 1:
+        raise ValueError(f"crowdsim-eval: --trials {a.trials} must be >= 1")
+    root, out = Path(a.data_dir), Path(a.out)
+    paths = list_recordings(root / a.split) if (root / a.split).is_dir() else []
+    if not paths:
+        raise ValueError(f"crowdsim-eval: no recordings in {root / a.split}")
+    num_beams = read_recording(paths[0]).num_beams
+    det = Detector(a.ckpt, model=model, num_scans=a.num_scans, window_size=a.window_size, device=a.device,
+                   beam_angles=laser_phi(num_beams), precision=a.precision)
+    context = a.context if a.context is not None else DEFAULT_CONTEXT.get(model, det.num_scans)
+    if context < 0:
+        raise ValueError(f"crowdsim-eval: --context {context} must be >= 0")
+    progress = not a.no_progress
+    t0 = time.perf_counter()
+
+    config = PostprocessConfig(method=a.postprocess)
+    tuning = None
+    if a.tune_postprocess:
+        if not (root / a.tune_split).is_dir() or not list_recordings(root / a.tune_split):
+            raise ValueError(f"crowdsim-eval --tune-postprocess: no recordings in {root / a.tune_split}")
+        val_preds = predict_split(det, root, a.tune_split, a.stride, context, progress)
+        config, tuning = tune_voting(val_preds, det, a.trials, seed=a.seed)
+        tuning["split"] = a.tune_split
+        print(f"tuned voting on {a.tune_split} ({tuning['trials']} trials): AP0.5 {100 * tuning['best_ap_0_5']:.1f} "
+              f"(default voting {100 * tuning['default_voting_ap_0_5']:.1f}) with {tuning['best_params']}")
+
+    preds = predict_split(det, root, a.split, a.stride, context, progress)
+    overall, per_rec = score_predictions(preds, det, config)
+    counts = {rp.name: len(rp.scans) for rp in preds}
+    table = format_table(overall, per_rec, counts)
+    print(f"{model} on {root / a.split}: stride {a.stride}, context {context}, {config.method}")
+    print(table)
+
+    out.mkdir(parents=True, exist_ok=True)
+    result = {
+        "model": model, "ckpt": str(a.ckpt), "data_dir": str(root), "split": a.split, "stride": a.stride,
+        "context": context, "num_scans": det.num_scans, "window_size": det.window_size,
+        "precision": str(det.dtype).replace("torch.", ""), "device": str(det.device),
+        "postprocess": dataclasses.asdict(config), "tuning": tuning,
+        "num_recordings": len(preds), "num_annotated_scans": sum(counts.values()),
+        "overall": overall.to_dict(),
+        "recordings": {n: {"num_annotated_scans": counts[n], **r.to_dict()} for n, r in per_rec.items()},
+        "seconds": time.perf_counter() - t0,
+    }
+    result = _json_safe(result)
+    (out / "results.json").write_text(json.dumps(result, indent=2) + "\n")
+    curves = {}
+    for r in overall.results:
+        tag = f"r{r.radius:g}".replace(".", "")
+        curves.update({f"{tag}_precisions": r.curve.precisions, f"{tag}_recalls": r.curve.recalls,
+                       f"{tag}_thresholds": r.curve.thresholds})
+    np.savez_compressed(out / "curves.npz", **curves)
+    plot_pr(overall, out / "pr_curve.png", model)
+    print(f"wrote {out / 'results.json'}, {out / 'curves.npz'}, {out / 'pr_curve.png'}")
+    return result
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    try:
+        run(argv)
+    except ValueError as e:
+        print(f"crowdsim-eval: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

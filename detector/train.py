@@ -1,0 +1,437 @@
+"""``crowdsim-train``: train DR-SPAAM, DROW3 or DROW (T=5) on a DROW-format dataset.
+
+    crowdsim-train DATA_DIR --model DR-SPAAM --out runs/dr_spaam.pt --epochs 40
+
+One readable loop, top to bottom (CleanRL style): parse the arguments, build the data, the network
+and the optimizer, optionally resume, then ``for epoch: for batch: lr, forward, loss, backward,
+step, checkpoint``; validate at the end of each epoch.
+
+The recipe is the paper's (SPEC section 6): Adam with amsgrad, the learning rate decayed
+exponentially after every step from 1e-3 to 1e-6 over the whole run, batches of 8 annotated scans,
+each with its T - 1 previous scans as context (T = 10 for DR-SPAAM, 5 for DROW, 1 for DROW3), binary
+cross-entropy on the person class plus the mean Euclidean offset error of the points near a person
+(:func:`detector.loss.detection_loss`), left-right flip augmentation (probability 0.5). To fit CPU
+memory, each sample is cropped to a random window of ``--crop-points`` contiguous cutouts (the
+published trainer's trick); the window is the same for all T frames, so that DR-SPAAM's attention
+band sees the same neighbours in every frame. ``--crop-points 0`` trains on whole scans.
+
+Reproducibility: every random choice of the data (epoch order, flip, crop) is drawn from
+``numpy.random.default_rng([seed, epoch, index])``, independent of worker processes and of where a
+run was resumed; dropout uses torch's global RNG, whose state is checkpointed. Same seed and data
+give the same losses, and a resumed run ends with the same weights as an uninterrupted one, on the
+same device with the same number of torch threads (the thread count changes the float summation
+order of the CPU kernels; CUDA runs set ``cudnn.deterministic``).
+
+Checkpoints (:mod:`detector.checkpoint`, atomic writes): ``--out`` is rewritten every
+``--checkpoint-every`` steps, at the end of every epoch, when ``--max-steps`` is reached and on
+SIGINT/SIGTERM (after the step in flight), with the optimizer state, the RNG states and the position
+in the epoch; ``--resume`` continues from it. The best validation AP0.5 so far is kept, model only
+(loadable by :class:`detector.Detector` and the published code), in ``<out>.best.pt``
+(``--half`` stores it in float16), and a final model-only copy in ``<out>.final.pt``.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from detector.checkpoint import load_checkpoint, load_model_state, save_checkpoint
+from detector.cutout import CutoutConfig
+from detector.detector import build_model, canonical_model_name
+from detector.drow import DrowSamples, list_recordings
+from detector.torch_data import DrowTorchDataset, collate_samples
+
+__all__ = ["TrainArgs", "parse_args", "train", "main", "lr_at", "DEFAULT_NUM_SCANS"]
+
+DEFAULT_NUM_SCANS = {"DR-SPAAM": 10, "DROW3": 1, "DROW": 5}
+# arguments that change the trajectory: a resumed run must use the same ones
+_RESUME_FIXED = ("model", "num_scans", "scan_stride", "epochs", "batch_size", "crop_points", "precision",
+                 "seed", "lr_start", "lr_end", "window_size", "flip_prob", "train_split")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainArgs:
+    data_dir: str
+    model: str = "DR-SPAAM"
+    num_scans: int = 10
+    scan_stride: int = 1
+    out: str = "checkpoints/model.pt"
+    epochs: int = 40
+    batch_size: int = 8
+    crop_points: int = 64
+    precision: str = "fp32"
+    device: str = "cpu"
+    seed: int = 0
+    resume: bool = False
+    workers: int = 0
+    max_steps: int | None = None
+    checkpoint_every: int = 500
+    lr_start: float = 1e-3
+    lr_end: float = 1e-6
+    window_size: int = 11
+    flip_prob: float = 0.5
+    train_split: str = "train"
+    val_split: str = "val"
+    val_max_samples: int | None = None
+    half: bool = False
+    progress: bool = True
+
+
+def parse_args(argv: Sequence[str] | None = None) -> TrainArgs:
+    p = argparse.ArgumentParser(prog="crowdsim-train", description=__doc__.split("\n\n")[0].replace("``", ""),
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("data_dir", help="DROW-format dataset root (with train/ and optionally val/)")
+    p.add_argument("--model", default="DR-SPAAM", help="DR-SPAAM, DROW3 or DROW (T scans)")
+    p.add_argument("--num-scans", type=int, default=None,
+                   help="T scans per sample, the newest annotated (default: 10 DR-SPAAM, 5 DROW, 1 DROW3)")
+    p.add_argument("--scan-stride", type=int, default=1, help="temporal stride between the T scans")
+    p.add_argument("--out", default="checkpoints/model.pt", help="checkpoint path (resume source)")
+    p.add_argument("--epochs", type=int, default=40)
+    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--crop-points", type=int, default=64, help="contiguous cutouts per sample; 0: whole scans")
+    p.add_argument("--precision", choices=["fp32", "bf16"], default="fp32", help="bf16: autocast")
+    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--resume", action="store_true", help="continue from --out if it exists")
+    p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
+    p.add_argument("--max-steps", type=int, default=None, help="stop (with a checkpoint) after this many steps")
+    p.add_argument("--checkpoint-every", type=int, default=500, help="steps between checkpoints")
+    p.add_argument("--lr-start", type=float, default=1e-3)
+    p.add_argument("--lr-end", type=float, default=1e-6)
+    p.add_argument("--window-size", type=int, default=11, help="DR-SPAAM attention window (paper: 11)")
+    p.add_argument("--flip-prob", type=float, default=0.5, help="left-right flip augmentation probability")
+    p.add_argument("--train-split", default="train")
+    p.add_argument("--val-split", default="val", help="validated each epoch when DATA_DIR/<split> exists")
+    p.add_argument("--val-max-samples", type=int, default=None,
+                   help="validate on the first N samples only (0: no validation)")
+    p.add_argument("--half", action="store_true", help="store the model-only .best/.final copies in float16")
+    p.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
+    a = p.parse_args(argv)
+    model = canonical_model_name(a.model)
+    num_scans = DEFAULT_NUM_SCANS[model] if a.num_scans is None else a.num_scans
+    args = TrainArgs(data_dir=a.data_dir, model=model, num_scans=num_scans, scan_stride=a.scan_stride, out=a.out,
+                     epochs=a.epochs, batch_size=a.batch_size, crop_points=a.crop_points, precision=a.precision,
+                     device=a.device, seed=a.seed, resume=a.resume, workers=a.workers, max_steps=a.max_steps,
+                     checkpoint_every=a.checkpoint_every, lr_start=a.lr_start, lr_end=a.lr_end,
+                     window_size=a.window_size, flip_prob=a.flip_prob, train_split=a.train_split,
+                     val_split=a.val_split, val_max_samples=a.val_max_samples, half=a.half,
+                     progress=not a.no_progress)
+    check_args(args)
+    return args
+
+
+def check_args(a: TrainArgs) -> None:
+    def bad(name: str, why: str) -> None:
+        raise ValueError(f"crowdsim-train: --{name.replace('_', '-')} = {getattr(a, name)!r}: {why}")
+
+    for name, low in (("num_scans", 1), ("scan_stride", 1), ("epochs", 1), ("batch_size", 1), ("crop_points", 0),
+                      ("workers", 0), ("checkpoint_every", 1), ("window_size", 1)):
+        if getattr(a, name) < low:
+            bad(name, f"must be >= {low}")
+    if a.model == "DROW3" and a.num_scans != 1:
+        bad("num_scans", "DROW3 is the single-scan model; use --model DROW for T > 1")
+    if a.val_max_samples is not None and a.val_max_samples < 0:
+        bad("val_max_samples", "must be >= 0")
+    if a.max_steps is not None and a.max_steps < 1:
+        bad("max_steps", "must be >= 1")
+    if not (0 < a.lr_end <= a.lr_start):
+        bad("lr_end", f"must lie in (0, lr_start = {a.lr_start}]")
+    if not 0.0 <= a.flip_prob <= 1.0:
+        bad("flip_prob", "must lie in [0, 1]")
+    if a.precision not in ("fp32", "bf16"):
+        bad("precision", "must be fp32 or bf16")
+    if torch.device(a.device).type == "cuda" and not torch.cuda.is_available():
+        bad("device", "CUDA is not available")
+
+
+def lr_at(step: int, total_steps: int, lr_start: float, lr_end: float) -> float:
+    """Exponential decay: ``lr_start`` at step 0, ``lr_end`` at the last step ``total_steps - 1``."""
+    progress = step / max(total_steps - 1, 1)
+    return lr_start * (lr_end / lr_start) ** min(progress, 1.0)
+
+
+class TrainItems(torch.utils.data.Dataset):
+    """Training items keyed by ``(epoch, index)``: flip and crop drawn from ``default_rng([seed, epoch, index])``."""
+
+    def __init__(self, base: DrowTorchDataset, seed: int, crop_points: int, flip_prob: float) -> None:
+        self.base, self.seed, self.crop, self.flip_prob = base, int(seed), int(crop_points), float(flip_prob)
+
+    def __len__(self) -> int:
+        return len(self.base)
+
+    def __getitem__(self, key: tuple[int, int]) -> dict:
+        epoch, index = key
+        rng = np.random.default_rng([self.seed, epoch, index])
+        flip = bool(rng.random() < self.flip_prob)
+        item = self.base.item_from_sample(self.base.samples[index], flip=flip)
+        n = item["input"].shape[0]
+        if 0 < self.crop < n:
+            s = int(rng.integers(0, n - self.crop + 1))
+            for k in ("input", "target_cls", "target_reg"):
+                item[k] = item[k][s:s + self.crop]
+        return item
+
+
+def epoch_batches(num_samples: int, batch_size: int, seed: int, epoch: int) -> list[list[tuple[int, int]]]:
+    """The epoch's shuffled batches of ``(epoch, index)`` keys (the last one may be smaller)."""
+    order = np.random.default_rng([seed, epoch]).permutation(num_samples)
+    return [[(epoch, int(i)) for i in order[s:s + batch_size]] for s in range(0, num_samples, batch_size)]
+
+
+def forward(net: torch.nn.Module, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(logits (B, N, 1), offsets (B, N, 2)); DR-SPAAM runs its T frames as one fresh sequence."""
+    out = net(x)
+    return out[0], out[1]
+
+
+def autocast(device: torch.device, precision: str):
+    return torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=precision == "bf16")
+
+
+def rng_state(device: torch.device) -> dict[str, Any]:
+    st: dict[str, Any] = {"torch": torch.get_rng_state()}
+    if device.type == "cuda":
+        st["cuda"] = torch.cuda.get_rng_state_all()
+    return st
+
+
+def set_rng_state(st: dict[str, Any], device: torch.device) -> None:
+    torch.set_rng_state(st["torch"])
+    if device.type == "cuda" and st.get("cuda") is not None:
+        torch.cuda.set_rng_state_all(st["cuda"])
+
+
+@torch.no_grad()
+def validate(net: torch.nn.Module, data: DrowTorchDataset, device: torch.device, precision: str,
+             max_samples: int | None = None, progress: bool = False) -> dict[str, Any]:
+    """AP0.3 / AP0.5 of the network over ``data`` (each sample: its T scans as a fresh sequence, NMS).
+
+    Returns :meth:`detector.evaluation.EvalResult.to_dict`: ``{"0.3": {"ap": ...}, "0.5": {...}}``.
+    """
+    from detector.eval_cli import evaluate_frames
+    from detector.postprocess import postprocess
+
+    was_training = net.training
+    net.eval()
+    frames = []
+    n = len(data) if max_samples is None else min(len(data), max_samples)
+    for i in tqdm(range(n), desc="validate", leave=False, disable=not progress):
+        sample = data.samples[i]
+        x = data.item_from_sample(sample)["input"][None].to(device)
+        with autocast(device, precision):
+            logits, reg = forward(net, x)
+        cls = torch.sigmoid(logits[0, :, 0].float()).cpu().numpy()
+        dets = postprocess(sample.scans[-1], sample.phi, cls, reg[0].float().cpu().numpy())
+        frames.append((dets[0], dets[1], sample.persons))
+    net.train(was_training)
+    return evaluate_frames(frames).to_dict()
+
+
+def train(args: TrainArgs, step_callback: Callable[[int, float], None] | None = None) -> dict[str, Any]:
+    """Run (or resume) a training run; returns ``{"losses": [...this invocation's steps...], ...}``."""
+    check_args(args)
+    device = torch.device(args.device)
+    if device.type == "cuda":
+        torch.backends.cudnn.deterministic = True
+        torch.backends.cudnn.benchmark = False
+    out = Path(args.out)
+    best_path = out.with_name(out.stem + ".best.pt")
+    final_path = out.with_name(out.stem + ".final.pt")
+    torch.manual_seed(args.seed)
+    if args.precision == "bf16" and device.type == "cpu":
+        from detector.detector import cpu_has_bf16
+
+        if not cpu_has_bf16():
+            print("crowdsim-train: note: this CPU has no bf16 units (AVX512-BF16 / AMX); bf16 autocast is "
+                  "emulated and slower than fp32 here", file=sys.stderr)
+
+    # --- data -------------------------------------------------------------------------------
+    root = Path(args.data_dir)
+    if not (root / args.train_split).is_dir():
+        raise ValueError(f"crowdsim-train: {root / args.train_split} is not a directory")
+    cutout = CutoutConfig(fixed=args.model != "DROW")
+    train_samples = DrowSamples(root, args.train_split, num_scans=args.num_scans, stride=args.scan_stride)
+    if len(train_samples) == 0:
+        raise ValueError(f"crowdsim-train: no annotated scans in {root / args.train_split}")
+    train_data = TrainItems(DrowTorchDataset(train_samples, cutout), args.seed, args.crop_points, args.flip_prob)
+    val_data = None
+    if args.val_max_samples != 0 and (root / args.val_split).is_dir() and list_recordings(root / args.val_split):
+        val_samples = DrowSamples(root, args.val_split, num_scans=args.num_scans, stride=args.scan_stride)
+        val_data = DrowTorchDataset(val_samples, cutout) if len(val_samples) else None
+    steps_per_epoch = math.ceil(len(train_samples) / args.batch_size)
+    total_steps = args.epochs * steps_per_epoch
+    train_set = {"root": str(root.resolve()), "split": args.train_split, "num_samples": len(train_samples),
+                 "recordings": [p.name[: -len(".bag.csv")] for p in train_samples.paths],
+                 "num_scans": args.num_scans, "scan_stride": args.scan_stride}
+
+    # --- network and optimizer -------------------------------------------------------------
+    net = build_model(args.model, window_size=args.window_size).to(device)
+    opt = torch.optim.Adam(net.parameters(), lr=args.lr_start, amsgrad=True)
+    model_config = {"num_scans": args.num_scans, "window_size": args.window_size, "dropout": 0.5,
+                    "cutout": dataclasses.asdict(cutout)}
+    epoch, epoch_step, global_step = 0, 0, 0
+    best_ap, history = None, []
+    if args.resume and out.is_file():
+        ck = load_checkpoint(out)
+        old = ck.get("args") or {}
+        diff = {k: (old.get(k), getattr(args, k)) for k in _RESUME_FIXED if old.get(k) != getattr(args, k)}
+        if diff:
+            raise ValueError(f"crowdsim-train --resume: {out} was trained with other settings "
+                             f"(checkpoint vs now): {diff}")
+        if ck.get("optimizer_state") is None or ck.get("rng_state") is None:
+            raise ValueError(f"crowdsim-train --resume: {out} has no optimizer / RNG state (a model-only file?)")
+        load_model_state(net, ck["model_state"], out)
+        opt.load_state_dict(ck["optimizer_state"])
+        set_rng_state(ck["rng_state"], device)
+        epoch, epoch_step, global_step = ck["epoch"], ck["epoch_step"], ck["global_step"]
+        best_ap, history = ck["best_val_ap"], list(ck.get("history") or [])
+        print(f"crowdsim-train: resumed {out} at epoch {epoch}, step {global_step}/{total_steps}", file=sys.stderr)
+
+    def save(path: Path = out, model_only: bool = False, half: bool = False) -> None:
+        save_checkpoint(
+            path, net.state_dict(), model=args.model, model_config=model_config, epoch=epoch,
+            global_step=global_step, optimizer_state=None if model_only else opt.state_dict(),
+            scheduler_state={"kind": "exponential", "lr_start": args.lr_start, "lr_end": args.lr_end,
+                             "total_steps": total_steps, "global_step": global_step,
+                             "lr": lr_at(min(global_step, total_steps - 1), total_steps, args.lr_start, args.lr_end)},
+            rng_state=None if model_only else rng_state(device), seed=args.seed, train_set=train_set,
+            best_val_ap=best_ap, half=half,
+            extra={"epoch_step": epoch_step, "args": dataclasses.asdict(args), "history": history,
+                   "steps_per_epoch": steps_per_epoch})
+
+    # a stop request (Ctrl-C, SIGTERM) finishes the step in flight, checkpoints and returns
+    stop = {"requested": False}
+
+    main_pid = os.getpid()
+
+    def request_stop(signum, frame):  # noqa: ARG001
+        if os.getpid() != main_pid:           # a forked DataLoader worker: keep serving, the main process stops
+            return
+        if stop["requested"]:                 # a second Ctrl-C: give up at once (last checkpoint stays)
+            raise KeyboardInterrupt
+        stop["requested"] = True
+        print("\ncrowdsim-train: stopping after this step (again to abort)", file=sys.stderr)
+
+    handlers = {}
+    if hasattr(signal, "SIGTERM") and _in_main_thread():
+        for s in (signal.SIGINT, signal.SIGTERM):
+            handlers[s] = signal.signal(s, request_stop)
+
+    losses: list[float] = []
+    status = "finished"
+    bar = tqdm(total=total_steps, initial=global_step, disable=not args.progress, dynamic_ncols=True,
+               desc=f"{args.model} epoch {epoch + 1}/{args.epochs}")
+    try:
+        # --- the loop ----------------------------------------------------------------------
+        while epoch < args.epochs:
+            batches = epoch_batches(len(train_data), args.batch_size, args.seed, epoch)[epoch_step:]
+            # an explicit generator: DataLoader would otherwise draw its base seed from the global RNG
+            loader = torch.utils.data.DataLoader(
+                train_data, batch_sampler=batches, num_workers=args.workers, collate_fn=collate_samples,
+                generator=torch.Generator().manual_seed(args.seed), pin_memory=device.type == "cuda")
+            net.train()
+            for batch in loader:
+                lr = lr_at(global_step, total_steps, args.lr_start, args.lr_end)
+                for group in opt.param_groups:
+                    group["lr"] = lr
+                x = batch["input"].to(device, non_blocking=True)
+                target_cls = batch["target_cls"].to(device, non_blocking=True)
+                target_reg = batch["target_reg"].to(device, non_blocking=True)
+                with autocast(device, args.precision):
+                    logits, reg = forward(net, x)
+                loss, cls_loss, reg_loss = detection_loss(logits.float(), reg.float(), target_cls, target_reg)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+
+                global_step += 1
+                epoch_step += 1
+                losses.append(float(loss.detach()))
+                bar.update(1)
+                bar.set_postfix(loss=f"{losses[-1]:.4f}", cls=f"{float(cls_loss.detach()):.4f}",
+                                reg=f"{float(reg_loss.detach()):.4f}", lr=f"{lr:.2e}")
+                if step_callback is not None:
+                    step_callback(global_step, losses[-1])
+                if args.max_steps is not None and global_step >= args.max_steps:
+                    stop["requested"] = True
+                    status = "max_steps"
+                if stop["requested"]:
+                    if status == "finished":
+                        status = "interrupted"
+                    break
+                if global_step % args.checkpoint_every == 0:
+                    save()
+            if stop["requested"] and epoch_step < steps_per_epoch:
+                save()
+                break
+
+            # --- end of epoch: validate, keep the best, checkpoint ------------------------
+            record: dict[str, Any] = {"epoch": epoch + 1, "global_step": global_step,
+                                      "train_loss_last": losses[-1] if losses else None}
+            if val_data is not None:
+                res = validate(net, val_data, device, args.precision, args.val_max_samples, args.progress)
+                record.update(val_ap_0_3=res["0.3"]["ap"], val_ap_0_5=res["0.5"]["ap"])
+                ap = record["val_ap_0_5"]
+                if ap is not None and (best_ap is None or ap > best_ap):
+                    best_ap = ap
+                    save(best_path, model_only=True, half=args.half)
+                bar.write(f"epoch {epoch + 1}: val AP0.5 {ap if ap is not None else float('nan'):.4f} "
+                          f"(best {best_ap if best_ap is not None else float('nan'):.4f})")
+            history.append(record)
+            epoch += 1
+            epoch_step = 0
+            bar.set_description(f"{args.model} epoch {min(epoch + 1, args.epochs)}/{args.epochs}")
+            save()
+            if stop["requested"]:
+                break
+        if epoch >= args.epochs:
+            save(final_path, model_only=True, half=args.half)
+    finally:
+        bar.close()
+        for s, h in handlers.items():
+            signal.signal(s, h)
+    return {"status": status, "losses": losses, "global_step": global_step, "epoch": epoch,
+            "total_steps": total_steps, "best_val_ap": best_ap, "history": history, "checkpoint": str(out),
+            "best_checkpoint": str(best_path) if best_path.is_file() else None,
+            "final_checkpoint": str(final_path) if epoch >= args.epochs else None}
+
+
+def _in_main_thread() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
+
+
+def detection_loss(logits, reg, target_cls, target_reg):
+    from detector.loss import detection_loss as _loss
+
+    return _loss(logits, reg, target_cls, target_reg)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    try:
+        args = parse_args(argv)
+    except ValueError as e:
+        print(e, file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    res = train(args)
+    print(f"crowdsim-train: {res['status']} at step {res['global_step']}/{res['total_steps']} "
+          f"(epoch {res['epoch']}/{args.epochs}) in {time.perf_counter() - t0:.1f} s; checkpoint {res['checkpoint']}"
+          + (f"; best val AP0.5 {res['best_val_ap']:.4f} in {res['best_checkpoint']}" if res["best_val_ap"] is not None
+             else ""), file=sys.stderr)
+    return 130 if res["status"] == "interrupted" else 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
