@@ -1,31 +1,51 @@
-"""Simulator throughput: scans per second of the simulated SICK S300, against the number of pedestrians.
+"""Simulator throughput: the laser, the world, the Gymnasium env, and memory over a long run.
 
 Run single-core, as the figures are meant (numpy must not spread over threads)::
 
     OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1 .venv/bin/python -m benchmarks.perf_sim
-    OMP_NUM_THREADS=1 .venv/bin/python -m benchmarks.perf_sim --quick      # fewer repeats
+    OMP_NUM_THREADS=1 .venv/bin/python -m benchmarks.perf_sim --quick                  # about a minute
+    OMP_NUM_THREADS=1 .venv/bin/python -m benchmarks.perf_sim --sections laser,world   # some sections
+    OMP_NUM_THREADS=1 .venv/bin/python -m benchmarks.perf_sim --sections laser --baseline HEAD  # before/after
 
-Scanner part (this file's first section): a room of 20 m x 12 m with 30 wall segments (4 outer walls,
-5 boxes, 6 free walls), P persons = 2P leg circles (radius 5-7 cm, random velocities of a walking
-person's legs, up to about 3 m/s for a swing leg) at random places, the DROW preset scanner near the
-middle of the room, moving and turning. Compared, per configuration:
+Every section prints a table and ratios against a baseline measured in the same run. Times are given as
+wall clock and as CPU time (``time.process_time``, the steadier figure on a shared machine: it leaves out
+the time the process waited for a core).
 
-- ``numpy``: ``crowdsim.scanner.measure`` (exact raycast, labels, and with the DROW preset's noise and
-  quantisation; mixed pixels on/off, time skew on/off);
-- ``pymunk``: the oracle, 450 x ``space.segment_query_first`` with static shapes and the laser
-  ShapeFilter, plus the label lookup (no skew: pymunk sees one state of the world at a time). With skew,
-  pymunk needs the legs moved and reindexed before each beam: measured on one scene only (it is slow).
-
-Sections are functions returning rows (dicts), printed by :func:`print_table`; :func:`main` runs them.
-World/env figures belong in further ``bench_*`` functions added to ``SECTIONS``.
+- ``laser``: scans per second of ``crowdsim.scanner.measure`` against the number of pedestrians (10, 50,
+  200), time skew and mixed pixels on/off (labels always on: every scan carries per-beam labels), and of
+  the pymunk oracle (baseline). Scene: a room of 20 m x 12 m with 30 wall segments (4 outer walls, 5
+  boxes, 6 free walls), P persons = 2P leg circles (radius 5-7 cm, random velocities of a walking
+  person's legs, up to about 3 m/s for a swing leg) at random places, the DROW preset scanner near the
+  middle, moving and turning. ``pymunk`` is 450 x ``space.segment_query_first`` with static shapes and
+  the laser ShapeFilter plus the label lookup, without skew (pymunk sees one state of the world at a
+  time); with skew pymunk needs the legs moved and reindexed before each beam (one scan: it is slow).
+  ``--baseline REV|DIR`` also times the ``measure`` of another version (a git revision of this repository,
+  or a directory holding its ``raycast.py`` and ``scanner.py``) on the same scenes, and checks that both
+  give bitwise-equal scans.
+- ``world``: ``World.advance`` (physics, crowd, gait) and ``World.step`` (plus the scan and its ground
+  truth) steps per second for the ``hall``, ``crossing`` and ``aisle`` presets at 10/50/200 pedestrians
+  where the preset can place them; baselines: ``advance`` (the laser's share of a step) and real time.
+- ``env``: ``CrowdEnv.step`` steps per second (episodes reset as they end), directly, through
+  ``gymnasium.make``, and as ``gymnasium.make_vec`` sync and async x2 (total env steps per second; the
+  async CPU time includes the workers'); baseline: the direct single env.
+- ``memory``: resident set size (``/proc/self/statm``) every 10,000 of 100,000 ``World.step`` calls and
+  its growth after the first block (the baseline); when it grows more than 5 MB, the top allocation
+  growth under ``tracemalloc`` over one more block.
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import gc
 import math
 import os
+import re
+import subprocess
+import sys
 import time
-from typing import Callable, Iterable
+import types
+from pathlib import Path
+from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
@@ -34,6 +54,7 @@ from crowdsim.raycast import polygon_edges
 from crowdsim.scanner import ScannerSpec, SweepGeometry, measure, sweep_rays
 
 ROOM_W, ROOM_H = 20.0, 12.0
+GOAL_SCANS_PER_S = 2000.0     # the issue's goal: 50 persons, skew + mixed pixels + labels, one core
 
 # pymunk categories as in STACK.md
 WALL_CAT, LEG_CAT, LASER_CAT = 0x1, 0x2, 0x10
@@ -164,12 +185,8 @@ def pymunk_labels(geometry: SweepGeometry, hit: np.ndarray) -> tuple[np.ndarray,
 
 
 # --- timing helpers ------------------------------------------------------------------------------
-def per_call(fn: Callable[[], object], min_time: float = 0.3, repeats: int = 5) -> tuple[float, float]:
-    """Seconds per call, best of ``repeats`` runs of at least ``min_time`` s each: (wall clock, CPU time).
-
-    On a shared machine the CPU time (``time.process_time``) is the steadier figure: it leaves out the
-    time this process waited for a core (both still include cache contention).
-    """
+def _calibrate(fn: Callable[[], object], min_time: float) -> int:
+    """Calls per timing run so that one run lasts about ``min_time`` s."""
     fn()
     n = 1
     while True:
@@ -180,28 +197,109 @@ def per_call(fn: Callable[[], object], min_time: float = 0.3, repeats: int = 5) 
         if el >= min_time / 4 or n >= 1 << 20:
             break
         n *= 2
-    n = max(1, int(n * (min_time / max(el, 1e-9))))
-    best_wall = best_cpu = math.inf
+    return max(1, int(n * (min_time / max(el, 1e-9))))
+
+
+def per_call(fn: Callable[[], object], min_time: float = 0.3, repeats: int = 5) -> tuple[float, float]:
+    """Seconds per call, best of ``repeats`` runs of at least ``min_time`` s each: (wall clock, CPU time).
+
+    On a shared machine the CPU time (``time.process_time``) is the steadier figure: it leaves out the
+    time this process waited for a core (both still include cache contention).
+    """
+    return per_call_many([fn], min_time, repeats)[0]
+
+
+def per_call_many(fns: Sequence[Callable[[], object]], min_time: float = 0.3,
+                  repeats: int = 5) -> list[tuple[float, float]]:
+    """:func:`per_call` of several functions with their timing runs interleaved, so that a change in the
+    machine's load during the measurement affects them alike (for ratios between them)."""
+    ns = [_calibrate(fn, min_time) for fn in fns]
+    best = [[math.inf, math.inf] for _ in fns]
     for _ in range(repeats):
-        t0, c0 = time.perf_counter(), time.process_time()
-        for _ in range(n):
-            fn()
-        best_wall = min(best_wall, (time.perf_counter() - t0) / n)
-        best_cpu = min(best_cpu, (time.process_time() - c0) / n)
-    return best_wall, best_cpu
+        for k, (fn, n) in enumerate(zip(fns, ns)):
+            t0, c0 = time.perf_counter(), time.process_time()
+            for _ in range(n):
+                fn()
+            best[k][0] = min(best[k][0], (time.perf_counter() - t0) / n)
+            best[k][1] = min(best[k][1], (time.process_time() - c0) / n)
+    return [(w, c) for w, c in best]
 
 
 def _row(persons: int, method: str, variant: str, wall: float, cpu: float) -> dict:
-    return {"section": "scanner", "persons": persons, "method": method, "variant": variant,
+    return {"section": "laser", "persons": persons, "method": method, "variant": variant,
             "ms/scan": wall * 1e3, "scans/s": 1.0 / wall, "cpu ms/scan": cpu * 1e3, "cpu scans/s": 1.0 / cpu}
 
 
+# --- a baseline version of the scanner -----------------------------------------------------------
+def load_baseline(ref: str | os.PathLike) -> types.ModuleType:
+    """The ``crowdsim.scanner`` module of another version, with its own ``crowdsim.raycast``.
+
+    ``ref``: a directory holding ``raycast.py`` and ``scanner.py``, or a git revision of this repository
+    (read with ``git show``, which changes nothing). The two files are loaded as private modules (their
+    classes are distinct from the current ones: convert specs and geometries with :func:`to_baseline`).
+    """
+    root = Path(__file__).resolve().parents[1]
+    path = Path(ref)
+    srcs = {}
+    for name in ("raycast", "scanner"):
+        if path.is_dir():
+            f = path / f"{name}.py"
+            if not f.is_file():
+                raise ValueError(f"--baseline {ref}: no {name}.py in that directory")
+            srcs[name] = f.read_text()
+        else:
+            try:
+                res = subprocess.run(["git", "-C", str(root), "show", f"{ref}:crowdsim/{name}.py"],
+                                     capture_output=True, text=True)
+            except OSError as e:                         # no git
+                res = subprocess.CompletedProcess([], 1, "", str(e))
+            if res.returncode != 0:
+                raise ValueError(f"--baseline {ref}: neither a directory nor a git revision with "
+                                 f"crowdsim/{name}.py: {res.stderr.strip()}")
+            srcs[name] = res.stdout
+    tag = "_perf_baseline_" + re.sub(r"\W", "_", str(ref))
+    rc = types.ModuleType(tag + "_raycast")
+    sys.modules[rc.__name__] = rc                       # dataclasses look their module up there
+    exec(compile(srcs["raycast"], f"<baseline {ref}>/raycast.py", "exec"), rc.__dict__)
+    scanner_src, n = re.subn(r"from crowdsim\.raycast import", f"from {rc.__name__} import", srcs["scanner"])
+    if n == 0:
+        raise ValueError(f"--baseline {ref}: scanner.py does not import from crowdsim.raycast")
+    sc = types.ModuleType(tag + "_scanner")
+    sys.modules[sc.__name__] = sc
+    exec(compile(scanner_src, f"<baseline {ref}>/scanner.py", "exec"), sc.__dict__)
+    sc.baseline_ref = str(ref)
+    return sc
+
+
+def to_baseline(base: types.ModuleType, spec: ScannerSpec, geometry: SweepGeometry) -> tuple:
+    """``spec`` and ``geometry`` as the baseline module's own classes."""
+    g = base.SweepGeometry(**{f.name: getattr(geometry, f.name) for f in dataclasses.fields(geometry)})
+    return base.ScannerSpec(**spec.to_dict()), g
+
+
+def _same_scan(a, b) -> bool:
+    """Bitwise equality of two scans (also the sign of zeros)."""
+    for f in ("ranges", "exact_ranges", "beam_object", "beam_part"):
+        x, y = np.asarray(getattr(a, f)), np.asarray(getattr(b, f))
+        if x.dtype != y.dtype or x.shape != y.shape or x.tobytes() != y.tobytes():
+            return False
+    return a.time == b.time
+
+
 # --- sections ------------------------------------------------------------------------------------
-def bench_scanner(quick: bool = False, persons_list: Iterable[int] = (10, 50, 200)) -> list[dict]:
-    """Scans/s of ``measure`` and of the pymunk oracle against the number of pedestrians."""
-    rows = []
-    n_scenes = 3 if quick else 8
-    min_time = 0.1 if quick else 0.3
+# Each returns (rows, notes): rows are dicts of one table, notes the ratio lines printed under it.
+
+def bench_laser(quick: bool = False, persons_list: Iterable[int] = (10, 50, 200), *,
+                baseline: str | types.ModuleType | None = None, n_scenes: int | None = None,
+                min_time: float | None = None, repeats: int | None = None,
+                pymunk_skew: bool = True) -> tuple[list[dict], list[str]]:
+    """Scans/s of ``measure`` and of the pymunk oracle (the baseline) against the number of pedestrians."""
+    rows: list[dict] = []
+    notes: list[str] = []
+    n_scenes = n_scenes or (3 if quick else 8)
+    min_time = (0.1 if quick else 0.3) if min_time is None else min_time
+    repeats = (3 if quick else 5) if repeats is None else repeats
+    base = load_baseline(baseline) if isinstance(baseline, (str, os.PathLike)) else baseline
     drow = ScannerSpec()
     variants = [("skew+mixed", drow),
                 ("skew, no mixed", drow.replace(mixed_pixels=False)),
@@ -209,13 +307,31 @@ def bench_scanner(quick: bool = False, persons_list: Iterable[int] = (10, 50, 20
                 ("no skew, no mixed", drow.replace(time_skew=False, mixed_pixels=False))]
     for persons in persons_list:
         scenes = [room_scene(100 + i, persons) for i in range(n_scenes)]
-        rng = np.random.default_rng(0)
         for label, spec in variants:
+            rng = np.random.default_rng(0)
             it = iter(range(1 << 62))
-            fn = lambda: measure(spec, scenes[next(it) % n_scenes], 0.0, rng)  # noqa: E731
-            rows.append(_row(persons, "numpy measure", label, *per_call(fn, min_time)))
+            fns = [lambda: measure(spec, scenes[next(it) % n_scenes], 0.0, rng)]  # noqa: E731
+            if base is not None:
+                pairs = [to_baseline(base, spec, g) for g in scenes]
+                b_rng = np.random.default_rng(0)
+                b_it = iter(range(1 << 62))
+
+                def old(pairs=pairs, b_rng=b_rng, b_it=b_it):
+                    bs, bg = pairs[next(b_it) % n_scenes]
+                    return base.measure(bs, bg, 0.0, b_rng)
+
+                fns.append(old)
+                same = all(_same_scan(measure(spec, g, 0.5, np.random.default_rng(k)),
+                                      base.measure(bs, bg, 0.5, np.random.default_rng(k)))
+                           for k, (g, (bs, bg)) in enumerate(zip(scenes, pairs)))
+                notes.append(f"{persons:4d} persons, {label}: scans bitwise equal to the baseline's "
+                             f"({n_scenes} scenes): {'yes' if same else 'NO'}")
+            times = per_call_many(fns, min_time, repeats)
+            rows.append(_row(persons, "numpy measure", label, *times[0]))
+            if base is not None:
+                rows.append(_row(persons, f"baseline {base.baseline_ref}", label, *times[1]))
         # pymunk oracle, no skew (static shapes), with labels
-        lasers = [PymunkLaser(g) for g in scenes[: max(2, n_scenes // 4)]]
+        lasers = [PymunkLaser(g) for g in scenes[: max(1, min(2, n_scenes), n_scenes // 4)]]
         spec = drow.replace(time_skew=False)
         rays = [sweep_rays(spec, g)[:2] for g in scenes[: len(lasers)]]
         it = iter(range(1 << 62))
@@ -225,58 +341,274 @@ def bench_scanner(quick: bool = False, persons_list: Iterable[int] = (10, 50, 20
             _, hit = lasers[k].scan(rays[k][0], rays[k][1], spec.max_range)
             pymunk_labels(lasers[k].geometry, hit)
 
-        rows.append(_row(persons, "pymunk oracle", "no skew", *per_call(oracle, min_time, repeats=3)))
-        # pymunk with skew: legs moved and reindexed per beam (one scan is enough to see the cost)
-        g = scenes[0]
-        kin = PymunkLaser(g, kinematic_legs=True)
-        o, d, dt, _ = sweep_rays(drow, g)
-        t0, c0 = time.perf_counter(), time.process_time()
-        kin.scan_skewed(o, d, dt, drow.max_range)
-        rows.append(_row(persons, "pymunk oracle", "skew (per-beam)", time.perf_counter() - t0,
-                         time.process_time() - c0))
-    return rows
+        rows.append(_row(persons, "pymunk oracle", "no skew", *per_call(oracle, min_time, repeats=min(3, repeats))))
+        if pymunk_skew:   # legs moved and reindexed per beam (one scan is enough to see the cost)
+            g = scenes[0]
+            kin = PymunkLaser(g, kinematic_legs=True)
+            o, d, dt, _ = sweep_rays(drow, g)
+            t0, c0 = time.perf_counter(), time.process_time()
+            kin.scan_skewed(o, d, dt, drow.max_range)
+            rows.append(_row(persons, "pymunk oracle", "skew (per-beam)", time.perf_counter() - t0,
+                             time.process_time() - c0))
+    notes[:0] = _laser_ratios(rows)
+    return rows, notes
 
 
-# name -> function(quick: bool, persons_list: Iterable[int]) -> rows; world/env sections go here too
-SECTIONS: dict[str, Callable[..., list[dict]]] = {"scanner": bench_scanner}
+def _laser_ratios(rows: list[dict]) -> list[str]:
+    out = []
+    pick = {(r["persons"], r["method"], r["variant"]): r for r in rows}
+    for r in rows:
+        if r["method"] != "numpy measure":
+            continue
+        p, v = r["persons"], r["variant"]
+        o = pick.get((p, "pymunk oracle", "no skew"))
+        if o is not None and v == "skew+mixed":
+            out.append(f"{p:4d} persons: numpy {v} runs {o['cpu ms/scan'] / r['cpu ms/scan']:.2f}x as many scans/s "
+                       f"(CPU time) as the pymunk oracle without skew")
+        for (p2, m, v2), b in pick.items():
+            if p2 == p and v2 == v and m.startswith("baseline"):
+                out.append(f"{p:4d} persons, {v}: {b['cpu ms/scan'] / r['cpu ms/scan']:.2f}x the scans/s of the "
+                           f"{m} (CPU time; wall {b['ms/scan'] / r['ms/scan']:.2f}x)")
+    goal = pick.get((50, "numpy measure", "skew+mixed"))
+    if goal is not None:
+        ok = goal["cpu scans/s"] >= GOAL_SCANS_PER_S
+        out.append(f"goal >= {GOAL_SCANS_PER_S:.0f} scans/s (CPU) at 50 persons, skew + mixed pixels + labels: "
+                   f"{goal['cpu scans/s']:.0f} -> {'met' if ok else 'NOT met'}")
+    return out
+
+
+def bench_world(quick: bool = False, persons_list: Iterable[int] = (10, 50, 200), *,
+                scenarios: Sequence[str] = ("hall", "crossing", "aisle"), min_time: float | None = None,
+                repeats: int | None = None, seed: int = 0) -> tuple[list[dict], list[str]]:
+    """``World.advance`` and ``World.step`` steps/s per preset and crowd size (presets that cannot place
+    that many pedestrians are skipped, with a note)."""
+    from crowdsim.scenario import make_scenario
+    from crowdsim.world import World
+
+    min_time = (0.1 if quick else 0.4) if min_time is None else min_time
+    repeats = (2 if quick else 3) if repeats is None else repeats
+    rows, notes = [], []
+    World(make_scenario("empty", seed=seed, num_pedestrians=1), seed=seed)   # first-use costs (caches, imports)
+    for name in scenarios:
+        for n in persons_list:
+            try:
+                scn = make_scenario(name, seed=seed, num_pedestrians=n)
+            except ValueError as e:
+                notes.append(f"{name} with {n} pedestrians: skipped, the preset cannot place them ({e})")
+                continue
+            t0, c0 = time.perf_counter(), time.process_time()
+            w = World(scn, seed=seed)
+            build_wall, build_cpu = time.perf_counter() - t0, time.process_time() - c0
+            for _ in range(3):
+                w.step()
+            (aw, ac), (sw, scpu) = per_call_many([w.advance, w.step], min_time, repeats)
+            period = w.scanner.scan_period
+            rows.append({"section": "world", "scenario": name, "persons": n,
+                         "advance steps/s": 1 / aw, "step steps/s": 1 / sw,
+                         "cpu advance ms": ac * 1e3, "cpu step ms": scpu * 1e3,
+                         "cpu steps/s": 1 / scpu, "laser share": 1 - ac / scpu,
+                         "x real time": period / scpu, "build ms": build_wall * 1e3,
+                         "cpu build ms": build_cpu * 1e3})
+    for r in rows:
+        ratio = 1 / (1 - r["laser share"])
+        notes.append(f"{r['scenario']:9s} {r['persons']:4d} pedestrians: a step costs {ratio:.2f}x "
+                     f"an advance (scan + ground truth {100 * r['laser share']:.0f}% of it); "
+                     f"{r['x real time']:.1f}x real time (CPU)")
+    return rows, notes
+
+
+def _proc_cpu(pids: Iterable[int]) -> float:
+    """User + system CPU seconds of other processes so far (``/proc/<pid>/stat``; 0 for a gone one)."""
+    tick = os.sysconf("SC_CLK_TCK")
+    total = 0
+    for pid in pids:
+        try:
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        total += int(fields[11]) + int(fields[12])      # utime, stime (fields 14 and 15)
+    return total / tick
+
+
+def bench_env(quick: bool = False, persons_list: Iterable[int] = (), *, scenario: str = "hall",
+              persons: int = 25, steps: int | None = None, num_envs: int = 2,
+              modes: Sequence[str] = ("direct", "make", "sync", "async"),
+              seed: int = 0) -> tuple[list[dict], list[str]]:
+    """Env steps/s, episodes reset as they end (``persons_list`` is ignored: one crowd size).
+
+    ``modes``: ``direct`` (``CrowdEnv`` itself, the baseline), ``make`` (``gymnasium.make``: the wrappers),
+    ``sync`` / ``async`` (``gymnasium.make_vec`` with ``num_envs`` envs; async forks workers, so a script
+    using it needs an ``if __name__ == "__main__":`` guard under the spawn start method).
+    """
+    import gymnasium as gym
+
+    import crowdsim  # noqa: F401  (registers crowdsim/Crowd-v0)
+    from crowdsim.env import CrowdEnv
+
+    steps = (200 if quick else 1500) if steps is None else steps
+    rows, notes = [], []
+    rng = np.random.default_rng(seed)
+    period = ScannerSpec().scan_period
+    for mode in modes:
+        if mode in ("direct", "make"):
+            env = CrowdEnv(scenario=scenario, num_pedestrians=persons) if mode == "direct" else \
+                gym.make("crowdsim/Crowd-v0", scenario=scenario, num_pedestrians=persons)
+            env.reset(seed=seed)
+            actions = rng.uniform(-1, 1, (steps, 2)).astype(np.float32)
+            resets = 0
+            t0, c0 = time.perf_counter(), time.process_time()
+            for a in actions:
+                _, _, term, trunc, _ = env.step(a)
+                if term or trunc:
+                    env.reset()
+                    resets += 1
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+            env.close()
+            n_envs, total = 1, steps
+        elif mode in ("sync", "async"):
+            vec = gym.make_vec("crowdsim/Crowd-v0", num_envs=num_envs, vectorization_mode=mode,
+                               scenario=scenario, num_pedestrians=persons)
+            vec.reset(seed=seed)
+            iters = max(1, steps // num_envs)
+            actions = rng.uniform(-1, 1, (iters, num_envs, 2)).astype(np.float32)
+            pids = [p.pid for p in getattr(vec, "processes", [])]
+            resets = 0
+            t0, c0, k0 = time.perf_counter(), time.process_time(), _proc_cpu(pids)
+            for a in actions:
+                _, _, term, trunc, _ = vec.step(a)
+                resets += int(np.count_nonzero(term | trunc))     # (autoreset: on the next step)
+            wall = time.perf_counter() - t0
+            cpu = time.process_time() - c0 + _proc_cpu(pids) - k0
+            vec.close()
+            n_envs, total = num_envs, iters * num_envs
+        else:
+            raise ValueError(f"bench_env: unknown mode {mode!r}: use direct, make, sync or async")
+        label = {"direct": "CrowdEnv", "make": "gymnasium.make"}.get(mode, f"make_vec {mode} x{num_envs}")
+        rows.append({"section": "env", "mode": label, "envs": n_envs, "env steps": total, "resets": resets,
+                     "steps/s": total / wall, "cpu ms/step": cpu / total * 1e3,
+                     "x real time": total / wall * period})
+    base = rows[0] if rows and rows[0]["mode"] == "CrowdEnv" else None
+    if base is not None:
+        for r in rows[1:]:
+            notes.append(f"{r['mode']:20s} {r['steps/s'] / base['steps/s']:.2f}x the env steps/s (wall) of one "
+                         f"CrowdEnv; CPU per step {r['cpu ms/step'] / base['cpu ms/step']:.2f}x")
+    notes.append(f"({scenario}, {persons} pedestrians, random actions; {os.cpu_count()} cores, load average "
+                 f"{os.getloadavg()[0]:.2f})")
+    return rows, notes
+
+
+def rss_mb() -> float:
+    """Resident set size of this process in MiB, from ``/proc/self/statm`` (no psutil)."""
+    pages = int(Path("/proc/self/statm").read_text().split()[1])
+    return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def bench_memory(quick: bool = False, persons_list: Iterable[int] = (), *, steps: int | None = None,
+                 every: int | None = None, scenario: str = "hall", persons: int = 10, seed: int = 0,
+                 threshold_mb: float = 5.0, top: int = 10, trace_steps: int = 2000) -> tuple[list[dict], list[str]]:
+    """RSS every ``every`` of ``steps`` ``World.step`` calls (``persons_list`` is ignored). The baseline is
+    the first sample (after one block, which holds the warm-up allocations); when the RSS grows by more
+    than ``threshold_mb`` after it, ``min(every, trace_steps)`` more steps run under ``tracemalloc`` and its
+    top growth is listed."""
+    from crowdsim.env import make_world
+
+    steps = (10_000 if quick else 100_000) if steps is None else steps
+    every = max(1, steps // 10) if every is None else every
+    w = make_world(scenario, seed=seed, num_pedestrians=persons)
+    gc.collect()
+    rows, notes = [], []
+    start = rss_mb()
+    t0, c0 = time.perf_counter(), time.process_time()
+    for i in range(1, steps + 1):
+        w.step()
+        if i % every == 0 or i == steps:
+            t1, c1 = time.perf_counter(), time.process_time()
+            rss = rss_mb()
+            rows.append({"section": "memory", "steps": i, "rss MB": rss, "growth MB": rss - start,
+                         "steps/s": (i - (rows[-1]["steps"] if rows else 0)) / (t1 - t0),
+                         "cpu steps/s": (i - (rows[-1]["steps"] if rows else 0)) / max(c1 - c0, 1e-9)})
+            t0, c0 = t1, c1
+    first, last = rows[0], rows[-1]
+    growth = last["rss MB"] - first["rss MB"]
+    for r in rows:
+        r["since first MB"] = r["rss MB"] - first["rss MB"]
+    per = growth / max(1, last["steps"] - first["steps"]) * 10_000
+    notes.append(f"RSS {start:.1f} MB before the run, {first['rss MB']:.1f} MB after {first['steps']} steps "
+                 f"(baseline), {last['rss MB']:.1f} MB after {last['steps']}: growth {growth:+.2f} MB "
+                 f"({per:+.3f} MB per 10,000 steps) -> {'flat' if growth <= threshold_mb else 'GROWING'} "
+                 f"(threshold {threshold_mb} MB)")
+    if growth > threshold_mb:
+        import tracemalloc
+
+        n_trace = min(every, trace_steps)               # tracemalloc slows the steps down several times
+        tracemalloc.start(10)
+        snap0 = tracemalloc.take_snapshot()
+        for _ in range(n_trace):
+            w.step()
+        snap1 = tracemalloc.take_snapshot()
+        tracemalloc.stop()
+        stats = snap1.compare_to(snap0, "lineno")
+        notes.append(f"tracemalloc, top {top} growth over {n_trace} more steps:")
+        for s in stats[:top]:
+            notes.append(f"  {s.size_diff / 1024:+10.1f} KiB {s.count_diff:+8d} blocks  {s.traceback[0]}")
+    return rows, notes
+
+
+SECTIONS: dict[str, Callable[..., tuple[list[dict], list[str]]]] = {
+    "laser": bench_laser, "world": bench_world, "env": bench_env, "memory": bench_memory}
+ALIASES = {"scanner": "laser"}
 
 
 def print_table(rows: list[dict]) -> None:
     if not rows:
         return
-    cols = list(rows[0].keys())
-    fmt = {c: (lambda v: f"{v:.3f}" if isinstance(v, float) and v < 100 else
-               (f"{v:.0f}" if isinstance(v, float) else str(v))) for c in cols}
-    cells = [[fmt[c](r.get(c, "")) for c in cols] for r in rows]
+    cols = list(dict.fromkeys(k for r in rows for k in r))
+    fmt = lambda v: (f"{v:.3f}" if abs(v) < 100 else f"{v:.0f}") if isinstance(v, float) else str(v)  # noqa: E731
+    cells = [[fmt(r.get(c, "")) for c in cols] for r in rows]
     width = [max(len(c), *(len(x[i]) for x in cells)) for i, c in enumerate(cols)]
     print("  ".join(c.ljust(w) for c, w in zip(cols, width)))
     for x in cells:
         print("  ".join(v.ljust(w) for v, w in zip(x, width)))
 
 
-def main(argv: list[str] | None = None) -> None:
+def _sections(text: Sequence[str]) -> list[str]:
+    names = [ALIASES.get(s, s) for part in text for s in part.split(",") if s]
+    bad = [s for s in names if s not in SECTIONS]
+    if bad:
+        raise SystemExit(f"perf_sim: unknown section(s) {bad}; sections: {', '.join(SECTIONS)}")
+    return names
+
+
+def main(argv: list[str] | None = None) -> dict[str, tuple[list[dict], list[str]]]:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="fewer scenes and shorter timing runs")
-    ap.add_argument("--sections", nargs="*", default=list(SECTIONS), choices=list(SECTIONS))
-    ap.add_argument("--persons", nargs="*", type=int, default=[10, 50, 200], help="crowd sizes (scanner section)")
+    ap.add_argument("--quick", action="store_true", help="fewer scenes, shorter timing runs, 10,000 memory steps")
+    ap.add_argument("--sections", nargs="*", default=list(SECTIONS),
+                    help=f"comma- or space-separated subset of: {', '.join(SECTIONS)}")
+    ap.add_argument("--persons", nargs="*", type=int, default=[10, 50, 200], help="crowd sizes (laser, world)")
+    ap.add_argument("--baseline", default=None, help="laser: also time this version's measure (git revision or "
+                                                     "directory with raycast.py and scanner.py)")
+    ap.add_argument("--memory-steps", type=int, default=None, help="World.step calls of the memory section")
+    ap.add_argument("--env-steps", type=int, default=None, help="env steps per mode of the env section")
     args = ap.parse_args(argv)
     threads = {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
     print(f"# perf_sim: numpy {np.__version__}, threads env {threads}, cpu count {os.cpu_count()}, "
           f"load average {os.getloadavg()[0]:.2f}")
     if threads["OMP_NUM_THREADS"] != "1":
         print("# note: run with OMP_NUM_THREADS=1 for single-core figures")
-    for name in args.sections:
-        rows = SECTIONS[name](quick=args.quick, persons_list=args.persons)
-        print(f"\n## {name}")
+    extra = {"laser": {"baseline": args.baseline}, "memory": {"steps": args.memory_steps},
+             "env": {"steps": args.env_steps}}
+    out = {}
+    for name in _sections(args.sections):
+        t0 = time.perf_counter()
+        rows, notes = SECTIONS[name](quick=args.quick, persons_list=args.persons, **extra.get(name, {}))
+        print(f"\n## {name}  ({time.perf_counter() - t0:.0f} s)")
         print_table(rows)
-        ratio_rows = [r for r in rows if r.get("method") == "numpy measure" and r.get("variant") == "skew+mixed"]
-        for r in ratio_rows:
-            base = [x for x in rows if x["persons"] == r["persons"] and x["method"] == "pymunk oracle"
-                    and x["variant"] == "no skew"]
-            if base:
-                print(f"# {r['persons']:4d} persons: numpy skew+mixed runs {base[0]['cpu ms/scan'] / r['cpu ms/scan']:.2f}x "
-                      f"as many scans/s (CPU time) as the pymunk oracle without skew")
+        for line in notes:
+            print(f"# {line}")
+        sys.stdout.flush()
+        out[name] = (rows, notes)
     print(f"\n# load average after: {os.getloadavg()[0]:.2f}")
+    return out
 
 
 if __name__ == "__main__":

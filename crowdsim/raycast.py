@@ -95,7 +95,7 @@ def _real1(name: str, x: np.ndarray, n: int) -> np.ndarray:
 
 def _wrap(a: np.ndarray) -> np.ndarray:
     """Angles into [-pi, pi] (either end may occur; ``%`` on floats is three times slower)."""
-    return a - TWO_PI * np.round(a * (1.0 / TWO_PI))
+    return a - TWO_PI * np.rint(a * (1.0 / TWO_PI))   # (np.round(x) with 0 decimals is rint)
 
 
 def _check_max_range(max_range: float) -> float:
@@ -214,24 +214,32 @@ def _cast_c(o, d, sub, dt, ang, sa, sb, cc, cv, cr, max_range, broad_phase=True,
     S = sa.shape[0]
     C = cc.shape[0]
     K, halfwidth = (1, 0.0) if sub is None else (sub[0].shape[0], sub[1])
+    cv_any = _any_c(cv)
     if N == 0 or S + C == 0:
         beams = prims = _EMPTY_I
     elif broad_phase:
         if hint is None:
             hint = _sweep_hint(o, np.angle(d) if ang is None else ang, dt)
-        beams, prims = _candidate_pairs(hint, halfwidth, dt, sa, sb, cc, cv, cr, max_range)
+        beams, prims = _candidate_pairs(hint, halfwidth, dt, sa, sb, cc, cv, cr, max_range, cv_any)
     else:
         beams = np.tile(np.arange(N, dtype=np.int64), S + C)
         prims = np.repeat(np.arange(S + C, dtype=np.int64), N)
-    t, hit = _narrow(o, np.conj(d), dt, beams, prims, sa, sb, cc, cv, cr, max_range, sub, N)
+    t, hit = _narrow(o, np.conj(d), dt, beams, prims, sa, sb, cc, cv, cr, max_range, sub, N,
+                     cv_any and bool(dt.any()))
     # (K, N) layout, returned as (N, K) views: reductions over each beam's sub-rays run along
     # contiguous memory
     return t.reshape(K, N).T, hit.reshape(K, N).T
 
 
-def _narrow(o, cd, dt, beams, prims, sa, sb, cc, cv, cr, max_range, sub, N):
+def _any_c(z: np.ndarray) -> bool:
+    """``np.any`` of a contiguous complex array, through its float64 view (twice as fast as on complex)."""
+    return bool(z.view(np.float64).any()) if z.shape[0] else False
+
+
+def _narrow(o, cd, dt, beams, prims, sa, sb, cc, cv, cr, max_range, sub, N, moving=None):
     """Narrow phase and reduction over candidate pairs: flat (K N,) ``t`` and ``hit``, ray k of beam j at
-    k N + j. ``cd``: conjugated unit directions (multiplying by them turns into the beam's frame)."""
+    k N + j. ``cd``: conjugated unit directions (multiplying by them turns into the beam's frame).
+    ``moving``: whether any circle moves and any ray time is not zero (computed when None)."""
     S = sa.shape[0]
     if sub is None:
         K = 1
@@ -240,16 +248,22 @@ def _narrow(o, cd, dt, beams, prims, sa, sb, cc, cv, cr, max_range, sub, N):
         # along the contiguous axis (an inner axis of length K would make numpy loop per pair)
         turn = sub[0]
         K = turn.shape[0]
-    t_out = np.full(K * N, np.inf)
-    hit_out = np.full(K * N, -1, dtype=np.int64)
+    t_out = np.empty(K * N)
+    t_out.fill(np.inf)
+    hit_out = np.empty(K * N, dtype=np.int64)
+    hit_out.fill(-1)
     n = beams.shape[0]
     if n == 0:
         return t_out, hit_out
 
-    # Both kinds write into one (K, n) buffer of distances and one of hit flags.
-    n_seg = int(np.searchsorted(prims, S))              # pairs are primitive-major, segments first
-    dist = np.empty((K, n))
-    ok = np.empty((K, n), dtype=bool)
+    # Distances and hit flags go to flat buffers: the segments' (K, n_seg) block first, then the circles'
+    # (K, n_c), both contiguous; within each ray the pairs stay in increasing primitive order (the
+    # candidate pairs are primitive-major, segments first), which the reduction's tie rule relies on.
+    n_seg = int(np.searchsorted(prims, S))
+    n_c = n - n_seg
+    cut = K * n_seg
+    dist = np.empty(K * n)
+    ok = np.empty(K * n, dtype=bool)
     with np.errstate(divide="ignore", invalid="ignore"):
         if n_seg:
             jb, kp = beams[:n_seg], prims[:n_seg]
@@ -265,45 +279,60 @@ def _narrow(o, cd, dt, beams, prims, sa, sb, cc, cv, cr, max_range, sub, N):
                 ca, den = ay, wy
             # the ray meets the segment iff its ends lie on opposite sides of it (or one on it):
             # cross(d, a) cross(d, b) <= 0; then at distance cross(a, b) / cross(d, b - a)
-            s = np.divide(cab, den, out=dist[:, :n_seg])
-            np.less_equal(ca * (ca + den), 0.0, out=ok[:, :n_seg])
-            ok[:, :n_seg] &= s >= 0.0                   # (the range limit is applied after the reduction)
-        if n_seg < n:
+            s = np.divide(cab, den, out=dist[:cut].reshape(K, n_seg))
+            okb = np.less_equal(ca * (ca + den), 0.0, out=ok[:cut].reshape(K, n_seg))
+            okb &= s >= 0.0                             # (the range limit is applied after the reduction)
+        if n_c:
             jb, kp = beams[n_seg:], prims[n_seg:] - S
             f = cc[kp] - o[jb]
-            if np.any(cv) and np.any(dt):               # moving circles: where they are at the beam's time
+            if moving is None:
+                moving = _any_c(cv) and bool(dt.any())
+            if moving:                                  # moving circles: where they are at the beam's time
                 f += cv[kp] * dt.astype(np.complex128)[jb]
             z = f * cd[jb]                              # circle centre in the beam frame
-            zx, zy = z.real, z.imag
             rk = cr[kp]
             if K > 1:                                   # along and across each sub-ray
                 zk = z * turn
                 along, perp = zk.real, zk.imag
             else:
-                along, perp = zx, zy
-            s = np.subtract(along, np.sqrt(rk * rk - perp * perp), out=dist[:, n_seg:])
+                along, perp = z.real, z.imag
+            s = np.subtract(along, np.sqrt(rk * rk - perp * perp), out=dist[cut:].reshape(K, n_c))
             # s > 0: ahead and the origin outside; nan (the line misses the circle) fails
-            np.greater(s, 0.0, out=ok[:, n_seg:])
+            np.greater(s, 0.0, out=ok[cut:].reshape(K, n_c))
 
-    idx = np.flatnonzero(ok)                            # idx = k n + pair
-    if idx.size == 0:
-        return t_out, hit_out
-    s_hit = dist.ravel()[idx]
-    if K > 1:
-        ray = (beams + (np.arange(K) * N)[:, None]).ravel()[idx]
-    else:
-        ray = beams[idx]
-    np.minimum.at(t_out, ray, s_hit)
-    # Pairs are primitive-major, so among exact ties the lowest primitive index comes first in each
-    # sub-ray's run: write the winners in reverse so that it is the last write (numpy keeps the last of
-    # repeated indices).
-    w = np.flatnonzero(s_hit == t_out[ray])[::-1]
-    hit_out[ray[w]] = (np.concatenate([prims] * K) if K > 1 else prims)[idx[w]]
+    if K == 1:
+        ray, prim = beams, prims
+    else:                                               # ray k N + j and primitive of every flat position
+        kN = (_arange(K) * N)[:, None]
+        ray = np.empty(K * n, dtype=np.int64)
+        prim = np.empty(K * n, dtype=np.int64)
+        if n_seg:
+            np.add(beams[:n_seg], kN, out=ray[:cut].reshape(K, n_seg))
+            prim[:cut].reshape(K, n_seg)[...] = prims[:n_seg]
+        if n_c:
+            np.add(beams[n_seg:], kN, out=ray[cut:].reshape(K, n_c))
+            prim[cut:].reshape(K, n_c)[...] = prims[n_seg:]
+    _reduce(t_out, hit_out, ok, dist, ray, prim, max_range)
+    return t_out, hit_out
+
+
+def _reduce(t_out, hit_out, ok, dist, ray, prim, max_range):
+    """Nearest hit per ray, in place on flat ``t_out`` / ``hit_out`` (inf / -1 on entry): ``ok``, ``dist``,
+    ``ray``, ``prim`` (flat, one entry per (sub-ray, pair) position) flag, measure and name the candidates
+    (``dist`` is overwritten). Exact ties go to the lowest primitive index: each ray's positions must come
+    in non-decreasing primitive order."""
+    # Non-hits become inf and take part (cheaper than compacting the hits first): they never beat a hit,
+    # and a ray left at inf is reset to "no hit" below whatever they wrote.
+    np.copyto(dist, np.inf, where=~ok)
+    np.minimum.at(t_out, ray, dist)
+    # Among exact ties the lowest primitive comes first in each ray's run: write the winners in reverse
+    # so that it is the last write (numpy keeps the last of repeated indices).
+    w = np.flatnonzero(dist == t_out[ray])[::-1]
+    hit_out[ray[w]] = prim[w]
     far = t_out > max_range                             # the nearest hit is out of range: none in range
     if far.any():
         t_out[far] = np.inf
         hit_out[far] = -1
-    return t_out, hit_out
 
 
 def _sweep_hint(o, ang, dt):
@@ -323,44 +352,51 @@ def _sweep_hint(o, ang, dt):
     return o_ref, d_o, a_ref, rel, perm, float(dt.min()), float(dt.max())
 
 
-def _candidate_pairs(hint, halfwidth, dt, sa, sb, cc, cv, cr, max_range):
+def _candidate_pairs(hint, halfwidth, dt, sa, sb, cc, cv, cr, max_range, cv_any=None):
     """Broad phase: (beam, primitive) pairs that may hit, primitive-major (segments first, then circles).
 
     ``hint`` as :func:`_sweep_hint` returns it; ``halfwidth``: largest angle of a beam's sub-rays from
     its direction. Returns ``(beams, prims)``, two int64 arrays of equal length; ``prims`` is
     non-decreasing, segments ``0..S-1``, circles ``S..S+C-1``. Every actual hit is among them.
+    ``cv_any``: whether any circle moves (computed when None).
     """
     o_ref, d_o, a_ref, rel, perm, dt_lo, dt_hi = hint
     N = rel.shape[0]
     S = sa.shape[0]
     C = cc.shape[0]
+    M = S + C
     d_o = d_o + _DIST_MARGIN
-    ext = np.concatenate([rel, rel + TWO_PI])
+    ext = np.empty(2 * N)
+    ext[:N] = rel
+    np.add(rel, TWO_PI, out=ext[N:])
 
-    # Every primitive as a capsule pa-pb of radius rho around o_ref (circles: pa == pb).
+    # Every primitive as a capsule pa-pb of radius rho around o_ref (circles: pa == pb), written in place
+    # into one buffer each (segments first)
+    pa = np.empty(M, dtype=np.complex128)
+    pb = np.empty(M, dtype=np.complex128)
+    rho = np.empty(M)
+    if S:
+        np.subtract(sa, o_ref, out=pa[:S])
+        np.subtract(sb, o_ref, out=pb[:S])
+        rho[:S] = d_o
     if C:
-        pc = cc - o_ref
-        rho_c = cr + d_o
-        if dt_hi > dt_lo and np.any(cv):                # the disc that holds the circle during the sweep
+        pc = np.subtract(cc, o_ref, out=pa[S:])
+        rho_c = np.add(cr, d_o, out=rho[S:])
+        if dt_hi > dt_lo and (_any_c(cv) if cv_any is None else cv_any):
+            # the disc that holds the circle during the sweep
             if dt_hi + dt_lo != 0.0:
-                pc = pc + cv * (0.5 * (dt_lo + dt_hi))
-            rho_c = rho_c + np.abs(cv) * (0.5 * (dt_hi - dt_lo))
-        if S:
-            pa = np.concatenate([sa - o_ref, pc])
-            pb = np.concatenate([sb - o_ref, pc])
-            rho = np.concatenate([np.full(S, d_o), rho_c])
-        else:
-            pa = pb = pc
-            rho = rho_c
-    else:
-        pa, pb, rho = sa - o_ref, sb - o_ref, np.full(S, d_o)
+                pc += cv * (0.5 * (dt_lo + dt_hi))
+            rho_c += np.abs(cv) * (0.5 * (dt_hi - dt_lo))
+        pb[S:] = pc
     e = pb - pa
     ee = np.abs(e) ** 2
-    u = np.clip((pa * np.conj(e)).real / -(ee + 1e-300), 0.0, 1.0)
+    u = (pa * np.conj(e)).real / -(ee + 1e-300)
+    np.maximum(u, 0.0, out=u)                            # clip to [0, 1] (nan cannot occur: ee + 1e-300 > 0)
+    np.minimum(u, 1.0, out=u)
     dist = np.abs(pa + u * e)                           # distance from o_ref to the segment
-    ang_a = np.angle(pa)
+    ang_a = np.arctan2(pa.imag, pa.real)
     beta = ang_a - a_ref
-    delta = _wrap(np.angle(pb) - ang_a)                 # the segment's own extent, less than pi
+    delta = _wrap(np.arctan2(pb.imag, pb.real) - ang_a)  # the segment's own extent, less than pi
     # half-width of the end discs' tangents; dist <= |pa|, |pb| makes it conservative for both ends
     hw = np.arcsin(np.minimum(rho / dist, 1.0)) + (halfwidth + _ANGLE_MARGIN)
     lo = beta + np.minimum(delta, 0.0) - hw
@@ -379,12 +415,21 @@ def _candidate_pairs(hint, halfwidth, dt, sa, sb, cc, cv, cr, max_range):
     total = int(count.sum())
     if total == 0:
         return _EMPTY_I, _EMPTY_I
-    prims = np.repeat(np.arange(S + C, dtype=np.int64), count)
+    prims = np.repeat(_arange(M), count)
     first = np.cumsum(count) - count                     # where each primitive's run begins in the pair list
-    pos = np.arange(total, dtype=np.int64) + np.repeat(start - first, count)
+    pos = _arange(total) + np.repeat(start - first, count)
     if perm is None:
         return _twice_arange(N)[pos], prims
     return np.concatenate([perm, perm])[pos], prims
+
+
+_ARANGE = np.arange(1 << 14, dtype=np.int64)
+_ARANGE.flags.writeable = False
+
+
+def _arange(n: int) -> np.ndarray:
+    """``np.arange(n)`` as int64, a read-only view of a cached array for small n."""
+    return _ARANGE[:n] if n <= _ARANGE.shape[0] else np.arange(n, dtype=np.int64)
 
 
 _TWICE: dict[int, np.ndarray] = {}

@@ -346,14 +346,27 @@ class _Plan:
     sub: tuple | None       # raycast._subrays(offsets)
     centre: int             # index of the centre sub-ray (K // 2; 0 without sub-rays)
     step: float             # angle increment between beams
+    dt_c: np.ndarray        # (N,) complex128 copy of dt (the raycaster moves circles with it)
+    dt_first: float         # dt[0], dt[-1], the middle of the sweep and the half-span of its times
+    dt_last: float
+    dt_mid: float
+    dt_half: float
 
 
 _PLANS: dict[ScannerSpec, _Plan] = {}
+# (spec, plan) of the last call, one tuple (read and replaced atomically): a World asks with the same spec
+# every step, and the identity test saves hashing the spec's 18 fields
+_LAST_PLAN: tuple = (None, None)
 
 
 def _plan(spec: ScannerSpec) -> _Plan:
+    global _LAST_PLAN
+    last = _LAST_PLAN
+    if last[0] is spec:
+        return last[1]
     p = _PLANS.get(spec)
     if p is not None:
+        _LAST_PLAN = (spec, p)
         return p
     angles = spec.beam_angles()
     dt = spec.beam_time_offsets()
@@ -364,19 +377,24 @@ def _plan(spec: ScannerSpec) -> _Plan:
         # one has offset exactly 0, so it is bitwise the centre ray.
         offsets = ((np.arange(K) + 0.5) / K - 0.5) * spec.beam_divergence
         offsets[K // 2] = 0.0
-    for a in (angles, dt, offsets):
+    dt_c = dt.astype(np.complex128)
+    for a in (angles, dt, offsets, dt_c):
         if a is not None:
             a.flags.writeable = False
+    first, last = float(dt[0]), float(dt[-1])
     p = _Plan(angles=angles, dt=dt, offsets=offsets, sub=None if offsets is None else _subrays(offsets),
-              centre=0 if offsets is None else K // 2, step=spec.angle_increment)
+              centre=0 if offsets is None else K // 2, step=spec.angle_increment, dt_c=dt_c,
+              dt_first=first, dt_last=last, dt_mid=0.5 * (first + last), dt_half=0.5 * (last - first))
     if len(_PLANS) < 256:
         _PLANS[spec] = p
+    _LAST_PLAN = (spec, p)
     return p
 
 
-def _sweep(spec: ScannerSpec, geometry: SweepGeometry):
+def _sweep(spec: ScannerSpec, geometry: SweepGeometry, plan: _Plan | None = None):
     """Centre rays of one sweep as complex arrays, plus the raycaster's broad-phase hint."""
-    plan = _plan(spec)
+    if plan is None:
+        plan = _plan(spec)
     x, y, th = geometry.scanner_pose.tolist()
     vx, vy, om = geometry.scanner_twist.tolist()
     dt = plan.dt
@@ -401,12 +419,12 @@ def _sweep(spec: ScannerSpec, geometry: SweepGeometry):
     hint = None
     if (not turning or plan.step + om * spec.beam_period > 0) and -math.pi <= rel[0] and rel[-1] <= math.pi:
         if moving:
-            c = 0.5 * (float(dt[0]) + float(dt[-1]))
+            c = plan.dt_mid
             o_ref = complex(x + vx * c, y + vy * c)
-            d_o = math.hypot(vx, vy) * 0.5 * (float(dt[-1]) - float(dt[0])) * (1 + 1e-12)
+            d_o = math.hypot(vx, vy) * plan.dt_half * (1 + 1e-12)
         else:
             o_ref, d_o = complex(x, y), 0.0
-        hint = (o_ref, d_o, a_ref, rel, None, float(dt[0]), float(dt[-1]))
+        hint = (o_ref, d_o, a_ref, rel, None, plan.dt_first, plan.dt_last)
     return o, d, dt, world, hint
 
 
@@ -473,37 +491,48 @@ def measure(spec: ScannerSpec, geometry: SweepGeometry, time: float,
     plan = _plan(spec)
     N = spec.num_beams
     g = geometry
-    o, d, dt, world, hint = _sweep(spec, g)
-    t, hit = _cast_c(o, d, plan.sub, dt, world, *g._complex, spec.max_range, True, hint)   # (N, K) views
+    o, d, dt, world, hint = _sweep(spec, g, plan)
+    sa, sb, cc, cv, cr = g._complex
     c = plan.centre
+    t, hit = _cast_c(o, d, plan.sub, dt, world, sa, sb, cc, cv, cr, spec.max_range, True, hint)  # (N, K) views
     t_c, hit_c = t[:, c], hit[:, c]
     r = t_c.copy()
     if plan.sub is not None:
         _mix(r, t, hit, c, spec.mixed_pixel_threshold)
-    has = np.isfinite(t_c)
+    has = np.isfinite(t_c)                   # (hit_c == -1 exactly where t_c is inf)
     exact = np.where(has, t_c, spec.no_return)
+    # labels: one lookup in [walls..., circles..., nothing] (hit -1 takes the last entry)
     S = g.seg_a.shape[0]
-    on_circle = hit_c >= S
-    if g.circ_object.shape[0]:
-        k = np.where(on_circle, hit_c - S, 0)
-        beam_object = np.where(on_circle, g.circ_object[k], NO_OBJECT)
-        beam_part = np.where(on_circle, g.circ_part[k], np.where(has, np.int8(Part.WALL), np.int8(Part.NOTHING)))
-    else:
-        beam_object = np.full(N, NO_OBJECT, dtype=np.int64)
-        beam_part = np.where(has, np.int8(Part.WALL), np.int8(Part.NOTHING))
+    C = g.circ_object.shape[0]
+    table = np.empty(S + C + 1, dtype=np.int64)
+    table[:S] = NO_OBJECT
+    table[S:S + C] = g.circ_object
+    table[-1] = NO_OBJECT
+    beam_object = table[hit_c]
+    ptable = np.empty(S + C + 1, dtype=np.int8)
+    ptable[:S] = Part.WALL
+    ptable[S:S + C] = g.circ_part
+    ptable[-1] = Part.NOTHING
+    beam_part = ptable[hit_c]
 
     if spec.range_bias != 0.0:
         r += spec.range_bias
     if spec.noise_sigma > 0:
         r += rng.normal(0.0, spec.noise_sigma, N)
-    bad = ~has
+    # a beam without a hit is inf here and stays so (noise and bias are finite): `r <= max_range` drops it
     if spec.dropout_prob > 0:
-        bad |= rng.random(N) < spec.dropout_prob
+        keep = rng.random(N) >= spec.dropout_prob
+    else:
+        keep = None
     if spec.range_resolution > 0:
-        r = np.round(r / spec.range_resolution) * spec.range_resolution
-    with np.errstate(invalid="ignore"):
-        bad |= ~((r >= spec.min_range) & (r <= spec.max_range) & (r > 0.0))
-    ranges = np.where(bad, spec.no_return, r)
+        r = np.rint(r / spec.range_resolution) * spec.range_resolution    # what np.round(x) computes
+    # in [min_range, max_range] and positive (min_range >= 0, so `r >= min_range` implies `r > 0` unless
+    # it is 0); nan fails every comparison
+    ok = r <= spec.max_range
+    ok &= (r >= spec.min_range) if spec.min_range > 0 else (r > 0.0)
+    if keep is not None:
+        ok &= keep
+    ranges = np.where(ok, r, spec.no_return)
     return Scan(time=time, ranges=ranges, exact_ranges=exact, beam_object=beam_object, beam_part=beam_part,
                 beam_angles=plan.angles)
 
@@ -514,20 +543,30 @@ def _mix(r: np.ndarray, t: np.ndarray, hit: np.ndarray, centre: int, threshold: 
     tk, hk = t.T, hit.T                 # (K, N): reductions over the sub-rays run along contiguous memory
     h_c = hk[centre]
     # candidates: the centre ray hits, and some sub-ray hits another primitive
-    cand = np.flatnonzero(((hk != h_c) & (hk >= 0)).any(axis=0) & (h_c >= 0))
-    F = cand.shape[0]
-    if F == 0:
+    other = hk != h_c
+    other &= hk >= 0
+    has = other.any(axis=0)
+    has &= h_c >= 0
+    cand = np.flatnonzero(has)
+    if cand.shape[0] == 0:
         return
     hk = hk[:, cand]
     fin = hk >= 0
-    tk = np.where(fin, tk[:, cand], 0.0)    # misses: no echo, no depth
+    every = bool(fin.all())             # no misses (the usual case indoors)
+    tk = tk[:, cand] if every else np.where(fin, tk[:, cand], 0.0)    # misses: no echo, no depth
     # a depth edge: successive sub-rays that hit something (misses skipped) hit different primitives at
     # depths that differ by more than the threshold
-    K = tk.shape[0]
-    last = np.maximum.accumulate(np.where(fin, np.arange(K)[:, None], -1), axis=0)   # last hit at or before k
-    prev = np.maximum(last[:-1], 0) * F + np.arange(F)                              # flat index into (K, F)
-    jump = (fin[1:] & (last[:-1] >= 0) & (hk[1:] != hk.ravel()[prev])
-            & (np.abs(tk[1:] - tk.ravel()[prev]) > threshold))
-    edge = np.flatnonzero(jump.any(axis=0))
-    if edge.size:
-        r[cand[edge]] = tk[:, edge].sum(axis=0) / fin[:, edge].sum(axis=0)
+    if every:                           # successive = adjacent
+        jump = hk[1:] != hk[:-1]
+        jump &= np.abs(tk[1:] - tk[:-1]) > threshold
+    else:
+        F = cand.shape[0]
+        K = tk.shape[0]
+        last = np.maximum.accumulate(np.where(fin, np.arange(K)[:, None], -1), axis=0)  # last hit at or before k
+        prev = np.maximum(last[:-1], 0) * F + np.arange(F)                             # flat index into (K, F)
+        jump = (fin[1:] & (last[:-1] >= 0) & (hk[1:] != hk.ravel()[prev])
+                & (np.abs(tk[1:] - tk.ravel()[prev]) > threshold))
+    edge = jump.any(axis=0)
+    e = np.flatnonzero(edge)
+    if e.size:
+        r[cand[e]] = tk[:, e].sum(axis=0) / fin[:, e].sum(axis=0)

@@ -1,0 +1,85 @@
+"""benchmarks.perf_sim: every section runs with tiny sizes and returns numbers (no timing assertions)."""
+from __future__ import annotations
+
+import math
+import shutil
+from pathlib import Path
+
+import pytest
+
+from benchmarks import perf_sim
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _numbers(rows, keys):
+    assert rows, "a section returned no rows"
+    for r in rows:
+        for k in keys:
+            v = r[k]
+            assert isinstance(v, (int, float)) and math.isfinite(v) and v > 0, (k, r)
+
+
+def test_laser_section_tiny():
+    rows, notes = perf_sim.bench_laser(persons_list=(2,), n_scenes=1, min_time=0.002, repeats=1)
+    _numbers(rows, ["ms/scan", "scans/s", "cpu ms/scan", "cpu scans/s"])
+    got = {(r["method"], r["variant"]) for r in rows}
+    assert {("numpy measure", v) for v in ("skew+mixed", "skew, no mixed", "no skew+mixed", "no skew, no mixed")} <= got
+    assert {("pymunk oracle", "no skew"), ("pymunk oracle", "skew (per-beam)")} <= got
+    assert any("pymunk oracle" in n for n in notes)
+
+
+def test_laser_section_against_a_baseline_directory(tmp_path):
+    # the current files as the baseline: its rows appear and its scans are bitwise the same
+    for name in ("raycast", "scanner"):
+        shutil.copy(ROOT / "crowdsim" / f"{name}.py", tmp_path / f"{name}.py")
+    rows, notes = perf_sim.bench_laser(persons_list=(2,), n_scenes=1, min_time=0.002, repeats=1,
+                                       pymunk_skew=False, baseline=str(tmp_path))
+    _numbers(rows, ["scans/s", "cpu scans/s"])
+    assert sum(r["method"].startswith("baseline") for r in rows) == 4
+    equal = [n for n in notes if "bitwise equal" in n]
+    assert len(equal) == 4 and all(n.endswith("yes") for n in equal)
+    assert sum("the scans/s of the baseline" in n for n in notes) == 4
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match="no raycast.py"):
+        perf_sim.load_baseline(tmp_path / "empty")
+    with pytest.raises(ValueError, match="neither a directory nor a git revision"):
+        perf_sim.load_baseline("no-such-revision-xyz")
+
+
+def test_world_section_tiny_and_skips_what_a_preset_cannot_place():
+    rows, notes = perf_sim.bench_world(persons_list=(2,), scenarios=("crossing",), min_time=0.002, repeats=1)
+    _numbers(rows, ["advance steps/s", "step steps/s", "cpu advance ms", "cpu step ms", "x real time", "build ms"])
+    assert rows[0]["scenario"] == "crossing" and rows[0]["persons"] == 2
+    assert 0 < rows[0]["laser share"] < 1
+    rows, notes = perf_sim.bench_world(persons_list=(500,), scenarios=("aisle",), min_time=0.002, repeats=1)
+    assert rows == [] and "skipped" in notes[0]
+
+
+def test_env_section_tiny_all_modes():
+    rows, notes = perf_sim.bench_env(persons=2, steps=6, num_envs=2)
+    _numbers(rows, ["steps/s", "cpu ms/step", "x real time", "env steps"])
+    assert [r["mode"] for r in rows] == ["CrowdEnv", "gymnasium.make", "make_vec sync x2", "make_vec async x2"]
+    assert sum("of one CrowdEnv" in n for n in notes) == 3
+    with pytest.raises(ValueError, match="unknown mode"):
+        perf_sim.bench_env(persons=2, steps=2, modes=("threads",))
+
+
+def test_memory_section_tiny_with_tracemalloc():
+    # a negative threshold forces the tracemalloc branch
+    rows, notes = perf_sim.bench_memory(steps=20, every=10, persons=2, threshold_mb=-1.0, trace_steps=3, top=3)
+    assert [r["steps"] for r in rows] == [10, 20]
+    _numbers(rows, ["rss MB", "steps/s", "cpu steps/s"])
+    assert rows[0]["since first MB"] == 0.0
+    assert "GROWING" in notes[0] and notes[1].startswith("tracemalloc") and len(notes) >= 3
+    assert perf_sim.rss_mb() > 1.0
+
+
+def test_main_runs_a_section_and_rejects_unknown_ones(capsys):
+    out = perf_sim.main(["--sections", "memory", "--memory-steps", "4"])
+    assert set(out) == {"memory"}
+    text = capsys.readouterr().out
+    assert "## memory" in text and "rss MB" in text
+    assert perf_sim._sections(["scanner,world", "env"]) == ["laser", "world", "env"]
+    with pytest.raises(SystemExit):
+        perf_sim._sections(["laser,bogus"])
