@@ -3,7 +3,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: demo bench test clean
+.PHONY: bench demo test clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -12,6 +12,9 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q torch==2.13.0
 	$(PY) -m pip install -q -e ".[test]"
 	touch $(STAMP)
+
+bench: $(STAMP)
+	$(VENV)/bin/crowdsim-bench --stride 3
 
 demo: $(STAMP)
 	$(VENV)/bin/crowdsim-sim --scenario hall --seconds 30 --rerun demo.rrd

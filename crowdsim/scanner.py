@@ -17,6 +17,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from detector.drow import laser_phi
+
 from crowdsim.ground_truth import NO_OBJECT, Part
 from crowdsim.raycast import _cast_c, _subrays
 
@@ -115,8 +117,12 @@ class ScannerSpec:
         return self.num_beams * self.angle_increment >= 2 * math.pi - 1e-9
 
     def beam_angles(self) -> np.ndarray:
-        """Beam directions in the laser frame (float64, (N,)); beam 0 is the rightmost. The one source of beam angles."""
-        return (np.arange(self.num_beams, dtype=np.float64) - (self.num_beams - 1) / 2.0) * self.angle_increment
+        """Beam directions in the laser frame (float64, (N,)); beam 0 is the rightmost. The one source of beam angles.
+
+        ``(i - (N-1)/2) * angle_increment``: the formula is the DROW format's (:func:`detector.drow.laser_phi`,
+        which the detector layer uses when no scanner is given), so simulator and detector cannot disagree.
+        """
+        return laser_phi(self.num_beams, self.angle_increment)
 
     def beam_time_offsets(self) -> np.ndarray:
         """When each beam is measured relative to the scan's reference time (its middle beam), (N,) float64.

@@ -185,3 +185,47 @@ def load_model_state(module: torch.nn.Module, state: Mapping[str, torch.Tensor],
             parts.append(f"shape mismatch: {some(shapes)}")
         raise CheckpointError(f"checkpoint {source} does not fit {type(module).__name__}: " + "; ".join(parts))
     module.load_state_dict(state, strict=True)
+
+
+def export_model(src: str | os.PathLike, dst: str | os.PathLike, *, half: bool = True) -> Path:
+    """A model-only copy of a (training) checkpoint, for shipping: no optimizer or RNG state.
+
+    Keeps the model name and config, epoch, step, seed, training set and best validation AP; ``half``
+    stores the weights in float16 (about half the size; :func:`load_checkpoint` restores float32).
+    """
+    ck = load_checkpoint(src)
+    if ck.get("model") is None:
+        raise CheckpointError(f"checkpoint {src}: no 'model' name in it (not one of ours); cannot export")
+    extra = {k: ck[k] for k in ("history",) if ck.get(k) is not None}
+    train_set = dict(ck.get("train_set") or {})
+    if "root" in train_set:   # a shipped file should not carry the trainer's directories
+        train_set["root"] = Path(str(train_set["root"])).name
+    return save_checkpoint(dst, ck["model_state"], model=ck["model"], model_config=ck.get("model_config"),
+                           epoch=ck.get("epoch"), global_step=ck.get("global_step"), seed=ck.get("seed"),
+                           train_set=train_set or None, best_val_ap=ck.get("best_val_ap"), half=half,
+                           extra=extra or None)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m detector.checkpoint export SRC DST [--full]``: write a model-only (float16) copy."""
+    import argparse
+    import sys
+
+    p = argparse.ArgumentParser(prog="python -m detector.checkpoint", description=main.__doc__)
+    sub = p.add_subparsers(dest="cmd", required=True)
+    e = sub.add_parser("export", help="model-only copy of a checkpoint (float16 unless --full)")
+    e.add_argument("src")
+    e.add_argument("dst")
+    e.add_argument("--full", action="store_true", help="keep float32 weights")
+    a = p.parse_args(argv)
+    try:
+        out = export_model(a.src, a.dst, half=not a.full)
+    except (CheckpointError, OSError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -22,7 +22,7 @@ Models:
 Beam angles: pass ``beam_angles`` ((N,) radians, increasing, beam 0 rightmost) or the field of view
 from first to last beam as ``fov`` (radians) or ``fov_deg`` (degrees; the published detector's
 ``set_laser_fov(224.5)`` is ``fov_deg=224.5``); with neither, the DROW SICK S300 preset (450 beams,
-0.5 deg apart, 224.5 deg) is used. ``fov`` gives float64 angles ``linspace(-fov/2, fov/2, N)``; the
+0.5 deg apart, 224.5 deg) is used. ``fov`` gives float64 angles ``(i - (N-1)/2) * fov/(N-1)`` (:func:`detector.drow.laser_phi`); the
 published detector used a float32 linspace, and since the cutout arithmetic follows the dtype of the
 angles, reproducing its output exactly needs ``beam_angles=np.linspace(..., dtype=np.float32)``.
 
@@ -58,6 +58,7 @@ import torch
 
 from detector.checkpoint import CheckpointError, load_checkpoint, load_model_state
 from detector.cutout import CutoutConfig, scans_to_cutout
+from detector.drow import laser_phi
 from detector.postprocess import PostprocessConfig, postprocess
 
 __all__ = ["Detector", "MODEL_NAMES", "canonical_model_name", "build_model", "DROW_FOV_DEG", "DROW_NUM_BEAMS",
@@ -225,7 +226,8 @@ class Detector:
         fov = float(fov)
         if not (math.isfinite(fov) and 0 < fov <= 2 * math.pi):
             raise ValueError(f"Detector: field of view must lie in (0, 2 pi] rad, got {fov!r} rad")
-        return np.linspace(-0.5 * fov, 0.5 * fov, int(n), dtype=np.float64)
+        # the DROW format's beam-angle formula (the same as crowdsim's ScannerSpec.beam_angles())
+        return laser_phi(int(n), fov / (int(n) - 1))
 
     # --- the stages (public so that benchmarks can time them) ------------------------------
     def check_scan(self, scan: Any) -> np.ndarray:

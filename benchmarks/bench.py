@@ -1,0 +1,547 @@
+"""``crowdsim-bench``: sampling-rate robustness of person detectors against exact ground truth.
+
+    crowdsim-bench --stride 3                 # stride 1 and 3 on the built-in simulated suite
+    crowdsim-bench --strides 1,2,3,4,5        # the paper's Table V
+    crowdsim-bench --stride 3 --drow-dir ~/data/DROW-v2     # ... beside the real DROW test split
+    crowdsim-bench --stride 3 --ckpt mine=runs/dr_spaam.pt  # add your own checkpoint as a row
+
+What it measures (the paper's Table V, on simulated data): a scanner running at 1/s of its rate
+delivers every s-th scan. For each stride s the detectors see exactly that stream:
+
+* the simulated suite (:data:`SUITE`, simulated once with ``crowdsim-generate`` and cached on disk)
+  has every scan labelled from the exact ground truth. At stride s each recording splits into the s
+  interleaved streams with offsets 0..s-1, which together cover every scan once, so the *same* scans
+  are scored at every stride, each in the every-s-th stream that ends at it. DR-SPAAM carries its
+  template along the stream, DROW3 sees single scans, DROW (T=5) the last five scans of the stream.
+* the real DROW test split (``--drow-dir``) is annotated sparsely, so each annotated scan is scored
+  with the scans before it at stride s as its context (:data:`CONTEXT` scans: enough to fill DROW's
+  five-scan buffer and to warm DR-SPAAM's template), as the paper did.
+
+Scoring is the DROW protocol (:mod:`detector.evaluation`) at 0.3 m and 0.5 m. Persons hit by fewer
+than ``--min-beams`` beams cannot be seen at all; they are "don't care" through the evaluation's
+ignore mask (never missed, and a detection on them is neither right nor wrong). ``--min-beams 0`` is
+the plain DROW rule where everyone counts. Real DROW has no beam counts, so there everyone counts.
+
+Outputs in ``--out``: ``results.json``, ``results.csv``, ``pr_stride<s>.png`` (precision-recall at
+0.5 m, one curve per method), and with ``--rerun FILE.rrd`` a recording of the scans, the ground truth
+and every method's detections.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from crowdsim.ground_truth import AgentClass
+from crowdsim.scanner import get_scanner
+from detector import drow
+from detector.evaluation import evaluate
+
+PROG = "crowdsim-bench"
+RADII = (0.3, 0.5)
+CONTEXT = {"DR-SPAAM": 10, "DROW3": 1, "DROW": 5}
+DEFAULT_MIN_BEAMS = 3
+
+
+# ----------------------------------------------------------------------------------------------
+# the simulated suite
+# ----------------------------------------------------------------------------------------------
+SUITE_VERSION = 1
+
+
+def suite_config():
+    """The fixed, versioned benchmark suite: a ``crowdsim-generate`` configuration (test split only).
+
+    Changing anything here changes the numbers: bump :data:`SUITE_VERSION` (the cache folder is named
+    after it, so an old cache is never mixed with a new suite).
+    """
+    from crowdsim.generate import GenerateConfig, Randomisation
+
+    return GenerateConfig(
+        recordings=6, scans=50,
+        scenarios=("hall", "corridor", "crossing", "doorway", "aisle", "hall"),
+        split=(0.0, 0.0, 1.0), annotate="all", scanner="drow", robot="mixed", moving_fraction=0.5,
+        seed=20261213, min_beams=0, annotate_range=15.0,
+        randomisation=Randomisation(density=(1.0, 1.0), speed=(1.0, 1.0), leg_radius=None,
+                                    noise=None, bias=None, dropout=None),
+    )
+
+
+def default_cache_dir() -> Path:
+    base = os.environ.get("CROWDSIM_CACHE") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "crowdsim")
+    return Path(base) / "bench"
+
+
+def ensure_suite(cache_dir: Path, progress: bool = True) -> Path:
+    """Simulate the suite once (resumable, atomic per recording) and return its DROW-format folder."""
+    from crowdsim.generate import generate
+
+    root = cache_dir / f"suite-v{SUITE_VERSION}"
+    if not (root / "manifest.json").exists():
+        if progress:
+            print(f"{PROG}: simulating the benchmark suite v{SUITE_VERSION} once into {root}", file=sys.stderr)
+        generate(root, suite_config(), workers=1, progress=progress)
+    return root
+
+
+# ----------------------------------------------------------------------------------------------
+# one benchmark sequence (a recording) with its ground truth
+# ----------------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class BenchSequence:
+    """One recording as the benchmark uses it: every scan, and ground truth on the annotated ones.
+
+    It offers what :func:`detector.eval_cli.predict_recording` reads of a :class:`detector.drow.Recording`
+    (``name``, ``seqs``, ``scans``, ``persons``, ``annotation_index()``), so both share one streaming loop.
+    """
+
+    name: str
+    scans: np.ndarray            # (S, N) float32
+    annotated_rows: np.ndarray   # (A,) rows of the annotated scans
+    persons: list                # A arrays (k, 2) of (r, phi)
+    beams: list | None           # A arrays (k,) beams hitting each person, or None (real data)
+
+    @property
+    def seqs(self) -> np.ndarray:
+        return np.arange(self.scans.shape[0], dtype=np.int64)
+
+    def annotation_index(self) -> np.ndarray:
+        return self.annotated_rows
+
+
+def load_sequences(split_dir: Path, with_beams: bool, max_scans: int | None = None) -> list[BenchSequence]:
+    """Read every recording of a DROW-format split; with the crowdsim sidecar, also each person's beam count.
+
+    ``max_scans`` keeps only the first scans of each recording (for smoke runs).
+    """
+    from crowdsim.generate import SIDECAR_SUFFIX
+
+    seqs = []
+    for csv_path in drow.list_recordings(split_dir):
+        rec = drow.read_recording(csv_path)
+        rows = rec.annotation_index()
+        persons = [rec.persons[i] for i in range(rec.num_annotated)]
+        beams = None
+        if with_beams:
+            side = drow.read_sidecar(drow.recording_prefix(csv_path), SIDECAR_SUFFIX)
+            m = side["agent_written"] & (side["agent_class"] == int(AgentClass.PERSON))
+            a_seq, a_beams = side["agent_seq"][m], side["agent_beams"][m]
+            beams = [a_beams[a_seq == s] for s in rec.annotated_seqs]
+            for b, p, s in zip(beams, persons, rec.annotated_seqs):
+                if len(b) != len(p):
+                    raise ValueError(f"{csv_path}: sidecar lists {len(b)} persons for seq {s}, the .wp file {len(p)}")
+        if max_scans is not None:
+            keep = rows < max_scans
+            rows, persons = rows[keep], [p for p, k in zip(persons, keep) if k]
+            beams = None if beams is None else [b for b, k in zip(beams, keep) if k]
+            seqs.append(BenchSequence(rec.name, rec.scans[:max_scans], rows, persons, beams))
+        else:
+            seqs.append(BenchSequence(rec.name, rec.scans, rows, persons, beams))
+    if not seqs:
+        raise ValueError(f"{split_dir}: no DROW recordings (*.bag.csv) found")
+    return seqs
+
+
+# ----------------------------------------------------------------------------------------------
+# methods
+# ----------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Method:
+    """A row of the table: a name and how to build its streaming detector."""
+
+    name: str
+    model: str                   # "DR-SPAAM", "DROW3" or "DROW"
+    ckpt: Path
+    kwargs: dict = field(default_factory=dict, hash=False)
+
+    def build(self, precision: str, device: str, beam_angles: np.ndarray | None = None):
+        from detector.detector import Detector
+
+        return Detector(self.ckpt, model=self.model, precision=precision, device=device,
+                        beam_angles=beam_angles, **self.kwargs)
+
+
+def default_methods() -> list[Method]:
+    from detector.pretrained import PRETRAINED, available, pretrained_path
+
+    names = {"DR-SPAAM": "DR-SPAAM", "DROW3": "DROW3", "DROW": "DROW (T=5)"}
+    out = []
+    for key in available():
+        _, model, kw = PRETRAINED[key]
+        out.append(Method(names[key], model, pretrained_path(key), dict(kw)))
+    return out
+
+
+def method_from_checkpoint(name: str, path: Path) -> Method:
+    """A user's checkpoint: the model comes from its metadata, or from its keys (DR-SPAAM has a gate)."""
+    from detector.checkpoint import load_checkpoint
+
+    ckpt = load_checkpoint(path)
+    model = ckpt.get("model")
+    cfg = ckpt.get("model_config") or {}
+    if model is None:
+        model = "DR-SPAAM" if any(k.startswith("gate.") for k in ckpt["model_state"]) else "DROW3"
+    kwargs: dict[str, Any] = {}
+    if model == "DROW":
+        kwargs["num_scans"] = int(cfg.get("num_scans", 5))
+    if model == "DR-SPAAM" and "window_size" in cfg:
+        kwargs["window_size"] = int(cfg["window_size"])
+    return Method(name, model, Path(path), kwargs)
+
+
+# ----------------------------------------------------------------------------------------------
+# running the detectors
+# ----------------------------------------------------------------------------------------------
+@dataclass
+class Detections:
+    """Detections of one method at one stride, for the scored scans of every sequence, and its speed."""
+
+    xy: list = field(default_factory=list)       # per scored scan (K, 2)
+    cls: list = field(default_factory=list)      # per scored scan (K,)
+    calls: int = 0                               # detector calls that ran the network
+    seconds: float = 0.0                         # time in those calls, post-processing included
+
+    def add(self, xy, cls):
+        self.xy.append(np.asarray(xy, np.float64).reshape(-1, 2))
+        self.cls.append(np.asarray(cls, np.float64).reshape(-1))
+
+
+class _Timed:
+    """A Detector seen through :func:`detector.eval_cli.predict_recording`, with its network calls timed."""
+
+    def __init__(self, det, out: Detections, tick: Callable[[int], None]):
+        self.det, self.out, self.tick = det, out, tick
+
+    def reset(self):
+        self.det.reset()
+
+    def check_scan(self, scan):
+        return self.det.check_scan(scan)
+
+    def observe(self, scan):
+        t0 = time.perf_counter()
+        self.det.observe(scan)
+        self.out.seconds += time.perf_counter() - t0
+        self.tick(1)
+
+    def predict(self, scan):
+        t0 = time.perf_counter()
+        pred = self.det.predict(scan)
+        self.out.seconds += time.perf_counter() - t0
+        self.out.calls += 1
+        self.tick(1)
+        return pred
+
+
+def run_method(det, seqs: Sequence[BenchSequence], stride: int, context: int, out: Detections,
+               tick: Callable[[int], None]) -> None:
+    """Detections of ``det`` on the annotated scans of every sequence at temporal ``stride``.
+
+    ``context = 0``: the ``stride`` interleaved every-s-th streams of each sequence (simulated suite);
+    ``context = K``: each annotated scan after the ``K - 1`` scans before it at ``stride`` (real DROW).
+    """
+    from detector.eval_cli import predict_recording
+
+    timed = _Timed(det, out, tick)
+    for seq in seqs:
+        preds = predict_recording(timed, seq, stride=stride, context=context)
+        for p in preds.scans:
+            t0 = time.perf_counter()
+            xy, cls, _ = det.postprocess_predictions(p.scan, p.pred_cls, p.pred_reg)
+            out.seconds += time.perf_counter() - t0
+            out.add(xy, cls)
+
+
+# ----------------------------------------------------------------------------------------------
+# scoring
+# ----------------------------------------------------------------------------------------------
+def ground_truth_arrays(seqs: Sequence[BenchSequence], min_beams: int):
+    """Stacked DROW-protocol ground truth (xy, frame ids, ignore mask) of all annotated scans, in order."""
+    gt_xy, gt_frames, ignore = [], [], []
+    frame = 0
+    for s in seqs:
+        for i in range(len(s.annotated_rows)):
+            p = np.asarray(s.persons[i], np.float64).reshape(-1, 2)
+            gt_xy.append(np.stack([p[:, 0] * np.cos(p[:, 1]), p[:, 0] * np.sin(p[:, 1])], axis=1))
+            gt_frames.append(np.full(len(p), frame, np.int64))
+            if s.beams is not None and min_beams > 0:
+                ignore.append(np.asarray(s.beams[i]) < min_beams)
+            else:
+                ignore.append(np.zeros(len(p), bool))
+            frame += 1
+    cat = lambda a, shape: np.concatenate(a) if a else np.zeros(shape)  # noqa: E731
+    return cat(gt_xy, (0, 2)), cat(gt_frames, (0,)).astype(np.int64), cat(ignore, (0,)).astype(bool)
+
+
+def score(dets: Detections, gt_xy, gt_frames, gt_ignore):
+    n = len(dets.xy)
+    det_frames = np.concatenate([np.full(len(x), f, np.int64) for f, x in enumerate(dets.xy)]) if n else np.zeros(0, np.int64)
+    det_xy = np.concatenate(dets.xy) if n else np.zeros((0, 2))
+    det_cls = np.concatenate(dets.cls) if n else np.zeros(0)
+    return evaluate(det_xy, det_cls, det_frames, gt_xy, gt_frames, radii=RADII,
+                    gt_ignore=gt_ignore if gt_ignore.any() else None)
+
+
+# ----------------------------------------------------------------------------------------------
+# output
+# ----------------------------------------------------------------------------------------------
+def _fmt_table(rows: list[dict]) -> str:
+    head = ["data", "stride", "method", "AP0.3", "AP0.5", "peak-F1", "EER", "FPS"]
+    body = [[r["data"], str(r["stride"]), r["method"], f"{100 * r['ap_0.3']:.1f}", f"{100 * r['ap_0.5']:.1f}",
+             f"{100 * r['peak_f1_0.5']:.1f}", f"{100 * r['eer_0.5']:.1f}", f"{r['fps']:.1f}"] for r in rows]
+    w = [max(len(x[i]) for x in [head, *body]) for i in range(len(head))]
+    line = lambda r: "  ".join(c.ljust(w[i]) if i < 3 else c.rjust(w[i]) for i, c in enumerate(r))  # noqa: E731
+    return "\n".join([line(head), "  ".join("-" * x for x in w), *map(line, body)])
+
+
+def _side_by_side(rows: list[dict], datas: list[str]) -> str:
+    """AP0.5 and peak-F1 of every (stride, method) on each data set, in adjacent columns."""
+    by = {(r["data"], r["stride"], r["method"]): r for r in rows}
+    keys = sorted({(r["stride"], r["method"]) for r in rows}, key=lambda k: (k[0], [r["method"] for r in rows].index(k[1])))
+    head = ["stride", "method"] + [f"{c} {d}" for d in datas for c in ("AP0.5", "F1")]
+    body = []
+    for stride, method in keys:
+        cells = [str(stride), method]
+        for d in datas:
+            r = by.get((d, stride, method))
+            cells += [f"{100 * r['ap_0.5']:.1f}", f"{100 * r['peak_f1_0.5']:.1f}"] if r else ["-", "-"]
+        body.append(cells)
+    w = [max(len(x[i]) for x in [head, *body]) for i in range(len(head))]
+    line = lambda r: "  ".join(c.ljust(w[i]) if i < 2 else c.rjust(w[i]) for i, c in enumerate(r))  # noqa: E731
+    return "\n".join([line(head), "  ".join("-" * x for x in w), *map(line, body)])
+
+
+def _row(data: str, stride: int, method: str, res, dets: Detections) -> dict:
+    row = {"data": data, "stride": stride, "method": method,
+           "fps": dets.calls / dets.seconds if dets.seconds > 0 else float("nan"),
+           "calls": dets.calls, "scored_scans": len(dets.xy)}
+    for r in RADII:
+        rr_ = res[r]
+        row[f"ap_{r}"], row[f"peak_f1_{r}"], row[f"eer_{r}"] = rr_.ap, rr_.peak_f1, rr_.eer
+    row["num_gt"] = res[0.5].num_gt
+    return row
+
+
+def _plot(path: Path, stride: int, curves: dict[str, Any], data: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 4.2), dpi=120)
+    for name, res in curves.items():
+        r5 = res[0.5]
+        ax.plot(r5.curve.recalls, r5.curve.precisions, label=f"{name} (AP0.5 {100 * r5.ap:.1f})")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1.02)
+    ax.set_xlabel("recall")
+    ax.set_ylabel("precision")
+    ax.set_title(f"{data}, stride {stride}, association radius 0.5 m")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower left", fontsize=8)
+    fig.tight_layout()
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def _write_json_atomic(path: Path, obj: Any) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=2, sort_keys=True, default=float) + "\n")
+    os.replace(tmp, path)
+
+
+# ----------------------------------------------------------------------------------------------
+# the command
+# ----------------------------------------------------------------------------------------------
+def _parse_strides(args) -> list[int]:
+    if args.strides:
+        try:
+            strides = sorted({int(x) for x in args.strides.split(",") if x.strip()})
+        except ValueError:
+            raise ValueError(f"--strides {args.strides!r}: expected integers such as 1,2,3,4,5") from None
+    else:
+        strides = sorted({1, args.stride})
+    if not strides or min(strides) < 1:
+        raise ValueError(f"strides must be integers >= 1, got {strides}")
+    return strides
+
+
+def _auto_precision() -> str:
+    """bfloat16 where the CPU computes it natively (AMX / AVX512-BF16), else float32."""
+    try:
+        flags = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return "float32"
+    return "bfloat16" if ("amx_bf16" in flags or "avx512_bf16" in flags) else "float32"
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--stride", type=int, default=3, help="temporal stride to test (stride 1 is always added)")
+    p.add_argument("--strides", default=None, help="comma-separated strides, e.g. 1,2,3,4,5 (overrides --stride)")
+    p.add_argument("--out", type=Path, default=Path("bench_out"), help="folder for results.json/.csv and plots")
+    p.add_argument("--cache", type=Path, default=None, help="where the simulated suite is cached")
+    p.add_argument("--min-beams", type=int, default=DEFAULT_MIN_BEAMS,
+                   help="persons hit by fewer beams are don't-care (0: the plain DROW rule, everyone counts)")
+    p.add_argument("--drow-dir", type=Path, default=None, help="real DROW data set root (its test/ split is used)")
+    p.add_argument("--drow-split", default="test")
+    p.add_argument("--no-sim", action="store_true", help="skip the simulated suite (only with --drow-dir)")
+    p.add_argument("--ckpt", action="append", default=[], metavar="NAME=PATH", help="add a checkpoint as a row")
+    p.add_argument("--methods", default=None, help="comma-separated subset of the shipped models to run")
+    p.add_argument("--precision", choices=("auto", "float32", "bfloat16"), default="auto")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--rerun", type=Path, default=None, metavar="FILE.rrd", help="record scans, truth and detections")
+    p.add_argument("--max-scans", type=int, default=None,
+                   help="use only the first N scans of each sequence (quick smoke runs; not the benchmark)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        return _run(args)
+    except (ValueError, FileNotFoundError, OSError) as e:
+        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return 2
+
+
+def _run(args) -> int:
+    from tqdm import tqdm
+
+    from detector.eval_cli import context_rows
+
+    strides = _parse_strides(args)
+    precision = _auto_precision() if args.precision == "auto" else args.precision
+    methods = default_methods()
+    if args.methods:
+        keep = {m.strip() for m in args.methods.split(",")}
+        methods = [m for m in methods if m.name in keep or m.model in keep]
+    for spec in args.ckpt:
+        if "=" not in spec:
+            raise ValueError(f"--ckpt {spec!r}: expected NAME=PATH")
+        name, path = spec.split("=", 1)
+        methods.append(method_from_checkpoint(name, Path(path)))
+    if not methods:
+        raise ValueError("no detectors to run: the shipped models are missing and no --ckpt was given")
+    if args.min_beams < 0:
+        raise ValueError(f"--min-beams {args.min_beams}: must be >= 0")
+
+    if args.max_scans is not None and args.max_scans < 1:
+        raise ValueError(f"--max-scans {args.max_scans}: must be >= 1")
+    datasets: list[tuple[str, list[BenchSequence], bool]] = []
+    if not args.no_sim:
+        root = ensure_suite(args.cache or default_cache_dir(), progress=not args.quiet)
+        datasets.append(("sim", load_sequences(root / "test", with_beams=True, max_scans=args.max_scans), True))
+    if args.drow_dir is not None:
+        split_dir = args.drow_dir / args.drow_split
+        datasets.append((f"DROW {args.drow_split}",
+                         load_sequences(split_dir, with_beams=False, max_scans=args.max_scans), False))
+    # Both the simulated suite and DROW use the S300 as DROW recorded it; the scanner spec is the one
+    # source of its beam angles.
+    beam_angles = get_scanner("drow").beam_angles()
+    if not datasets:
+        raise ValueError("--no-sim needs --drow-dir")
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    rows: list[dict] = []
+    results: dict[tuple[str, int, str], Any] = {}
+    all_dets: dict[tuple[str, int, str], Detections] = {}
+    for data, seqs, simulated in datasets:
+        gt = ground_truth_arrays(seqs, args.min_beams if simulated else 0)
+        for stride in strides:
+            for m in methods:
+                det = m.build(precision, args.device, beam_angles)
+                context = 0 if simulated else CONTEXT[m.model]
+                work = sum(s.scans.shape[0] if simulated else
+                           sum(len(context_rows(int(r), stride, context)) for r in s.annotated_rows) for s in seqs)
+                dets = Detections()
+                with tqdm(total=work, desc=f"{data} s={stride} {m.name}", unit="scan", disable=args.quiet,
+                          leave=False, file=sys.stderr) as bar:
+                    run_method(det, seqs, stride, context, dets, bar.update)
+                res = score(dets, *gt)
+                results[(data, stride, m.name)] = res
+                all_dets[(data, stride, m.name)] = dets
+                rows.append(_row(data, stride, m.name, res, dets))
+
+    print(_fmt_table(rows))
+    if len(datasets) > 1:
+        print("\n" + _side_by_side(rows, [d for d, _, _ in datasets]))
+    info = {"suite_version": SUITE_VERSION, "strides": strides, "min_beams": args.min_beams,
+            "precision": precision, "methods": [{"name": m.name, "model": m.model, "ckpt": str(m.ckpt)} for m in methods],
+            "datasets": {d: {"sequences": len(s), "scans": int(sum(x.scans.shape[0] for x in s)),
+                             "annotated_scans": int(sum(len(x.annotated_rows) for x in s)),
+                             "persons": int(sum(sum(len(p) for p in x.persons) for x in s))}
+                         for d, s, _ in datasets},
+            "results": rows}
+    _write_json_atomic(args.out / "results.json", info)
+    tmp = args.out / "results.csv.tmp"
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    os.replace(tmp, args.out / "results.csv")
+    for data, _, _ in datasets:
+        tag = "" if data == "sim" else "_" + data.replace(" ", "_").lower()
+        for stride in strides:
+            _plot(args.out / f"pr_stride{stride}{tag}.png", stride,
+                  {m.name: results[(data, stride, m.name)] for m in methods}, data)
+    if args.rerun is not None:
+        _record(args.rerun, datasets, strides, methods, all_dets)
+    print(f"\nwrote {args.out / 'results.json'}, {args.out / 'results.csv'} and "
+          f"{len(strides) * len(datasets)} precision-recall plots to {args.out}/")
+    return 0
+
+
+def _record(path: Path, datasets, strides, methods, all_dets) -> None:
+    """Scored scans, ground truth and every method's detections (laser frame), one rerun frame per scan.
+
+    Entities: ``laser/scan`` (points), ``laser/truth`` (persons; don't-care ones grey),
+    ``detections/s<stride>/<method>`` (centres, label = score, only those scoring >= 0.5 are drawn
+    opaque). Timeline ``frame``: the scored scans of every sequence in turn.
+    """
+    import rerun as rr
+
+    data, seqs, simulated = datasets[0]
+    rec = rr.RecordingStream("crowdsim-bench")
+    rec.save(str(path))
+    with rec:
+        frame = 0
+        for seq in seqs:
+            phi = drow.laser_phi(seq.scans.shape[1])
+            for i, row in enumerate(seq.annotated_rows):
+                rec.set_time("frame", sequence=frame)
+                r = seq.scans[row].astype(np.float64)
+                rec.log("laser/scan", rr.Points2D(np.stack([r * np.cos(phi), r * np.sin(phi)], 1), radii=0.02,
+                                                  colors=[120, 120, 120]))
+                p = np.asarray(seq.persons[i]).reshape(-1, 2)
+                xy = np.stack([p[:, 0] * np.cos(p[:, 1]), p[:, 0] * np.sin(p[:, 1])], 1)
+                rec.log("laser/truth", rr.Points2D(xy, radii=0.3 if len(xy) else None, colors=[40, 170, 60]))
+                for stride in strides:
+                    for m in methods:
+                        d = all_dets[(data, stride, m.name)]
+                        keep = d.cls[frame] >= 0.5
+                        rec.log(f"detections/s{stride}/{_entity(m.name)}",
+                                rr.Points2D(d.xy[frame][keep], radii=0.08,
+                                            labels=[f"{c:.2f}" for c in d.cls[frame][keep]]))
+                frame += 1
+
+
+def _entity(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_" else "_" for c in name)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

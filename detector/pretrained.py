@@ -1,0 +1,46 @@
+"""The detectors shipped with crowdsim, trained on ``crowdsim-generate`` data (see the README for the commands).
+
+    >>> from detector.pretrained import load_pretrained
+    >>> det = load_pretrained("DR-SPAAM")            # a streaming detector.Detector
+    >>> dets_xy, dets_cls, mask = det(scan)
+
+The weights live in ``detector/weights/`` as half-precision checkpoints (``{"model_state": ...}`` plus
+our metadata; :mod:`detector.checkpoint`), so the published code can load them too.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+
+#: name -> (file, Detector model name, Detector kwargs)
+PRETRAINED: dict[str, tuple[str, str, dict[str, Any]]] = {
+    "DR-SPAAM": ("dr_spaam_crowdsim.pt", "DR-SPAAM", {"window_size": 17}),
+    "DROW3": ("drow3_crowdsim.pt", "DROW3", {}),
+    "DROW": ("drow5_crowdsim.pt", "DROW", {"num_scans": 5}),
+}
+
+
+def pretrained_path(name: str) -> Path:
+    """The shipped checkpoint of ``name`` (``"DR-SPAAM"``, ``"DROW3"`` or ``"DROW"`` for DROW (T=5))."""
+    if name not in PRETRAINED:
+        raise ValueError(f"no shipped model {name!r}; shipped: {sorted(PRETRAINED)}")
+    path = WEIGHTS_DIR / PRETRAINED[name][0]
+    if not path.is_file():
+        raise FileNotFoundError(f"shipped model {name!r} is missing: {path} (see the README for how to train it)")
+    return path
+
+
+def available() -> list[str]:
+    """Names of the shipped models whose weights are present."""
+    return [n for n, (f, _, _) in PRETRAINED.items() if (WEIGHTS_DIR / f).is_file()]
+
+
+def load_pretrained(name: str, **kwargs: Any):
+    """A :class:`detector.Detector` with the shipped weights of ``name``; ``kwargs`` go to the Detector."""
+    from detector.detector import Detector
+
+    file, model, defaults = PRETRAINED[name] if name in PRETRAINED else (None, None, None)
+    path = pretrained_path(name)
+    return Detector(path, model=model, **{**defaults, **kwargs})

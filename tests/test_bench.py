@@ -1,0 +1,183 @@
+"""crowdsim-bench: stream semantics, scoring against exact ground truth, outputs, real-DROW path."""
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from benchmarks import bench
+
+GOLDEN = Path(__file__).parent / "golden"
+DROW3 = GOLDEN / "golden_drow3_state.pt"
+SPAAM = GOLDEN / "golden_dr_spaam_state.pt"
+
+
+class Recorder:
+    """A stand-in detector that remembers what it was fed (each scan k has range k)."""
+
+    def __init__(self):
+        self.calls: list[tuple[int, int, str]] = []   # (sequence number, scan, "observe" | "predict")
+        self.resets = 0
+
+    def reset(self):
+        self.resets += 1
+
+    def check_scan(self, scan):
+        return np.asarray(scan, np.float32)
+
+    def observe(self, scan):
+        self.calls.append((self.resets, int(scan[0]), "observe"))
+
+    def predict(self, scan):
+        self.calls.append((self.resets, int(scan[0]), "predict"))
+        return np.full(len(scan), 0.9, np.float32), np.zeros((len(scan), 2), np.float32)
+
+    def postprocess_predictions(self, scan, cls, reg):
+        return np.array([[float(scan[0]), 0.0]]), np.array([0.9]), np.zeros(len(scan), np.int32)
+
+
+def _seq(num_scans: int = 10, annotated=None) -> bench.BenchSequence:
+    scans = np.tile(np.arange(num_scans, dtype=np.float32)[:, None], (1, 4))   # scan k has range k
+    rows = np.arange(num_scans) if annotated is None else np.asarray(annotated)
+    return bench.BenchSequence("s", scans, rows, [np.zeros((0, 2))] * len(rows), None)
+
+
+def _streams(det):
+    out = {}
+    for seq_no, row, what in det.calls:
+        out.setdefault(seq_no, []).append((row, what))
+    return list(out.values())
+
+
+@pytest.mark.parametrize("stride", [1, 2, 3, 4])
+def test_streams_cover_every_scan_once_in_every_sth_streams(stride):
+    det, out = Recorder(), bench.Detections()
+    bench.run_method(det, [_seq(10)], stride, 0, out, lambda n: None)
+    assert sorted(r for _, r, _ in det.calls) == list(range(10))    # every scan exactly once
+    streams = _streams(det)
+    assert len(streams) == stride                                     # one fresh stream per offset
+    for offset, rows in enumerate(streams):
+        assert rows == [(r, "predict") for r in range(offset, 10, stride)]   # every s-th scan, in order
+    assert out.calls == 10
+    assert [xy[0, 0] for xy in out.xy] == list(range(10))             # dets stored in scan order
+
+
+def test_context_run_feeds_previous_scans_at_stride():
+    det, out = Recorder(), bench.Detections()
+    bench.run_method(det, [_seq(30, annotated=[2, 20])], 3, 5, out, lambda n: None)
+    assert _streams(det) == [[(2, "predict")],                          # clipped at the start
+                             [(8, "observe"), (11, "observe"), (14, "observe"), (17, "observe"), (20, "predict")]]
+    assert len(out.xy) == 2 and out.calls == 2
+
+
+def test_ground_truth_ignore_mask_from_beam_counts():
+    seq = bench.BenchSequence("s", np.zeros((2, 4), np.float32), np.array([0, 1]),
+                              [np.array([[2.0, 0.0], [3.0, 0.5]]), np.array([[1.0, -0.5]])],
+                              [np.array([5, 1]), np.array([0])])
+    xy, frames, ignore = bench.ground_truth_arrays([seq], min_beams=3)
+    np.testing.assert_allclose(xy[1], [3 * np.cos(0.5), 3 * np.sin(0.5)])
+    assert frames.tolist() == [0, 0, 1]
+    assert ignore.tolist() == [False, True, True]
+    assert not bench.ground_truth_arrays([seq], min_beams=0)[2].any()
+
+
+@pytest.fixture(scope="module")
+def bench_run(tmp_path_factory):
+    """One small real run: the cached suite, two published-format checkpoints, strides 1 and 2."""
+    tmp = tmp_path_factory.mktemp("bench")
+    cache, out = tmp / "cache", tmp / "out"
+    argv = ["--stride", "2", "--cache", str(cache), "--out", str(out), "--max-scans", "6", "--methods", "none",
+            "--ckpt", f"drow3={DROW3}", "--ckpt", f"spaam={SPAAM}", "--precision", "float32", "--quiet",
+            "--rerun", str(tmp / "bench.rrd")]
+    assert bench.main(argv) == 0
+    return tmp, argv
+
+
+def test_outputs_table_json_csv_plots(bench_run, capsys):
+    tmp, _ = bench_run
+    out = tmp / "out"
+    res = json.loads((out / "results.json").read_text())
+    rows = res["results"]
+    assert {(r["stride"], r["method"]) for r in rows} == {(s, m) for s in (1, 2) for m in ("drow3", "spaam")}
+    assert res["suite_version"] == bench.SUITE_VERSION
+    for r in rows:
+        for k in ("ap_0.3", "ap_0.5", "peak_f1_0.5", "eer_0.5"):
+            assert 0.0 <= r[k] <= 1.0
+        assert r["scored_scans"] == res["datasets"]["sim"]["annotated_scans"]
+        assert r["fps"] > 0
+    with open(out / "results.csv") as f:
+        assert len(list(csv.DictReader(f))) == len(rows)
+    for s in (1, 2):
+        assert (out / f"pr_stride{s}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_same_seed_same_numbers(bench_run, tmp_path):
+    tmp, argv = bench_run
+    first = json.loads((tmp / "out" / "results.json").read_text())["results"]
+    argv = [a if a != str(tmp / "out") else str(tmp_path / "again") for a in argv]
+    argv = argv[:-2]  # no second recording
+    assert bench.main(argv) == 0
+    again = json.loads((tmp_path / "again" / "results.json").read_text())["results"]
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "fps"} for r in rows]  # noqa: E731
+    assert strip(first) == strip(again)
+
+
+def test_rerun_recording_holds_scans_truth_and_detections(bench_run):
+    from rerun.chunk import RrdReader
+
+    tmp, _ = bench_run
+    rows: dict[str, int] = {}
+    for chunk in RrdReader(str(tmp / "bench.rrd")).stream():
+        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+    res = json.loads((tmp / "out" / "results.json").read_text())
+    n = res["datasets"]["sim"]["annotated_scans"]
+    assert rows["/laser/scan"] == n and rows["/laser/truth"] == n
+    for s in (1, 2):
+        for m in ("drow3", "spaam"):
+            assert rows[f"/detections/s{s}/{m}"] == n
+
+
+def test_side_by_side_table():
+    rows = [{"data": d, "stride": s, "method": "m", "ap_0.5": ap, "peak_f1_0.5": 0.5}
+            for d, s, ap in (("sim", 1, 0.8), ("DROW test", 1, 0.6), ("sim", 3, 0.7))]
+    text = bench._side_by_side(rows, ["sim", "DROW test"]).splitlines()
+    assert text[0].split() == ["stride", "method", "AP0.5", "sim", "F1", "sim", "AP0.5", "DROW", "test", "F1",
+                               "DROW", "test"]
+    assert text[2].split() == ["1", "m", "80.0", "50.0", "60.0", "50.0"]
+    assert text[3].split() == ["3", "m", "70.0", "50.0", "-", "-"]
+
+
+def test_real_drow_split_beside_sim(tmp_path):
+    """--drow-dir: a small DROW-format data set (made by crowdsim-generate, DROW's sparse labels)."""
+    from crowdsim.generate import GenerateConfig, generate
+
+    data = tmp_path / "drow"
+    generate(data, GenerateConfig(recordings=1, scans=30, scenarios=("corridor",), split=(0, 0, 1),
+                                  annotate="drow", seed=3), progress=False)
+    out = tmp_path / "out"
+    assert bench.main(["--strides", "1,3", "--no-sim", "--drow-dir", str(data), "--out", str(out), "--methods",
+                       "none", "--ckpt", f"drow3={DROW3}", "--precision", "float32", "--quiet"]) == 0
+    rows = json.loads((out / "results.json").read_text())["results"]
+    assert {(r["data"], r["stride"]) for r in rows} == {("DROW test", 1), ("DROW test", 3)}
+    assert all(r["scored_scans"] == 6 for r in rows)      # scans 0,5,...,25 of the first 100-scan batch
+    assert (out / "pr_stride3_drow_test.png").exists()
+
+
+@pytest.mark.parametrize("argv, msg", [
+    (["--strides", "1,x"], "--strides"),
+    (["--ckpt", "nopath"], "NAME=PATH"),
+    (["--no-sim"], "--drow-dir"),
+    (["--min-beams", "-1", "--no-sim", "--drow-dir", "x"], "--min-beams"),
+])
+def test_bad_options_exit_2(argv, msg, capsys, tmp_path):
+    assert bench.main(argv + ["--methods", "none", "--ckpt", f"a={DROW3}", "--out", str(tmp_path)]
+                      if "NAME=PATH" not in msg else argv + ["--out", str(tmp_path)]) == 2
+    assert msg in capsys.readouterr().err
+
+
+def test_checkpoint_model_inferred_from_keys():
+    assert bench.method_from_checkpoint("x", SPAAM).model == "DR-SPAAM"
+    assert bench.method_from_checkpoint("x", DROW3).model == "DROW3"
