@@ -13,6 +13,8 @@ delivers every s-th scan. For each stride s the detectors see exactly that strea
   interleaved streams with offsets 0..s-1, which together cover every scan once, so the *same* scans
   are scored at every stride, each in the every-s-th stream that ends at it. DR-SPAAM carries its
   template along the stream, DROW3 sees single scans, DROW (T=5) the last five scans of the stream.
+  The first :data:`BURN_IN` scans of each recording are streamed but never scored, at any stride, so
+  that up to stride 5 every scored scan has its full context.
 * the real DROW test split (``--drow-dir``) is annotated sparsely, so each annotated scan is scored
   with the scans before it at stride s as its context (:data:`CONTEXT` scans: enough to fill DROW's
   five-scan buffer and to warm DR-SPAAM's template), as the paper did.
@@ -21,6 +23,11 @@ Scoring is the DROW protocol (:mod:`detector.evaluation`) at 0.3 m and 0.5 m. Pe
 than ``--min-beams`` beams cannot be seen at all; they are "don't care" through the evaluation's
 ignore mask (never missed, and a detection on them is neither right nor wrong). ``--min-beams 0`` is
 the plain DROW rule where everyone counts. Real DROW has no beam counts, so there everyone counts.
+As in DROW's person evaluation, only persons are ground truth: walker and wheelchair users are
+neither targets nor don't-care (the shipped detectors are trained to leave them out).
+
+FPS is scored scans per second of detector time (cutout, network, post-processing); context scans fed
+before a scored real-DROW scan are not timed.
 
 Outputs in ``--out``: ``results.json``, ``results.csv``, ``pr_stride<s>.png`` (precision-recall at
 0.5 m, one curve per method), and with ``--rerun FILE.rrd`` a recording of the scans, the ground truth
@@ -55,6 +62,9 @@ DEFAULT_MIN_BEAMS = 3
 # the simulated suite
 # ----------------------------------------------------------------------------------------------
 SUITE_VERSION = 1
+#: the first scans of every suite recording are streamed but never scored, at any stride, so that each
+#: scored scan has a full context (DROW's five scans, four earlier templates for DR-SPAAM) up to stride 5
+BURN_IN = 20
 
 
 def suite_config():
@@ -81,15 +91,31 @@ def default_cache_dir() -> Path:
     return Path(base) / "bench"
 
 
+def suite_dir(cache_dir: Path) -> Path:
+    """The cache folder of this suite: named after its version and a hash of everything that defines it
+    (configuration, scanner, package version), so a changed suite is never read from an old cache."""
+    import hashlib
+
+    import crowdsim
+
+    cfg = suite_config()
+    key = json.dumps({"config": cfg.to_dict(), "scanner": get_scanner(cfg.scanner).to_dict(),
+                      "version": crowdsim.__version__}, sort_keys=True)
+    return cache_dir / f"suite-v{SUITE_VERSION}-{hashlib.sha256(key.encode()).hexdigest()[:10]}"
+
+
 def ensure_suite(cache_dir: Path, progress: bool = True) -> Path:
     """Simulate the suite once (resumable, atomic per recording) and return its DROW-format folder."""
-    from crowdsim.generate import generate
+    from crowdsim.generate import GenerateError, generate
 
-    root = cache_dir / f"suite-v{SUITE_VERSION}"
+    root = suite_dir(cache_dir)
     if not (root / "manifest.json").exists():
         if progress:
             print(f"{PROG}: simulating the benchmark suite v{SUITE_VERSION} once into {root}", file=sys.stderr)
-        generate(root, suite_config(), workers=1, progress=progress)
+        try:
+            generate(root, suite_config(), workers=1, progress=progress)
+        except GenerateError as e:
+            raise ValueError(str(e)) from None
     return root
 
 
@@ -106,22 +132,21 @@ class BenchSequence:
 
     name: str
     scans: np.ndarray            # (S, N) float32
-    annotated_rows: np.ndarray   # (A,) rows of the annotated scans
+    seqs: np.ndarray             # (S,) the recording's seq numbers
+    annotated_rows: np.ndarray   # (A,) rows of the scored (annotated) scans
     persons: list                # A arrays (k, 2) of (r, phi)
     beams: list | None           # A arrays (k,) beams hitting each person, or None (real data)
-
-    @property
-    def seqs(self) -> np.ndarray:
-        return np.arange(self.scans.shape[0], dtype=np.int64)
 
     def annotation_index(self) -> np.ndarray:
         return self.annotated_rows
 
 
-def load_sequences(split_dir: Path, with_beams: bool, max_scans: int | None = None) -> list[BenchSequence]:
+def load_sequences(split_dir: Path, with_beams: bool, max_scans: int | None = None,
+                   burn_in: int = 0) -> list[BenchSequence]:
     """Read every recording of a DROW-format split; with the crowdsim sidecar, also each person's beam count.
 
-    ``max_scans`` keeps only the first scans of each recording (for smoke runs).
+    ``burn_in``: annotated scans in the first rows are not scored. ``max_scans`` keeps only the first
+    scans of each recording (for smoke runs).
     """
     from crowdsim.generate import SIDECAR_SUFFIX
 
@@ -135,17 +160,16 @@ def load_sequences(split_dir: Path, with_beams: bool, max_scans: int | None = No
             side = drow.read_sidecar(drow.recording_prefix(csv_path), SIDECAR_SUFFIX)
             m = side["agent_written"] & (side["agent_class"] == int(AgentClass.PERSON))
             a_seq, a_beams = side["agent_seq"][m], side["agent_beams"][m]
+            a_rphi = side["agent_rphi"][m]
             beams = [a_beams[a_seq == s] for s in rec.annotated_seqs]
-            for b, p, s in zip(beams, persons, rec.annotated_seqs):
-                if len(b) != len(p):
-                    raise ValueError(f"{csv_path}: sidecar lists {len(b)} persons for seq {s}, the .wp file {len(p)}")
-        if max_scans is not None:
-            keep = rows < max_scans
-            rows, persons = rows[keep], [p for p, k in zip(persons, keep) if k]
-            beams = None if beams is None else [b for b, k in zip(beams, keep) if k]
-            seqs.append(BenchSequence(rec.name, rec.scans[:max_scans], rows, persons, beams))
-        else:
-            seqs.append(BenchSequence(rec.name, rec.scans, rows, persons, beams))
+            for p, s in zip(persons, rec.annotated_seqs):
+                if not np.array_equal(a_rphi[a_seq == s], np.asarray(p).reshape(-1, 2)):
+                    raise ValueError(f"{csv_path}: the sidecar's persons of seq {s} differ from the .wp file's")
+        end = rec.num_scans if max_scans is None else max_scans
+        keep = (rows >= burn_in) & (rows < end)
+        rows, persons = rows[keep], [p for p, k in zip(persons, keep) if k]
+        beams = None if beams is None else [b for b, k in zip(beams, keep) if k]
+        seqs.append(BenchSequence(rec.name, rec.scans[:end], rec.seqs[:end], rows, persons, beams))
     if not seqs:
         raise ValueError(f"{split_dir}: no DROW recordings (*.bag.csv) found")
     return seqs
@@ -163,6 +187,17 @@ class Method:
     ckpt: Path
     kwargs: dict = field(default_factory=dict, hash=False)
 
+    @property
+    def context(self) -> int:
+        """Scans of context on sparsely annotated data: DROW's own T, ten for DR-SPAAM's template."""
+        if self.model == "DROW":
+            if "num_scans" in self.kwargs:
+                return int(self.kwargs["num_scans"])
+            from detector.checkpoint import load_checkpoint
+
+            return int((load_checkpoint(self.ckpt).get("model_config") or {}).get("num_scans", CONTEXT["DROW"]))
+        return CONTEXT[self.model]
+
     def build(self, precision: str, device: str, beam_angles: np.ndarray | None = None):
         from detector.detector import Detector
 
@@ -170,14 +205,24 @@ class Method:
                         beam_angles=beam_angles, **self.kwargs)
 
 
-def default_methods() -> list[Method]:
-    from detector.pretrained import PRETRAINED, available, pretrained_path
+SHIPPED_NAMES = {"DR-SPAAM": "DR-SPAAM", "DROW3": "DROW3", "DROW": "DROW (T=5)"}
 
-    names = {"DR-SPAAM": "DR-SPAAM", "DROW3": "DROW3", "DROW": "DROW (T=5)"}
+
+def default_methods(names: Sequence[str] | None = None) -> list[Method]:
+    """The shipped models (all, or those named by key or table name); a missing one is an error."""
+    from detector.pretrained import PRETRAINED, pretrained_path
+
+    keys = list(PRETRAINED)
+    if names is not None:
+        lookup = {**{k: k for k in keys}, **{v: k for k, v in SHIPPED_NAMES.items()}}
+        unknown = [n for n in names if n not in lookup]
+        if unknown:
+            raise ValueError(f"--methods: unknown {unknown}; shipped models: {keys}")
+        keys = [lookup[n] for n in names]
     out = []
-    for key in available():
+    for key in keys:
         _, model, kw = PRETRAINED[key]
-        out.append(Method(names[key], model, pretrained_path(key), dict(kw)))
+        out.append(Method(SHIPPED_NAMES[key], model, pretrained_path(key), dict(kw)))
     return out
 
 
@@ -185,11 +230,14 @@ def method_from_checkpoint(name: str, path: Path) -> Method:
     """A user's checkpoint: the model comes from its metadata, or from its keys (DR-SPAAM has a gate)."""
     from detector.checkpoint import load_checkpoint
 
+    from detector.detector import canonical_model_name
+
     ckpt = load_checkpoint(path)
     model = ckpt.get("model")
     cfg = ckpt.get("model_config") or {}
     if model is None:
         model = "DR-SPAAM" if any(k.startswith("gate.") for k in ckpt["model_state"]) else "DROW3"
+    model = canonical_model_name(model)
     kwargs: dict[str, Any] = {}
     if model == "DROW":
         kwargs["num_scans"] = int(cfg.get("num_scans", 5))
@@ -207,8 +255,8 @@ class Detections:
 
     xy: list = field(default_factory=list)       # per scored scan (K, 2)
     cls: list = field(default_factory=list)      # per scored scan (K,)
-    calls: int = 0                               # detector calls that ran the network
-    seconds: float = 0.0                         # time in those calls, post-processing included
+    calls: int = 0                               # scored detector calls
+    seconds: float = 0.0                         # time in those calls (cutout, network, post-processing)
 
     def add(self, xy, cls):
         self.xy.append(np.asarray(xy, np.float64).reshape(-1, 2))
@@ -228,9 +276,8 @@ class _Timed:
         return self.det.check_scan(scan)
 
     def observe(self, scan):
-        t0 = time.perf_counter()
+        # context scans are not timed: FPS is the cost of one scored scan in a stream
         self.det.observe(scan)
-        self.out.seconds += time.perf_counter() - t0
         self.tick(1)
 
     def predict(self, scan):
@@ -282,8 +329,10 @@ def ground_truth_arrays(seqs: Sequence[BenchSequence], min_beams: int):
     return cat(gt_xy, (0, 2)), cat(gt_frames, (0,)).astype(np.int64), cat(ignore, (0,)).astype(bool)
 
 
-def score(dets: Detections, gt_xy, gt_frames, gt_ignore):
+def score(dets: Detections, gt_xy, gt_frames, gt_ignore, num_frames: int):
     n = len(dets.xy)
+    if n != num_frames:
+        raise RuntimeError(f"{n} scans with detections but {num_frames} scored scans")
     det_frames = np.concatenate([np.full(len(x), f, np.int64) for f, x in enumerate(dets.xy)]) if n else np.zeros(0, np.int64)
     det_xy = np.concatenate(dets.xy) if n else np.zeros((0, 2))
     det_cls = np.concatenate(dets.cls) if n else np.zeros(0)
@@ -296,8 +345,9 @@ def score(dets: Detections, gt_xy, gt_frames, gt_ignore):
 # ----------------------------------------------------------------------------------------------
 def _fmt_table(rows: list[dict]) -> str:
     head = ["data", "stride", "method", "AP0.3", "AP0.5", "peak-F1", "EER", "FPS"]
-    body = [[r["data"], str(r["stride"]), r["method"], f"{100 * r['ap_0.3']:.1f}", f"{100 * r['ap_0.5']:.1f}",
-             f"{100 * r['peak_f1_0.5']:.1f}", f"{100 * r['eer_0.5']:.1f}", f"{r['fps']:.1f}"] for r in rows]
+    pct = lambda v: "-" if v is None else f"{100 * v:.1f}"  # noqa: E731
+    body = [[r["data"], str(r["stride"]), r["method"], pct(r["ap_0.3"]), pct(r["ap_0.5"]), pct(r["peak_f1_0.5"]),
+             pct(r["eer_0.5"]), f"{r['fps']:.1f}"] for r in rows]
     w = [max(len(x[i]) for x in [head, *body]) for i in range(len(head))]
     line = lambda r: "  ".join(c.ljust(w[i]) if i < 3 else c.rjust(w[i]) for i, c in enumerate(r))  # noqa: E731
     return "\n".join([line(head), "  ".join("-" * x for x in w), *map(line, body)])
@@ -313,21 +363,24 @@ def _side_by_side(rows: list[dict], datas: list[str]) -> str:
         cells = [str(stride), method]
         for d in datas:
             r = by.get((d, stride, method))
-            cells += [f"{100 * r['ap_0.5']:.1f}", f"{100 * r['peak_f1_0.5']:.1f}"] if r else ["-", "-"]
+            pct = lambda v: "-" if v is None else f"{100 * v:.1f}"  # noqa: E731
+            cells += [pct(r["ap_0.5"]), pct(r["peak_f1_0.5"])] if r else ["-", "-"]
         body.append(cells)
     w = [max(len(x[i]) for x in [head, *body]) for i in range(len(head))]
     line = lambda r: "  ".join(c.ljust(w[i]) if i < 2 else c.rjust(w[i]) for i, c in enumerate(r))  # noqa: E731
     return "\n".join([line(head), "  ".join("-" * x for x in w), *map(line, body)])
 
 
-def _row(data: str, stride: int, method: str, res, dets: Detections) -> dict:
+def _row(data: str, stride: int, method: str, res, dets: Detections, num_ignored: int) -> dict:
     row = {"data": data, "stride": stride, "method": method,
            "fps": dets.calls / dets.seconds if dets.seconds > 0 else float("nan"),
            "calls": dets.calls, "scored_scans": len(dets.xy)}
     for r in RADII:
-        rr_ = res[r]
-        row[f"ap_{r}"], row[f"peak_f1_{r}"], row[f"eer_{r}"] = rr_.ap, rr_.peak_f1, rr_.eer
+        d = res[r].to_dict()          # NaN (nobody to find) becomes None
+        row[f"ap_{r}"], row[f"peak_f1_{r}"], row[f"eer_{r}"] = d["ap"], d["peak_f1"], d["eer"]
     row["num_gt"] = res[0.5].num_gt
+    row["num_ignored"] = num_ignored
+    row["num_dropped_0.5"] = res[0.5].num_dropped
     return row
 
 
@@ -399,10 +452,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--drow-split", default="test")
     p.add_argument("--no-sim", action="store_true", help="skip the simulated suite (only with --drow-dir)")
     p.add_argument("--ckpt", action="append", default=[], metavar="NAME=PATH", help="add a checkpoint as a row")
-    p.add_argument("--methods", default=None, help="comma-separated subset of the shipped models to run")
+    p.add_argument("--methods", default=None, help="comma-separated subset of the shipped models: DR-SPAAM,DROW3,DROW")
+    p.add_argument("--no-shipped", action="store_true", help="run only the --ckpt checkpoints")
     p.add_argument("--precision", choices=("auto", "float32", "bfloat16"), default="auto")
     p.add_argument("--device", default="cpu")
     p.add_argument("--rerun", type=Path, default=None, metavar="FILE.rrd", help="record scans, truth and detections")
+    p.add_argument("--burn-in", type=int, default=BURN_IN,
+                   help="simulated suite: the first scans of each recording are streamed but not scored")
     p.add_argument("--max-scans", type=int, default=None,
                    help="use only the first N scans of each sequence (quick smoke runs; not the benchmark)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -413,7 +469,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         return _run(args)
-    except (ValueError, FileNotFoundError, OSError) as e:
+    except (ValueError, OSError) as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 2
 
@@ -425,10 +481,10 @@ def _run(args) -> int:
 
     strides = _parse_strides(args)
     precision = _auto_precision() if args.precision == "auto" else args.precision
-    methods = default_methods()
-    if args.methods:
-        keep = {m.strip() for m in args.methods.split(",")}
-        methods = [m for m in methods if m.name in keep or m.model in keep]
+    if args.no_shipped:
+        methods = []
+    else:
+        methods = default_methods([m.strip() for m in args.methods.split(",") if m.strip()] if args.methods else None)
     for spec in args.ckpt:
         if "=" not in spec:
             raise ValueError(f"--ckpt {spec!r}: expected NAME=PATH")
@@ -441,10 +497,13 @@ def _run(args) -> int:
 
     if args.max_scans is not None and args.max_scans < 1:
         raise ValueError(f"--max-scans {args.max_scans}: must be >= 1")
+    if args.burn_in < 0:
+        raise ValueError(f"--burn-in {args.burn_in}: must be >= 0")
     datasets: list[tuple[str, list[BenchSequence], bool]] = []
     if not args.no_sim:
         root = ensure_suite(args.cache or default_cache_dir(), progress=not args.quiet)
-        datasets.append(("sim", load_sequences(root / "test", with_beams=True, max_scans=args.max_scans), True))
+        datasets.append(("sim", load_sequences(root / "test", with_beams=True, max_scans=args.max_scans,
+                                               burn_in=args.burn_in), True))
     if args.drow_dir is not None:
         split_dir = args.drow_dir / args.drow_split
         datasets.append((f"DROW {args.drow_split}",
@@ -464,25 +523,25 @@ def _run(args) -> int:
         for stride in strides:
             for m in methods:
                 det = m.build(precision, args.device, beam_angles)
-                context = 0 if simulated else CONTEXT[m.model]
+                context = 0 if simulated else m.context
                 work = sum(s.scans.shape[0] if simulated else
                            sum(len(context_rows(int(r), stride, context)) for r in s.annotated_rows) for s in seqs)
                 dets = Detections()
                 with tqdm(total=work, desc=f"{data} s={stride} {m.name}", unit="scan", disable=args.quiet,
                           leave=False, file=sys.stderr) as bar:
                     run_method(det, seqs, stride, context, dets, bar.update)
-                res = score(dets, *gt)
+                res = score(dets, *gt, num_frames=sum(len(x.annotated_rows) for x in seqs))
                 results[(data, stride, m.name)] = res
                 all_dets[(data, stride, m.name)] = dets
-                rows.append(_row(data, stride, m.name, res, dets))
+                rows.append(_row(data, stride, m.name, res, dets, int(gt[2].sum())))
 
     print(_fmt_table(rows))
     if len(datasets) > 1:
         print("\n" + _side_by_side(rows, [d for d, _, _ in datasets]))
-    info = {"suite_version": SUITE_VERSION, "strides": strides, "min_beams": args.min_beams,
+    info = {"suite_version": SUITE_VERSION, "strides": strides, "min_beams": args.min_beams, "burn_in": args.burn_in,
             "precision": precision, "methods": [{"name": m.name, "model": m.model, "ckpt": str(m.ckpt)} for m in methods],
             "datasets": {d: {"sequences": len(s), "scans": int(sum(x.scans.shape[0] for x in s)),
-                             "annotated_scans": int(sum(len(x.annotated_rows) for x in s)),
+                             "scored_scans": int(sum(len(x.annotated_rows) for x in s)),
                              "persons": int(sum(sum(len(p) for p in x.persons) for x in s))}
                          for d, s, _ in datasets},
             "results": rows}
@@ -499,22 +558,23 @@ def _run(args) -> int:
             _plot(args.out / f"pr_stride{stride}{tag}.png", stride,
                   {m.name: results[(data, stride, m.name)] for m in methods}, data)
     if args.rerun is not None:
-        _record(args.rerun, datasets, strides, methods, all_dets)
+        _record(args.rerun, datasets, strides, methods, all_dets, args.min_beams)
     print(f"\nwrote {args.out / 'results.json'}, {args.out / 'results.csv'} and "
           f"{len(strides) * len(datasets)} precision-recall plots to {args.out}/")
     return 0
 
 
-def _record(path: Path, datasets, strides, methods, all_dets) -> None:
+def _record(path: Path, datasets, strides, methods, all_dets, min_beams: int) -> None:
     """Scored scans, ground truth and every method's detections (laser frame), one rerun frame per scan.
 
-    Entities: ``laser/scan`` (points), ``laser/truth`` (persons; don't-care ones grey),
-    ``detections/s<stride>/<method>`` (centres, label = score, only those scoring >= 0.5 are drawn
-    opaque). Timeline ``frame``: the scored scans of every sequence in turn.
+    The first data set only (the simulated suite, or DROW with ``--no-sim``). Entities: ``laser/scan``
+    (points), ``laser/truth`` (persons: green counted, grey don't-care), ``detections/s<stride>/<method>``
+    (centres of detections scoring >= 0.5, label = score). Timeline ``frame``: the scored scans in turn.
     """
     import rerun as rr
 
     data, seqs, simulated = datasets[0]
+    path.parent.mkdir(parents=True, exist_ok=True)
     rec = rr.RecordingStream("crowdsim-bench")
     rec.save(str(path))
     with rec:
@@ -528,7 +588,11 @@ def _record(path: Path, datasets, strides, methods, all_dets) -> None:
                                                   colors=[120, 120, 120]))
                 p = np.asarray(seq.persons[i]).reshape(-1, 2)
                 xy = np.stack([p[:, 0] * np.cos(p[:, 1]), p[:, 0] * np.sin(p[:, 1])], 1)
-                rec.log("laser/truth", rr.Points2D(xy, radii=0.3 if len(xy) else None, colors=[40, 170, 60]))
+                ignored = (np.asarray(seq.beams[i]) < min_beams) if (simulated and seq.beams is not None) else \
+                    np.zeros(len(xy), bool)
+                colors = np.where(ignored[:, None], [[150, 150, 150]], [[40, 170, 60]]).astype(np.uint8)
+                rec.log("laser/truth", rr.Points2D(xy, radii=0.3 if len(xy) else None, colors=colors,
+                                                   labels=["don't care" if g else "person" for g in ignored]))
                 for stride in strides:
                     for m in methods:
                         d = all_dets[(data, stride, m.name)]

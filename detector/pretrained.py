@@ -14,11 +14,12 @@ from typing import Any
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
-#: name -> (file, Detector model name, Detector kwargs)
+#: name -> (file, Detector model name, Detector kwargs). The attention window and DROW's number of
+#: scans come from each checkpoint's own ``model_config``, so a retrained file needs no edit here.
 PRETRAINED: dict[str, tuple[str, str, dict[str, Any]]] = {
-    "DR-SPAAM": ("dr_spaam_crowdsim.pt", "DR-SPAAM", {"window_size": 17}),
+    "DR-SPAAM": ("dr_spaam_crowdsim.pt", "DR-SPAAM", {}),
     "DROW3": ("drow3_crowdsim.pt", "DROW3", {}),
-    "DROW": ("drow5_crowdsim.pt", "DROW", {"num_scans": 5}),
+    "DROW": ("drow5_crowdsim.pt", "DROW", {}),
 }
 
 

@@ -42,7 +42,7 @@ class Recorder:
 def _seq(num_scans: int = 10, annotated=None) -> bench.BenchSequence:
     scans = np.tile(np.arange(num_scans, dtype=np.float32)[:, None], (1, 4))   # scan k has range k
     rows = np.arange(num_scans) if annotated is None else np.asarray(annotated)
-    return bench.BenchSequence("s", scans, rows, [np.zeros((0, 2))] * len(rows), None)
+    return bench.BenchSequence("s", scans, np.arange(num_scans), rows, [np.zeros((0, 2))] * len(rows), None)
 
 
 def _streams(det):
@@ -74,7 +74,7 @@ def test_context_run_feeds_previous_scans_at_stride():
 
 
 def test_ground_truth_ignore_mask_from_beam_counts():
-    seq = bench.BenchSequence("s", np.zeros((2, 4), np.float32), np.array([0, 1]),
+    seq = bench.BenchSequence("s", np.zeros((2, 4), np.float32), np.arange(2), np.array([0, 1]),
                               [np.array([[2.0, 0.0], [3.0, 0.5]]), np.array([[1.0, -0.5]])],
                               [np.array([5, 1]), np.array([0])])
     xy, frames, ignore = bench.ground_truth_arrays([seq], min_beams=3)
@@ -89,7 +89,7 @@ def bench_run(tmp_path_factory):
     """One small real run: the cached suite, two published-format checkpoints, strides 1 and 2."""
     tmp = tmp_path_factory.mktemp("bench")
     cache, out = tmp / "cache", tmp / "out"
-    argv = ["--stride", "2", "--cache", str(cache), "--out", str(out), "--max-scans", "6", "--methods", "none",
+    argv = ["--stride", "2", "--cache", str(cache), "--out", str(out), "--max-scans", "6", "--burn-in", "2", "--no-shipped",
             "--ckpt", f"drow3={DROW3}", "--ckpt", f"spaam={SPAAM}", "--precision", "float32", "--quiet",
             "--rerun", str(tmp / "bench.rrd")]
     assert bench.main(argv) == 0
@@ -106,7 +106,7 @@ def test_outputs_table_json_csv_plots(bench_run, capsys):
     for r in rows:
         for k in ("ap_0.3", "ap_0.5", "peak_f1_0.5", "eer_0.5"):
             assert 0.0 <= r[k] <= 1.0
-        assert r["scored_scans"] == res["datasets"]["sim"]["annotated_scans"]
+        assert r["scored_scans"] == res["datasets"]["sim"]["scored_scans"]
         assert r["fps"] > 0
     with open(out / "results.csv") as f:
         assert len(list(csv.DictReader(f))) == len(rows)
@@ -133,7 +133,7 @@ def test_rerun_recording_holds_scans_truth_and_detections(bench_run):
     for chunk in RrdReader(str(tmp / "bench.rrd")).stream():
         rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
     res = json.loads((tmp / "out" / "results.json").read_text())
-    n = res["datasets"]["sim"]["annotated_scans"]
+    n = res["datasets"]["sim"]["scored_scans"]
     assert rows["/laser/scan"] == n and rows["/laser/truth"] == n
     for s in (1, 2):
         for m in ("drow3", "spaam"):
@@ -158,8 +158,8 @@ def test_real_drow_split_beside_sim(tmp_path):
     generate(data, GenerateConfig(recordings=1, scans=30, scenarios=("corridor",), split=(0, 0, 1),
                                   annotate="drow", seed=3), progress=False)
     out = tmp_path / "out"
-    assert bench.main(["--strides", "1,3", "--no-sim", "--drow-dir", str(data), "--out", str(out), "--methods",
-                       "none", "--ckpt", f"drow3={DROW3}", "--precision", "float32", "--quiet"]) == 0
+    assert bench.main(["--strides", "1,3", "--no-sim", "--drow-dir", str(data), "--out", str(out),
+                       "--no-shipped", "--ckpt", f"drow3={DROW3}", "--precision", "float32", "--quiet"]) == 0
     rows = json.loads((out / "results.json").read_text())["results"]
     assert {(r["data"], r["stride"]) for r in rows} == {("DROW test", 1), ("DROW test", 3)}
     assert all(r["scored_scans"] == 6 for r in rows)      # scans 0,5,...,25 of the first 100-scan batch
@@ -173,9 +173,14 @@ def test_real_drow_split_beside_sim(tmp_path):
     (["--min-beams", "-1", "--no-sim", "--drow-dir", "x"], "--min-beams"),
 ])
 def test_bad_options_exit_2(argv, msg, capsys, tmp_path):
-    assert bench.main(argv + ["--methods", "none", "--ckpt", f"a={DROW3}", "--out", str(tmp_path)]
+    assert bench.main(argv + ["--no-shipped", "--ckpt", f"a={DROW3}", "--out", str(tmp_path)]
                       if "NAME=PATH" not in msg else argv + ["--out", str(tmp_path)]) == 2
     assert msg in capsys.readouterr().err
+
+
+def test_unknown_shipped_method_is_an_error(capsys, tmp_path):
+    assert bench.main(["--methods", "DROW7", "--out", str(tmp_path)]) == 2
+    assert "unknown" in capsys.readouterr().err
 
 
 def test_checkpoint_model_inferred_from_keys():
