@@ -31,6 +31,21 @@ class Part(IntEnum):
 NO_OBJECT = -1       # ``beam_object`` for beams that hit a wall or nothing
 
 
+def fields_equal(a, b) -> bool:
+    """Field-by-field equality of two dataclass instances whose fields may be arrays (dtype and values,
+    NaN equal to NaN); used by the array-holding records (GroundTruth, Scan) for ``==``."""
+    for f in fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
+            if x is None or y is None:
+                return False
+            if x.dtype != np.asarray(y).dtype or not np.array_equal(x, y, equal_nan=True):
+                return False
+        elif x != y:
+            return False
+    return True
+
+
 @dataclass(frozen=True, eq=False)
 class GroundTruth:
     """The exact state of the world behind one scan.
@@ -59,14 +74,7 @@ class GroundTruth:
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, GroundTruth):
             return NotImplemented
-        for f in fields(self):
-            a, b = getattr(self, f.name), getattr(other, f.name)
-            if isinstance(a, np.ndarray):
-                if a.dtype != np.asarray(b).dtype or not np.array_equal(a, b, equal_nan=True):
-                    return False
-            elif a != b:
-                return False
-        return True
+        return fields_equal(self, other)
 
     __hash__ = None  # type: ignore[assignment]
 

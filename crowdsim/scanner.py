@@ -19,7 +19,7 @@ import numpy as np
 
 from detector.drow import laser_phi
 
-from crowdsim.ground_truth import NO_OBJECT, Part
+from crowdsim.ground_truth import NO_OBJECT, Part, fields_equal
 from crowdsim.raycast import _cast_c, _subrays
 
 try:  # Python >= 3.11
@@ -314,16 +314,7 @@ class Scan:
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Scan):
             return NotImplemented
-        for f in dataclasses.fields(self):
-            a, b = getattr(self, f.name), getattr(other, f.name)
-            if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
-                if a is None or b is None:
-                    return False
-                if a.dtype != np.asarray(b).dtype or not np.array_equal(a, b, equal_nan=True):
-                    return False
-            elif a != b:
-                return False
-        return True
+        return fields_equal(self, other)
 
     __hash__ = None  # type: ignore[assignment]
 
