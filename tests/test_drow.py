@@ -491,3 +491,11 @@ def test_flip_sample(dataset):
     asym = drow.DrowSample(**{**s.__dict__, "phi": phi + 0.01})
     with pytest.raises(ValueError, match="not symmetric"):
         flip_sample(asym)
+
+
+def test_perf_drow_benchmark_runs_and_checks_round_trip(capsys):
+    from benchmarks.perf_drow import main
+
+    res = main(["--scans", "40", "--beams", "30", "--repeat", "1"])
+    assert set(res) == {"write_s", "read_s", "genfromtxt_s"} and all(v > 0 for v in res.values())
+    assert "read_recording" in capsys.readouterr().out
