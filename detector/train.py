@@ -56,7 +56,7 @@ __all__ = ["TrainArgs", "parse_args", "train", "main", "lr_at", "DEFAULT_NUM_SCA
 DEFAULT_NUM_SCANS = {"DR-SPAAM": 10, "DROW3": 1, "DROW": 5}
 # arguments that change the trajectory: a resumed run must use the same ones
 _RESUME_FIXED = ("model", "num_scans", "scan_stride", "epochs", "batch_size", "crop_points", "precision",
-                 "seed", "lr_start", "lr_end", "window_size", "flip_prob", "train_split")
+                 "seed", "lr_start", "lr_end", "window_size", "flip_prob", "train_split", "init_from")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,6 +85,7 @@ class TrainArgs:
     val_max_samples: int | None = None
     half: bool = False
     progress: bool = True
+    init_from: str | None = None
 
 
 def parse_args(argv: Sequence[str] | None = None) -> TrainArgs:
@@ -116,6 +117,8 @@ def parse_args(argv: Sequence[str] | None = None) -> TrainArgs:
                    help="validate on the first N samples only (0: no validation)")
     p.add_argument("--half", action="store_true", help="store the model-only .best/.final copies in float16")
     p.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
+    p.add_argument("--init-from", default=None, metavar="CKPT",
+                   help="start from these weights (a fresh optimizer and schedule: fine-tuning, warm starts)")
     a = p.parse_args(argv)
     model = canonical_model_name(a.model)
     num_scans = DEFAULT_NUM_SCANS[model] if a.num_scans is None else a.num_scans
@@ -125,7 +128,7 @@ def parse_args(argv: Sequence[str] | None = None) -> TrainArgs:
                      checkpoint_every=a.checkpoint_every, lr_start=a.lr_start, lr_end=a.lr_end,
                      window_size=a.window_size, flip_prob=a.flip_prob, train_split=a.train_split,
                      val_split=a.val_split, val_max_samples=a.val_max_samples, half=a.half,
-                     progress=not a.no_progress)
+                     progress=not a.no_progress, init_from=a.init_from)
     check_args(args)
     return args
 
@@ -281,6 +284,9 @@ def train(args: TrainArgs, step_callback: Callable[[int, float], None] | None = 
                     "cutout": dataclasses.asdict(cutout)}
     epoch, epoch_step, global_step = 0, 0, 0
     best_ap, history = None, []
+    if args.init_from is not None:
+        load_model_state(net, load_checkpoint(args.init_from)["model_state"], args.init_from)
+        train_set["init_from"] = Path(args.init_from).name
     if args.resume and out.is_file():
         ck = load_checkpoint(out)
         old = ck.get("args") or {}

@@ -259,3 +259,25 @@ def test_cli_main_and_argument_errors(data, tmp_path, capsys):
     assert a.model == "DR-SPAAM" and a.num_scans == 10 and a.batch_size == 8 and a.crop_points == 64
     assert T.parse_args([str(data), "--model", "DROW"]).num_scans == 5
     assert T.parse_args([str(data), "--model", "drow3"]).num_scans == 1
+
+
+def test_init_from_starts_at_those_weights(data, tmp_path, uninterrupted):
+    """--init-from: the run starts from the given weights (with a fresh optimizer and schedule)."""
+    _, src = uninterrupted
+    init = load_checkpoint(src)["model_state"]
+    out = tmp_path / "ft.pt"
+    run(data, out, *DROW3_RUN, "--init-from", str(src), "--max-steps", "1", "--lr-start", "1e-12",
+        "--lr-end", "1e-13")
+    after = load_checkpoint(out)["model_state"]
+    for k, v in init.items():
+        if v.is_floating_point() and "running" not in k:
+            torch.testing.assert_close(after[k], v, atol=1e-6, rtol=0)   # lr ~0: still the initial weights
+    fresh = tmp_path / "fresh.pt"
+    run(data, fresh, *DROW3_RUN, "--max-steps", "1", "--lr-start", "1e-12", "--lr-end", "1e-13")
+    w = "backbone.0.0.weight" if "backbone.0.0.weight" in init else next(k for k, v in init.items()
+                                                                         if v.is_floating_point())
+    assert not torch.allclose(load_checkpoint(fresh)["model_state"][w], init[w])   # without it: a fresh init
+    assert load_checkpoint(out)["train_set"]["init_from"] == src.name
+    with pytest.raises(Exception, match="does not fit|missing|unexpected"):
+        run(data, tmp_path / "bad.pt", "--model", "DR-SPAAM", "--num-scans", "2", "--crop-points", "16",
+            "--init-from", str(src), "--max-steps", "1", "--val-max-samples", "0")
