@@ -25,12 +25,7 @@ def g():
         return {k: d[k] for k in d.files}
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def run_sequence(det: Detector, scans) -> list:

@@ -21,12 +21,7 @@ DROW3 = GOLDEN / "golden_drow3_state.pt"
 DR_SPAAM = GOLDEN / "golden_dr_spaam_state.pt"
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

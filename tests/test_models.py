@@ -21,12 +21,7 @@ CLS_ATOL, REG_ATOL = 1e-5, 1e-4
 SIM_ATOL = 3e-5
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _threads():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")
