@@ -34,7 +34,9 @@ GOLDEN = Path(__file__).resolve().parent.parent / "tests" / "golden"
 
 
 def dense_attend(gate):
-    """The published attention: masked softmax over the full (N, N) logits, dense weighted sum."""
+    """The published attention: masked softmax over the full (N, N) logits, dense weighted sum.
+
+    The speed baseline here and the exactness reference of tests/test_models.py."""
     def attend(emb_x, emb_t, memory):
         B, N, _ = emb_x.shape
         mask = gate.neighbor_mask(N).to(emb_x.dtype)

@@ -25,7 +25,7 @@ from __future__ import annotations
 import os
 import tempfile
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import torch
 
@@ -160,15 +160,21 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     return out
 
 
-def load_model_state(module: torch.nn.Module, state: Mapping[str, torch.Tensor], source: str | os.PathLike) -> None:
+def load_model_state(module: torch.nn.Module, state: Mapping[str, torch.Tensor], source: str | os.PathLike,
+                     *, keep_fresh: Sequence[str] = ()) -> list[str]:
     """``module.load_state_dict(state, strict=True)`` with an error that names the file and the keys.
+
+    ``keep_fresh``: key prefixes that the file may lack; those tensors keep the module's own (fresh)
+    values. This is how DR-SPAAM starts from a trained DROW backbone: every other key must still be there
+    with its shape, so a wrong file cannot slip through half-loaded. Returns the keys kept fresh.
 
     Raises:
         CheckpointError: missing or unexpected keys, or tensors of the wrong shape; the message lists
         them (up to 10 of each) and names ``source``.
     """
     own = module.state_dict()
-    missing = [k for k in own if k not in state]
+    fresh = [k for k in own if k not in state and any(k.startswith(p) for p in keep_fresh)]
+    missing = [k for k in own if k not in state and k not in fresh]
     unexpected = [k for k in state if k not in own]
     shapes = [f"{k}: file {tuple(state[k].shape)} vs model {tuple(own[k].shape)}"
               for k in own if k in state and tuple(state[k].shape) != tuple(own[k].shape)]
@@ -184,7 +190,10 @@ def load_model_state(module: torch.nn.Module, state: Mapping[str, torch.Tensor],
         if shapes:
             parts.append(f"shape mismatch: {some(shapes)}")
         raise CheckpointError(f"checkpoint {source} does not fit {type(module).__name__}: " + "; ".join(parts))
+    if fresh:
+        state = {**own, **state}
     module.load_state_dict(state, strict=True)
+    return fresh
 
 
 def export_model(src: str | os.PathLike, dst: str | os.PathLike, *, half: bool = True) -> Path:

@@ -285,8 +285,15 @@ def train(args: TrainArgs, step_callback: Callable[[int, float], None] | None = 
     epoch, epoch_step, global_step = 0, 0, 0
     best_ap, history = None, []
     if args.init_from is not None:
-        load_model_state(net, load_checkpoint(args.init_from)["model_state"], args.init_from)
+        src = load_checkpoint(args.init_from)
+        # DR-SPAAM's layers are DROW's plus the attention gate, so a trained DROW backbone is a valid
+        # warm start: the gate keeps its fresh (seeded) initialisation and learns in this run.
+        src_model = canonical_model_name(src["model"]) if src.get("model") else None
+        keep_fresh = ("gate.",) if args.model == "DR-SPAAM" and src_model in ("DROW3", "DROW") else ()
+        fresh = load_model_state(net, src["model_state"], args.init_from, keep_fresh=keep_fresh)
         train_set["init_from"] = Path(args.init_from).name
+        if fresh:
+            train_set["init_fresh"] = sorted({k.split(".")[0] for k in fresh})
     if args.resume and out.is_file():
         ck = load_checkpoint(out)
         old = ck.get("args") or {}

@@ -247,6 +247,26 @@ def test_wrong_checkpoint_names_file_and_keys(tmp_path):
         Detector(junk, model="DROW3")
 
 
+def test_load_model_state_keep_fresh_only_spares_those_keys():
+    """DR-SPAAM from the golden DROW3 state: with keep_fresh=("gate.",) the backbone loads and the gate
+    keeps its own values; any other missing key is still an error."""
+    from detector.checkpoint import load_model_state
+    from detector.detector import build_model
+
+    drow = torch.load(STATE["DROW3"], weights_only=True)["model_state"]
+    torch.manual_seed(0)
+    net = build_model("DR-SPAAM")
+    gate_before = {k: v.clone() for k, v in net.state_dict().items() if k.startswith("gate.")}
+    fresh = load_model_state(net, drow, STATE["DROW3"], keep_fresh=("gate.",))
+    assert sorted(fresh) == sorted(gate_before)
+    own = net.state_dict()
+    assert all(torch.equal(own[k], v) for k, v in drow.items())
+    assert all(torch.equal(own[k], v) for k, v in gate_before.items())
+    partial = {k: v for k, v in drow.items() if not k.startswith("conv_cls.")}
+    with pytest.raises(CheckpointError, match=r"missing keys: conv_cls\.weight"):
+        load_model_state(build_model("DR-SPAAM"), partial, "partial.pt", keep_fresh=("gate.",))
+
+
 def test_checkpoint_roundtrip_weights_only_and_half(tmp_path, g):
     ref = torch.load(STATE["DR-SPAAM"], weights_only=True)["model_state"]
     opt_state = {"state": {0: {"step": torch.tensor(3.0), "exp_avg": torch.ones(4)}}, "param_groups": [{"lr": 1e-3}]}

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from detector.models import DrowNet, DrSpaam, SpatialAttentionMemory, _band_columns, dense_similarity
+from benchmarks.perf_nets import dense_attend   # the published attention, written out densely
+from detector.models import DrowNet, DrSpaam, SpatialAttentionMemory, dense_similarity
 
 GOLDEN = Path(__file__).parent / "golden"
 CLS_ATOL, REG_ATOL = 1e-5, 1e-4
@@ -154,28 +155,13 @@ def test_neighbor_mask_matches_golden(g, w):
     np.testing.assert_array_equal(m.neighbor_mask(450).numpy(), g[f"dr_spaam_w{w}_neighbor_mask"])
 
 
-def _dense_reference_attend(gate):
-    """The attention written as the explicit masked full softmax over (N, N) (test reference)."""
-    def attend(emb_x, emb_t, memory):
-        B, N, _ = emb_x.shape
-        mask = gate.neighbor_mask(N).to(emb_x.dtype)
-        sim = emb_x @ emb_t.transpose(1, 2)
-        sim = sim - 1e10 * (1.0 - mask)
-        e = torch.exp(sim - sim.max(dim=-1, keepdim=True)[0]) * mask
-        sim = e / e.sum(dim=-1, keepdim=True)
-        atten = (sim @ memory.reshape(B, N, -1)).view(memory.shape)
-        cols, valid = _band_columns(N, gate.window_size, gate.panoramic_scan, None)
-        return atten, torch.gather(sim, 2, cols.expand(B, N, -1)) * valid
-    return attend
-
-
 @pytest.mark.parametrize("w", [17, 11])
 def test_dense_reference_gate_reproduces_golden_sim(g, w):
     # The module path with the attention swapped for the explicit masked full softmax reproduces
     # the golden attention of frame 9: this pins down what the band attention has to compute.
     m = _spaam(w)
     m.use_fast_path = False
-    m.gate._attend = _dense_reference_attend(m.gate)
+    m.gate._attend = dense_attend(m.gate)
     cpf = torch.from_numpy(g["cutouts_per_frame"])
     with torch.no_grad():
         for t in range(10):
@@ -194,7 +180,7 @@ def test_band_attention_equals_masked_full_softmax(n, window, panoramic):
     emb_t = torch.randn(2, n, 128, generator=gen, dtype=torch.float64) * 3
     memory = torch.randn(2, n, 256, 14, generator=gen, dtype=torch.float64)
     atten, band = gate._attend(emb_x, emb_t, memory)
-    ref_atten, ref_band = _dense_reference_attend(gate)(emb_x, emb_t, memory)
+    ref_atten, ref_band = dense_attend(gate)(emb_x, emb_t, memory)
     torch.testing.assert_close(band, ref_band, rtol=0, atol=1e-12)
     torch.testing.assert_close(atten, ref_atten, rtol=0, atol=1e-12)
     dense = gate.dense_similarity(band)

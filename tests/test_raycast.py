@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pymunk
 import pytest
+from closed_forms import ray_circle, ray_segment
 
 from crowdsim.raycast import cast_rays, cast_spots, polygon_edges
 
@@ -23,29 +24,6 @@ def unit(angles):
 def fan(n, lo, hi, origin=(0.0, 0.0)):
     ang = np.linspace(lo, hi, n)
     return np.tile(np.asarray(origin, float), (n, 1)), unit(ang), np.zeros(n), ang
-
-
-# --- closed forms --------------------------------------------------------------------------------
-def ray_circle(o, d, c, r):
-    """Closed form: distance along unit d from o to the circle (c, r), inf if missed or o inside."""
-    f = np.asarray(c, float) - o
-    along = f @ d
-    perp2 = f @ f - along * along
-    if f @ f <= r * r or along <= 0 or perp2 > r * r:
-        return math.inf
-    return along - math.sqrt(r * r - perp2)
-
-
-def ray_segment(o, d, a, b):
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    e = b - a
-    den = d[0] * e[1] - d[1] * e[0]
-    if den == 0:
-        return math.inf
-    w = a - o
-    s = (w[0] * e[1] - w[1] * e[0]) / den
-    u = (w[0] * d[1] - w[1] * d[0]) / den
-    return s if (s >= 0 and 0 <= u <= 1) else math.inf
 
 
 def test_wall_and_circle_closed_form():

@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+from closed_forms import ray_circle, ray_segment
 
 from crowdsim.ground_truth import NO_OBJECT, Part
 from crowdsim.raycast import polygon_edges
@@ -12,27 +13,6 @@ from crowdsim.scanner import PRESETS, Scan, ScannerSpec, SweepGeometry, measure,
 
 DROW = ScannerSpec()
 IDEAL = DROW.ideal()
-
-
-# --- closed forms, independent of crowdsim.raycast -------------------------------------------------
-def ray_circle(o, d, c, r):
-    f = np.asarray(c, float) - o
-    along = f @ d
-    perp2 = f @ f - along * along
-    if f @ f <= r * r or along <= 0 or perp2 > r * r:
-        return math.inf
-    return along - math.sqrt(r * r - perp2)
-
-
-def ray_segment(o, d, a, b):
-    e = b - a
-    den = d[0] * e[1] - d[1] * e[0]
-    if den == 0:
-        return math.inf
-    w = a - o
-    s = (w[0] * e[1] - w[1] * e[0]) / den
-    u = (w[0] * d[1] - w[1] * d[0]) / den
-    return s if (s >= 0 and 0 <= u <= 1) else math.inf
 
 
 def nearest(o, d, g: SweepGeometry, dt, max_range):

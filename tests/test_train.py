@@ -11,7 +11,7 @@ import torch
 
 from dettrain_data import write_dataset
 from detector import train as T
-from detector.checkpoint import load_checkpoint
+from detector.checkpoint import CheckpointError, load_checkpoint
 from detector.cutout import scans_to_cutout
 from detector.detector import Detector
 from detector.drow import DrowSamples
@@ -273,6 +273,29 @@ def test_init_from_starts_at_those_weights(data, tmp_path, uninterrupted):
                                                                          if v.is_floating_point())
     assert not torch.allclose(load_checkpoint(fresh)["model_state"][w], init[w])   # without it: a fresh init
     assert load_checkpoint(out)["train_set"]["init_from"] == src.name
-    with pytest.raises(Exception, match="does not fit|missing|unexpected"):
-        run(data, tmp_path / "bad.pt", "--model", "DR-SPAAM", "--num-scans", "2", "--crop-points", "16",
-            "--init-from", str(src), "--max-steps", "1", "--val-max-samples", "0")
+    assert "init_fresh" not in load_checkpoint(out)["train_set"]
+
+
+def test_init_dr_spaam_from_a_drow_backbone(data, tmp_path, uninterrupted):
+    """DR-SPAAM warm-started from DROW3: every shared layer is DROW3's, the gate is the seeded fresh init
+    (the same as in a run without --init-from); the reverse direction is refused, naming the gate keys."""
+    _, src = uninterrupted
+    drow = load_checkpoint(src)["model_state"]
+    tiny = ("--max-steps", "1", "--lr-start", "1e-12", "--lr-end", "1e-13")
+    warm, cold = tmp_path / "warm.pt", tmp_path / "cold.pt"
+    run(data, warm, *SPAAM_RUN, "--init-from", str(src), *tiny)
+    run(data, cold, *SPAAM_RUN, *tiny)
+    w, c = load_checkpoint(warm), load_checkpoint(cold)
+    assert w["train_set"]["init_fresh"] == ["gate"]
+    floats = [k for k, v in drow.items() if v.is_floating_point() and "running" not in k]
+    assert floats and all(k in w["model_state"] for k in drow)
+    for k in floats:
+        torch.testing.assert_close(w["model_state"][k], drow[k], atol=1e-6, rtol=0)
+    gate = [k for k in w["model_state"] if k.startswith("gate.") and "running" not in k
+            and w["model_state"][k].is_floating_point()]
+    assert gate
+    for k in gate:   # not loaded from anywhere: the same seeded init as the cold run
+        torch.testing.assert_close(w["model_state"][k], c["model_state"][k], atol=1e-6, rtol=0)
+    assert not torch.allclose(w["model_state"][floats[0]], c["model_state"][floats[0]])
+    with pytest.raises(CheckpointError, match=r"unexpected keys: gate\."):
+        run(data, tmp_path / "bad.pt", *DROW3_RUN, "--init-from", str(warm), "--max-steps", "1")
