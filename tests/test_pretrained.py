@@ -1,0 +1,45 @@
+"""The shipped detectors (detector/weights/): present, small, self-describing, and they have learned.
+
+The learning check is a user's CI test (crowdsim.testing) on a stream that is not in the benchmark suite:
+untrained networks score an AP0.5 of at most 0.01 there, the shipped ones about 0.3 (199 counted persons),
+so a file that was never trained, or saved without its weights, fails.
+"""
+from __future__ import annotations
+
+import pytest
+
+from crowdsim.testing import score_detections, scenario_stream
+from detector.checkpoint import load_checkpoint
+from detector.detector import canonical_model_name
+from detector.pretrained import PRETRAINED, available, load_pretrained, pretrained_path
+
+BURN_IN = 10     # DR-SPAAM's template and DROW's five scans fill up first
+
+
+@pytest.fixture(scope="module")
+def stream():
+    return list(scenario_stream("crossing", seed=11, num_scans=30))
+
+
+def test_all_shipped_models_are_present():
+    assert available() == list(PRETRAINED)
+
+
+@pytest.mark.parametrize("name", list(PRETRAINED))
+def test_shipped_file_is_small_half_precision_and_self_describing(name):
+    path = pretrained_path(name)
+    assert path.stat().st_size < 10 * 2**20
+    ck = load_checkpoint(path)
+    assert ck["half"] is True and ck.get("optimizer_state") is None
+    assert canonical_model_name(ck["model"]) == PRETRAINED[name][1]
+    assert {"num_scans", "window_size", "cutout"} <= set(ck["model_config"])
+    assert ck["global_step"] > 0 and ck["train_set"]["recordings"]
+
+
+@pytest.mark.parametrize("name", list(PRETRAINED))
+def test_shipped_model_has_learned(name, stream, one_torch_thread):
+    det = load_pretrained(name, precision="float32")
+    dets = [det(scan.ranges)[:2] for scan, _ in stream]
+    score = score_detections(dets[BURN_IN:], [gt for _, gt in stream][BURN_IN:], radius=0.5, min_beams=3)
+    assert score.num_ground_truth > 100
+    assert score.ap > 0.15, f"{name}: AP0.5 {score.ap:.3f} on a crossing stream; has this model learned?"
