@@ -1,7 +1,7 @@
 """The shipped detectors (detector/weights/): present, small, self-describing, and they have learned.
 
 The learning check is a user's CI test (crowdsim.testing) on a stream that is not in the benchmark suite:
-untrained networks score an AP0.5 of at most 0.01 there, the shipped ones about 0.3 (199 counted persons),
+untrained networks score an AP0.5 of at most 0.01 there, the shipped ones 0.26-0.36 (199 counted persons),
 so a file that was never trained, or saved without its weights, fails.
 """
 from __future__ import annotations
