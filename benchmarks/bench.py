@@ -16,8 +16,8 @@ delivers every s-th scan. For each stride s the detectors see exactly that strea
   The first :data:`BURN_IN` scans of each recording are streamed but never scored, at any stride, so
   that up to stride 5 every scored scan has its full context.
 * the real DROW test split (``--drow-dir``) is annotated sparsely, so each annotated scan is scored
-  with the scans before it at stride s as its context (:data:`CONTEXT` scans: enough to fill DROW's
-  five-scan buffer and to warm DR-SPAAM's template), as the paper did.
+  with the scans before it at stride s as its context (:data:`detector.eval_cli.DEFAULT_CONTEXT` scans,
+  or DROW's own T: enough to fill DROW's buffer and to warm DR-SPAAM's template), as the paper did.
 
 Scoring is the DROW protocol (:mod:`detector.evaluation`) at 0.3 m and 0.5 m. Persons hit by fewer
 than ``--min-beams`` beams cannot be seen at all; they are "don't care" through the evaluation's
@@ -51,10 +51,10 @@ from crowdsim.ground_truth import AgentClass
 from crowdsim.scanner import get_scanner
 from detector import drow
 from detector.evaluation import evaluate
+from detector.jsonio import write_json_atomic
 
 PROG = "crowdsim-bench"
 RADII = (0.3, 0.5)
-CONTEXT = {"DR-SPAAM": 10, "DROW3": 1, "DROW": 5}
 DEFAULT_MIN_BEAMS = 3
 
 
@@ -186,17 +186,6 @@ class Method:
     model: str                   # "DR-SPAAM", "DROW3" or "DROW"
     ckpt: Path
     kwargs: dict = field(default_factory=dict, hash=False)
-
-    @property
-    def context(self) -> int:
-        """Scans of context on sparsely annotated data: DROW's own T, ten for DR-SPAAM's template."""
-        if self.model == "DROW":
-            if "num_scans" in self.kwargs:
-                return int(self.kwargs["num_scans"])
-            from detector.checkpoint import load_checkpoint
-
-            return int((load_checkpoint(self.ckpt).get("model_config") or {}).get("num_scans", CONTEXT["DROW"]))
-        return CONTEXT[self.model]
 
     def build(self, precision: str, device: str, beam_angles: np.ndarray | None = None):
         from detector.detector import Detector
@@ -408,12 +397,6 @@ def _plot(path: Path, stride: int, curves: dict[str, Any], data: str) -> None:
     os.replace(tmp, path)
 
 
-def _write_json_atomic(path: Path, obj: Any) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, sort_keys=True, default=float) + "\n")
-    os.replace(tmp, path)
-
-
 # ----------------------------------------------------------------------------------------------
 # the command
 # ----------------------------------------------------------------------------------------------
@@ -432,11 +415,9 @@ def _parse_strides(args) -> list[int]:
 
 def _auto_precision() -> str:
     """bfloat16 where the CPU computes it natively (AMX / AVX512-BF16), else float32."""
-    try:
-        flags = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return "float32"
-    return "bfloat16" if ("amx_bf16" in flags or "avx512_bf16" in flags) else "float32"
+    from detector.detector import cpu_has_bf16
+
+    return "bfloat16" if cpu_has_bf16() else "float32"
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -518,12 +499,16 @@ def _run(args) -> int:
     rows: list[dict] = []
     results: dict[tuple[str, int, str], Any] = {}
     all_dets: dict[tuple[str, int, str], Detections] = {}
+    from detector.eval_cli import DEFAULT_CONTEXT
+
+    # one detector per method; every stream starts with its reset()
+    detectors = {m.name: m.build(precision, args.device, beam_angles) for m in methods}
     for data, seqs, simulated in datasets:
         gt = ground_truth_arrays(seqs, args.min_beams if simulated else 0)
         for stride in strides:
             for m in methods:
-                det = m.build(precision, args.device, beam_angles)
-                context = 0 if simulated else m.context
+                det = detectors[m.name]
+                context = 0 if simulated else DEFAULT_CONTEXT.get(m.model, det.num_scans)
                 work = sum(s.scans.shape[0] if simulated else
                            sum(len(context_rows(int(r), stride, context)) for r in s.annotated_rows) for s in seqs)
                 dets = Detections()
@@ -545,7 +530,7 @@ def _run(args) -> int:
                              "persons": int(sum(sum(len(p) for p in x.persons) for x in s))}
                          for d, s, _ in datasets},
             "results": rows}
-    _write_json_atomic(args.out / "results.json", info)
+    write_json_atomic(args.out / "results.json", info)
     tmp = args.out / "results.csv.tmp"
     with open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))

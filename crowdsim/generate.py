@@ -73,6 +73,7 @@ from crowdsim.gait import leg_radius_at
 from crowdsim.ground_truth import DROW_SUFFIX, AgentClass
 from crowdsim.robot import OdometryNoise
 from crowdsim.scanner import ScannerSpec, get_scanner
+from detector.jsonio import write_json_atomic
 
 PROG = "crowdsim-generate"
 MANIFEST_FORMAT = "crowdsim-generate/1"
@@ -508,18 +509,6 @@ def _config_record(config: GenerateConfig) -> dict[str, Any]:
             "scanner_spec": config.scanner_spec().to_dict()}
 
 
-def _write_json_atomic(path: Path, obj: Any) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "w") as f:
-            json.dump(obj, f, indent=1, sort_keys=True)
-            f.write("\n")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
 def _check_existing(out: Path, record: dict[str, Any]) -> None:
     """Refuse to mix configurations in one folder."""
     for name in ("manifest.json", PLAN_FILE):
@@ -597,7 +586,7 @@ def generate(out_dir: str | Path, config: GenerateConfig = GenerateConfig(), *, 
         out.mkdir(parents=True, exist_ok=True)
         _check_existing(out, record)
         if not (out / "manifest.json").exists() and not (out / PLAN_FILE).exists():
-            _write_json_atomic(out / PLAN_FILE, record)
+            write_json_atomic(out / PLAN_FILE, record, indent=1)
         todo = [p for p in plans if not _is_complete(out, p)]
         done_before = len(plans) - len(todo)
         for p in todo:
@@ -635,7 +624,7 @@ def generate(out_dir: str | Path, config: GenerateConfig = GenerateConfig(), *, 
                 bar.close()
 
         manifest = _manifest(out, config, record, plans)
-        _write_json_atomic(out / "manifest.json", manifest)
+        write_json_atomic(out / "manifest.json", manifest, indent=1)
         if (out / PLAN_FILE).exists():
             (out / PLAN_FILE).unlink()
     except OSError as e:
@@ -651,7 +640,7 @@ def generate(out_dir: str | Path, config: GenerateConfig = GenerateConfig(), *, 
                "scans_simulated": sim_scans, "scans_per_s": sim_scans / (t_end - t_start) if t_end > t_start else None,
                "recordings": sorted(timings, key=lambda t: t["name"])}
     try:
-        _write_json_atomic(out / "run_log.json", run_log)
+        write_json_atomic(out / "run_log.json", run_log, indent=1)
     except OSError as e:
         raise GenerateError(_os_error_message(e, out)) from e
     return GenerateResult(manifest=manifest, run_log=run_log, plans=plans)

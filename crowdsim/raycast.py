@@ -236,7 +236,7 @@ def _any_c(z: np.ndarray) -> bool:
     return bool(z.view(np.float64).any()) if z.shape[0] else False
 
 
-def _narrow(o, cd, dt, beams, prims, sa, sb, cc, cv, cr, max_range, sub, N, moving=None):
+def _narrow(o, cd, dt, beams, prims, sa, sb, cc, cv, cr, max_range, sub, N, moving):
     """Narrow phase and reduction over candidate pairs: flat (K N,) ``t`` and ``hit``, ray k of beam j at
     k N + j. ``cd``: conjugated unit directions (multiplying by them turns into the beam's frame).
     ``moving``: whether any circle moves and any ray time is not zero (computed when None)."""
@@ -285,10 +285,8 @@ def _narrow(o, cd, dt, beams, prims, sa, sb, cc, cv, cr, max_range, sub, N, movi
         if n_c:
             jb, kp = beams[n_seg:], prims[n_seg:] - S
             f = cc[kp] - o[jb]
-            if moving is None:
-                moving = _any_c(cv) and bool(dt.any())
             if moving:                                  # moving circles: where they are at the beam's time
-                f += cv[kp] * dt.astype(np.complex128)[jb]
+                f += cv[kp] * dt[jb]
             z = f * cd[jb]                              # circle centre in the beam frame
             rk = cr[kp]
             if K > 1:                                   # along and across each sub-ray
@@ -352,7 +350,7 @@ def _sweep_hint(o, ang, dt):
     return o_ref, d_o, a_ref, rel, perm, float(dt.min()), float(dt.max())
 
 
-def _candidate_pairs(hint, halfwidth, dt, sa, sb, cc, cv, cr, max_range, cv_any=None):
+def _candidate_pairs(hint, halfwidth, dt, sa, sb, cc, cv, cr, max_range, cv_any):
     """Broad phase: (beam, primitive) pairs that may hit, primitive-major (segments first, then circles).
 
     ``hint`` as :func:`_sweep_hint` returns it; ``halfwidth``: largest angle of a beam's sub-rays from
@@ -382,7 +380,7 @@ def _candidate_pairs(hint, halfwidth, dt, sa, sb, cc, cv, cr, max_range, cv_any=
     if C:
         pc = np.subtract(cc, o_ref, out=pa[S:])
         rho_c = np.add(cr, d_o, out=rho[S:])
-        if dt_hi > dt_lo and (_any_c(cv) if cv_any is None else cv_any):
+        if dt_hi > dt_lo and cv_any:
             # the disc that holds the circle during the sweep
             if dt_hi + dt_lo != 0.0:
                 pc += cv * (0.5 * (dt_lo + dt_hi))

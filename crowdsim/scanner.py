@@ -343,7 +343,6 @@ class _Plan:
     sub: tuple | None       # raycast._subrays(offsets)
     centre: int             # index of the centre sub-ray (K // 2; 0 without sub-rays)
     step: float             # angle increment between beams
-    dt_c: np.ndarray        # (N,) complex128 copy of dt (the raycaster moves circles with it)
     dt_first: float         # dt[0], dt[-1], the middle of the sweep and the half-span of its times
     dt_last: float
     dt_mid: float
@@ -374,13 +373,12 @@ def _plan(spec: ScannerSpec) -> _Plan:
         # one has offset exactly 0, so it is bitwise the centre ray.
         offsets = ((np.arange(K) + 0.5) / K - 0.5) * spec.beam_divergence
         offsets[K // 2] = 0.0
-    dt_c = dt.astype(np.complex128)
-    for a in (angles, dt, offsets, dt_c):
+    for a in (angles, dt, offsets):
         if a is not None:
             a.flags.writeable = False
     first, last = float(dt[0]), float(dt[-1])
     p = _Plan(angles=angles, dt=dt, offsets=offsets, sub=None if offsets is None else _subrays(offsets),
-              centre=0 if offsets is None else K // 2, step=spec.angle_increment, dt_c=dt_c,
+              centre=0 if offsets is None else K // 2, step=spec.angle_increment,
               dt_first=first, dt_last=last, dt_mid=0.5 * (first + last), dt_half=0.5 * (last - first))
     if len(_PLANS) < 256:
         _PLANS[spec] = p

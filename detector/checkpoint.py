@@ -11,9 +11,9 @@ File format (one ``torch.save`` dict, readable with ``torch.load(path, weights_o
   ``"optimizer_state"``, ``"scheduler_state"``, ``"rng_state"``, ``"seed"``, ``"train_set"``,
   ``"best_val_ap"``, ``"half"`` and any ``extra`` keys.
 
-``half=True`` stores the floating-point tensors of ``model_state`` (and of the optimizer state) as
-float16, which halves the file (DR-SPAAM: 7.9 MB -> 4.0 MB); :func:`load_checkpoint` converts them
-back to float32. The published loader copes with it as well: ``load_state_dict`` copies into the
+``half=True`` stores the floating-point tensors of ``model_state`` as float16, which halves the file
+(DR-SPAAM: 7.9 MB -> 4.0 MB); :func:`load_checkpoint` converts them back to float32. An optimizer
+state stays float32: Adam's step count and its tiny second moments do not survive float16. The published loader copes with it as well: ``load_state_dict`` copies into the
 float32 parameters. Rounding to float16 moves weights by up to 2^-11 relative, so a half checkpoint
 is for shipping, not for resuming a training run exactly.
 
@@ -103,8 +103,6 @@ def save_checkpoint(path: str | os.PathLike, model_state: Mapping[str, torch.Ten
         ckpt.update(extra)
     if half:
         ckpt["model_state"] = _map_floats(ckpt["model_state"], torch.float16, only=torch.float32)
-        if optimizer_state is not None:
-            ckpt["optimizer_state"] = _map_floats(optimizer_state, torch.float16, only=torch.float32)
 
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -155,8 +153,6 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
         out.setdefault(k, None)
     if out.get("half"):
         out["model_state"] = _map_floats(out["model_state"], torch.float32, only=torch.float16)
-        if out.get("optimizer_state") is not None:
-            out["optimizer_state"] = _map_floats(out["optimizer_state"], torch.float32, only=torch.float16)
     return out
 
 

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import sys
 import time
@@ -39,7 +38,8 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 
 from detector.evaluation import EvalResult, evaluate
-from detector.postprocess import PostprocessConfig, postprocess
+from detector.jsonio import write_json_atomic
+from detector.postprocess import PostprocessConfig
 
 __all__ = ["evaluate_frames", "ScanPrediction", "RecordingPredictions", "predict_recording", "predict_split",
            "score_predictions", "context_rows", "tune_voting", "main", "VOTING_BIN_SIZES"]
@@ -265,18 +265,6 @@ def plot_pr(overall: EvalResult, path: Path, label: str) -> None:
     plt.close(fig)
 
 
-def _json_safe(obj: Any) -> Any:
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {str(k): _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return _json_safe(obj.item())
-    return obj
-
-
 # --------------------------------------------------------------------------------------------
 # the command
 
@@ -359,8 +347,7 @@ def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "recordings": {n: {"num_annotated_scans": counts[n], **r.to_dict()} for n, r in per_rec.items()},
         "seconds": time.perf_counter() - t0,
     }
-    result = _json_safe(result)
-    (out / "results.json").write_text(json.dumps(result, indent=2) + "\n")
+    write_json_atomic(out / "results.json", result)
     curves = {}
     for r in overall.results:
         tag = f"r{r.radius:g}".replace(".", "")

@@ -285,6 +285,7 @@ def test_checkpoint_roundtrip_weights_only_and_half(tmp_path, g):
     raw_half = torch.load(half, weights_only=True)
     assert raw_half["model_state"]["gate.conv.0.weight"].dtype == torch.float16
     assert raw_half["model_state"]["conv_block_1.0.0.weight"].dtype == torch.float16
+    assert raw_half["optimizer_state"]["state"][0]["step"].dtype == torch.float32   # never halved
     nbt = [k for k in ref if k.endswith("num_batches_tracked")]
     assert nbt and all(raw_half["model_state"][k].dtype == ref[k].dtype for k in nbt)
     assert half.stat().st_size < 0.6 * full.stat().st_size
