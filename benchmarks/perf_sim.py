@@ -12,7 +12,8 @@ wall clock and as CPU time (``time.process_time``, the steadier figure on a shar
 the time the process waited for a core).
 
 - ``laser``: scans per second of ``crowdsim.scanner.measure`` against the number of pedestrians (10, 50,
-  200), time skew and mixed pixels on/off (labels always on: every scan carries per-beam labels), and of
+  200), time skew and the echo model with reflectivity on/off (labels always on: every scan carries
+  per-beam labels), and of
   the pymunk oracle (baseline). Scene: a room of 20 m x 12 m with 30 wall segments (4 outer walls, 5
   boxes, 6 free walls), P persons = 2P leg circles (radius 5-7 cm, random velocities of a walking
   person's legs, up to about 3 m/s for a swing leg) at random places, the DROW preset scanner near the
@@ -25,6 +26,10 @@ the time the process waited for a core).
 - ``world``: ``World.advance`` (physics, crowd, gait) and ``World.step`` (plus the scan and its ground
   truth) steps per second for the ``hall``, ``crossing`` and ``aisle`` presets at 10/50/200 pedestrians
   where the preset can place them; baselines: ``advance`` (the laser's share of a step) and real time.
+  ``--baseline REV`` also times ``World.step`` of that git revision (exported with ``git archive`` into a
+  temporary folder and run in a child process), round by round interleaved with this version's, on the
+  same preset, seed and crowd size, and prints the ratio (the scans differ by design where the sensor
+  model changed: no equality check).
 - ``env``: ``CrowdEnv.step`` steps per second (episodes reset as they end), directly, through
   ``gymnasium.make``, and as ``gymnasium.make_vec`` sync and async x2 (total env steps per second; the
   async CPU time includes the workers'); baseline: the direct single env.
@@ -37,6 +42,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import gc
+import importlib
+import importlib.abc
+import importlib.util
 import math
 import os
 import re
@@ -54,7 +62,7 @@ from crowdsim.raycast import polygon_edges
 from crowdsim.scanner import ScannerSpec, SweepGeometry, measure, sweep_rays
 
 ROOM_W, ROOM_H = 20.0, 12.0
-GOAL_SCANS_PER_S = 2000.0     # the issue's goal: 50 persons, skew + mixed pixels + labels, one core
+GOAL_SCANS_PER_S = 2000.0     # the issue's goal: 50 persons, skew + echoes + reflectivity + labels, one core
 
 # pymunk categories as in STACK.md
 WALL_CAT, LEG_CAT, LASER_CAT = 0x1, 0x2, 0x10
@@ -231,55 +239,99 @@ def _row(persons: int, method: str, variant: str, wall: float, cpu: float) -> di
 
 
 # --- a baseline version of the scanner -----------------------------------------------------------
-def load_baseline(ref: str | os.PathLike) -> types.ModuleType:
-    """The ``crowdsim.scanner`` module of another version, with its own ``crowdsim.raycast``.
+_BASELINE_MODULES = ("raycast", "echoes", "materials", "ground_truth", "measurement", "scanner")
 
-    ``ref``: a directory holding ``raycast.py`` and ``scanner.py``, or a git revision of this repository
-    (read with ``git show``, which changes nothing). The two files are loaded as private modules (their
-    classes are distinct from the current ones: convert specs and geometries with :func:`to_baseline`).
+
+class _SourceModules(importlib.abc.MetaPathFinder, importlib.abc.Loader):
+    """Imports private modules from source text (so that a baseline's circular imports work as usual)."""
+
+    def __init__(self, sources: dict[str, tuple[str, str]]) -> None:
+        self.sources = sources                        # module name -> (file label, source)
+
+    def find_spec(self, fullname, path, target=None):  # noqa: D102
+        return importlib.util.spec_from_loader(fullname, self) if fullname in self.sources else None
+
+    def create_module(self, spec):                    # noqa: D102
+        return None
+
+    def exec_module(self, module) -> None:            # noqa: D102
+        label, src = self.sources[module.__name__]
+        exec(compile(src, label, "exec"), module.__dict__)
+
+
+def load_baseline(ref: str | os.PathLike) -> types.ModuleType:
+    """The ``crowdsim.scanner`` module of another version, with its own laser modules.
+
+    ``ref``: a directory holding ``raycast.py`` and ``scanner.py`` (and, for versions that have them,
+    ``echoes.py``, ``materials.py``, ``ground_truth.py``, ``measurement.py``), or a git revision of this
+    repository (read with ``git show``, which changes nothing). The files are loaded as private modules that
+    import one another (their classes are distinct from the current ones: convert specs and geometries with
+    :func:`to_baseline`); a module the version lacks is the current one.
     """
     root = Path(__file__).resolve().parents[1]
     path = Path(ref)
-    srcs = {}
-    for name in ("raycast", "scanner"):
+    srcs: dict[str, str] = {}
+    for name in _BASELINE_MODULES:
         if path.is_dir():
             f = path / f"{name}.py"
-            if not f.is_file():
-                raise ValueError(f"--baseline {ref}: no {name}.py in that directory")
-            srcs[name] = f.read_text()
-        else:
-            try:
-                res = subprocess.run(["git", "-C", str(root), "show", f"{ref}:crowdsim/{name}.py"],
-                                     capture_output=True, text=True)
-            except OSError as e:                         # no git
-                res = subprocess.CompletedProcess([], 1, "", str(e))
-            if res.returncode != 0:
-                raise ValueError(f"--baseline {ref}: neither a directory nor a git revision with "
-                                 f"crowdsim/{name}.py: {res.stderr.strip()}")
+            if f.is_file():
+                srcs[name] = f.read_text()
+            continue
+        try:
+            res = subprocess.run(["git", "-C", str(root), "show", f"{ref}:crowdsim/{name}.py"],
+                                 capture_output=True, text=True)
+        except OSError as e:                             # no git
+            res = subprocess.CompletedProcess([], 1, "", str(e))
+        if res.returncode == 0:
             srcs[name] = res.stdout
+        elif name in ("raycast", "scanner"):
+            raise ValueError(f"--baseline {ref}: neither a directory nor a git revision with "
+                             f"crowdsim/{name}.py: {res.stderr.strip()}")
+    for name in ("raycast", "scanner"):
+        if name not in srcs:
+            raise ValueError(f"--baseline {ref}: no {name}.py in that directory")
     tag = "_perf_baseline_" + re.sub(r"\W", "_", str(ref))
-    rc = types.ModuleType(tag + "_raycast")
-    sys.modules[rc.__name__] = rc                       # dataclasses look their module up there
-    exec(compile(srcs["raycast"], f"<baseline {ref}>/raycast.py", "exec"), rc.__dict__)
-    scanner_src, n = re.subn(r"from crowdsim\.raycast import", f"from {rc.__name__} import", srcs["scanner"])
-    if n == 0:
-        raise ValueError(f"--baseline {ref}: scanner.py does not import from crowdsim.raycast")
-    sc = types.ModuleType(tag + "_scanner")
-    sys.modules[sc.__name__] = sc
-    exec(compile(scanner_src, f"<baseline {ref}>/scanner.py", "exec"), sc.__dict__)
+    private = {n: f"{tag}_{n}" for n in srcs}
+
+    def rewrite(src: str) -> str:
+        for n, m in private.items():
+            src = re.sub(rf"\bfrom crowdsim\.{n} import", f"from {m} import", src)
+            src = re.sub(rf"\bfrom crowdsim import {n}\b", f"import {m} as {n}", src)
+        return src
+
+    finder = _SourceModules({private[n]: (f"<baseline {ref}>/{n}.py", rewrite(s)) for n, s in srcs.items()})
+    sys.meta_path.insert(0, finder)
+    try:
+        sc = importlib.import_module(private["scanner"])
+    finally:
+        sys.meta_path.remove(finder)
     sc.baseline_ref = str(ref)
     return sc
 
 
-def to_baseline(base: types.ModuleType, spec: ScannerSpec, geometry: SweepGeometry) -> tuple:
-    """``spec`` and ``geometry`` as the baseline module's own classes."""
-    g = base.SweepGeometry(**{f.name: getattr(geometry, f.name) for f in dataclasses.fields(geometry)})
-    return base.ScannerSpec(**spec.to_dict()), g
+def _baseline_changes(base: types.ModuleType, time_skew: bool, echoes: bool) -> dict:
+    """Spec changes of the baseline for a variant: its mixed pixels stand for the echo model in a version
+    from before it (crowdsim 0.1)."""
+    known = {f.name for f in dataclasses.fields(base.ScannerSpec)}
+    out: dict = {} if time_skew else {"time_skew": False}
+    if not echoes:
+        out.update({"mixed_pixels": False} if "mixed_pixels" in known
+                   else {"echoes": False, "reflectivity_limit": False})
+    return out
+
+
+def to_baseline(base: types.ModuleType, spec_changes: dict, geometry: SweepGeometry) -> tuple:
+    """The baseline's default spec with ``spec_changes``, and ``geometry`` as the baseline's own class (the
+    fields it knows: an older version has no reflectivities or glass)."""
+    known = {f.name for f in dataclasses.fields(base.SweepGeometry)}
+    g = base.SweepGeometry(**{f.name: getattr(geometry, f.name) for f in dataclasses.fields(geometry)
+                              if f.name in known})
+    return dataclasses.replace(base.ScannerSpec(), **spec_changes), g
 
 
 def _same_scan(a, b) -> bool:
     """Bitwise equality of two scans (also the sign of zeros)."""
-    for f in ("ranges", "exact_ranges", "beam_object", "beam_part"):
+    for f in ("ranges", "exact_ranges", "beam_object", "beam_part"):   # (an older Scan has no beam_return)
         x, y = np.asarray(getattr(a, f)), np.asarray(getattr(b, f))
         if x.dtype != y.dtype or x.shape != y.shape or x.tobytes() != y.tobytes():
             return False
@@ -301,18 +353,24 @@ def bench_laser(quick: bool = False, persons_list: Iterable[int] = (10, 50, 200)
     repeats = (3 if quick else 5) if repeats is None else repeats
     base = load_baseline(baseline) if isinstance(baseline, (str, os.PathLike)) else baseline
     drow = ScannerSpec()
-    variants = [("skew+mixed", drow),
-                ("skew, no mixed", drow.replace(mixed_pixels=False)),
-                ("no skew+mixed", drow.replace(time_skew=False)),
-                ("no skew, no mixed", drow.replace(time_skew=False, mixed_pixels=False))]
+    plain = dict(echoes=False, reflectivity_limit=False)
+    # (label, this version's spec, the baseline's spec as changes to its default, whether scans must agree):
+    # the echo model and the reflectivity limit replaced the mixed pixels, so those variants are timed against
+    # the baseline's mixed pixels without an equality check; without them both give the same scans
+    variants = [("skew+echoes+refl.", drow, (True, True), False),
+                ("skew, no echoes", drow.replace(**plain), (True, False), True),
+                ("no skew+echoes+refl.", drow.replace(time_skew=False), (False, True), False),
+                ("no skew, no echoes", drow.replace(time_skew=False, **plain), (False, False), True)]
+    if base is not None and "mixed_pixels" not in {f.name for f in dataclasses.fields(base.ScannerSpec)}:
+        variants = [(lab, sp, ch, True) for lab, sp, ch, _ in variants]   # the same model: scans must agree
     for persons in persons_list:
         scenes = [room_scene(100 + i, persons) for i in range(n_scenes)]
-        for label, spec in variants:
+        for label, spec, base_changes, comparable in variants:
             rng = np.random.default_rng(0)
             it = iter(range(1 << 62))
             fns = [lambda: measure(spec, scenes[next(it) % n_scenes], 0.0, rng)]  # noqa: E731
             if base is not None:
-                pairs = [to_baseline(base, spec, g) for g in scenes]
+                pairs = [to_baseline(base, _baseline_changes(base, *base_changes), g) for g in scenes]
                 b_rng = np.random.default_rng(0)
                 b_it = iter(range(1 << 62))
 
@@ -321,11 +379,12 @@ def bench_laser(quick: bool = False, persons_list: Iterable[int] = (10, 50, 200)
                     return base.measure(bs, bg, 0.0, b_rng)
 
                 fns.append(old)
-                same = all(_same_scan(measure(spec, g, 0.5, np.random.default_rng(k)),
-                                      base.measure(bs, bg, 0.5, np.random.default_rng(k)))
-                           for k, (g, (bs, bg)) in enumerate(zip(scenes, pairs)))
-                notes.append(f"{persons:4d} persons, {label}: scans bitwise equal to the baseline's "
-                             f"({n_scenes} scenes): {'yes' if same else 'NO'}")
+                if comparable:
+                    same = all(_same_scan(measure(spec, g, 0.5, np.random.default_rng(k)),
+                                          base.measure(bs, bg, 0.5, np.random.default_rng(k)))
+                               for k, (g, (bs, bg)) in enumerate(zip(scenes, pairs)))
+                    notes.append(f"{persons:4d} persons, {label}: scans bitwise equal to the baseline's "
+                                 f"({n_scenes} scenes): {'yes' if same else 'NO'}")
             times = per_call_many(fns, min_time, repeats)
             rows.append(_row(persons, "numpy measure", label, *times[0]))
             if base is not None:
@@ -362,26 +421,101 @@ def _laser_ratios(rows: list[dict]) -> list[str]:
             continue
         p, v = r["persons"], r["variant"]
         o = pick.get((p, "pymunk oracle", "no skew"))
-        if o is not None and v == "skew+mixed":
+        if o is not None and v == "skew+echoes+refl.":
             out.append(f"{p:4d} persons: numpy {v} runs {o['cpu ms/scan'] / r['cpu ms/scan']:.2f}x as many scans/s "
                        f"(CPU time) as the pymunk oracle without skew")
         for (p2, m, v2), b in pick.items():
             if p2 == p and v2 == v and m.startswith("baseline"):
                 out.append(f"{p:4d} persons, {v}: {b['cpu ms/scan'] / r['cpu ms/scan']:.2f}x the scans/s of the "
                            f"{m} (CPU time; wall {b['ms/scan'] / r['ms/scan']:.2f}x)")
-    goal = pick.get((50, "numpy measure", "skew+mixed"))
+    goal = pick.get((50, "numpy measure", "skew+echoes+refl."))
     if goal is not None:
         ok = goal["cpu scans/s"] >= GOAL_SCANS_PER_S
-        out.append(f"goal >= {GOAL_SCANS_PER_S:.0f} scans/s (CPU) at 50 persons, skew + mixed pixels + labels: "
+        out.append(f"goal >= {GOAL_SCANS_PER_S:.0f} scans/s (CPU) at 50 persons, skew + echoes + reflectivity + labels: "
                    f"{goal['cpu scans/s']:.0f} -> {'met' if ok else 'NOT met'}")
     return out
 
 
+# --- a baseline version of the whole simulator, in a child process -----------------------------------
+_WORLD_CHILD = r"""
+import json, sys, time
+sys.path.insert(0, sys.argv[1])
+import crowdsim
+from crowdsim.scenario import make_scenario
+from crowdsim.world import World
+print(json.dumps({"file": crowdsim.__file__}), flush=True)
+worlds = {}
+for line in sys.stdin:
+    name, n, seed, calls = line.split()
+    key = (name, int(n), int(seed))
+    if key not in worlds:
+        worlds[key] = World(make_scenario(name, seed=int(seed), num_pedestrians=int(n)), seed=int(seed))
+        for _ in range(3):
+            worlds[key].step()
+    w = worlds[key]
+    c0 = time.process_time()
+    for _ in range(int(calls)):
+        w.step()
+    print(json.dumps({"cpu": (time.process_time() - c0) / int(calls)}), flush=True)
+"""
+
+
+class BaselineWorld:
+    """``World.step`` of another git revision, timed on request in a child process (``git archive``)."""
+
+    def __init__(self, ref: str) -> None:
+        import json
+        import tarfile
+        import tempfile
+
+        root = Path(__file__).resolve().parents[1]
+        self.ref = ref
+        self.dir = tempfile.mkdtemp(prefix="crowdsim-baseline-")
+        res = subprocess.run(["git", "-C", str(root), "archive", "--format=tar", ref], capture_output=True)
+        if res.returncode != 0:
+            raise ValueError(f"--baseline {ref}: not a git revision of this repository: "
+                             f"{res.stderr.decode(errors='replace').strip()}")
+        import io
+        with tarfile.open(fileobj=io.BytesIO(res.stdout)) as tar:
+            tar.extractall(self.dir, filter="data")
+        self._json = json
+        self.proc = subprocess.Popen([sys.executable, "-c", _WORLD_CHILD, self.dir], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, text=True, cwd=self.dir)
+        first = self._json.loads(self.proc.stdout.readline())
+        if not first["file"].startswith(self.dir):
+            raise RuntimeError(f"the baseline child imported crowdsim from {first['file']}, not from {self.dir}")
+
+    def step_cpu(self, name: str, persons: int, seed: int, calls: int) -> float:
+        """CPU seconds per ``World.step`` of the baseline over ``calls`` calls."""
+        self.proc.stdin.write(f"{name} {persons} {seed} {calls}\n")
+        self.proc.stdin.flush()
+        return float(self._json.loads(self.proc.stdout.readline())["cpu"])
+
+    def close(self) -> None:
+        import shutil
+
+        if self.proc.poll() is None:
+            self.proc.stdin.close()
+            self.proc.wait(timeout=30)
+        shutil.rmtree(self.dir, ignore_errors=True)
+
+
 def bench_world(quick: bool = False, persons_list: Iterable[int] = (10, 50, 200), *,
                 scenarios: Sequence[str] = ("hall", "crossing", "aisle"), min_time: float | None = None,
-                repeats: int | None = None, seed: int = 0) -> tuple[list[dict], list[str]]:
+                repeats: int | None = None, seed: int = 0,
+                baseline: str | None = None) -> tuple[list[dict], list[str]]:
     """``World.advance`` and ``World.step`` steps/s per preset and crowd size (presets that cannot place
-    that many pedestrians are skipped, with a note)."""
+    that many pedestrians are skipped, with a note); with ``baseline`` (a git revision) also that
+    revision's ``World.step``, interleaved round by round."""
+    base = BaselineWorld(baseline) if baseline else None
+    try:
+        return _bench_world(quick, persons_list, scenarios, min_time, repeats, seed, base)
+    finally:
+        if base is not None:
+            base.close()
+
+
+def _bench_world(quick, persons_list, scenarios, min_time, repeats, seed, base):
     from crowdsim.scenario import make_scenario
     from crowdsim.world import World
 
@@ -403,12 +537,28 @@ def bench_world(quick: bool = False, persons_list: Iterable[int] = (10, 50, 200)
                 w.step()
             (aw, ac), (sw, scpu) = per_call_many([w.advance, w.step], min_time, repeats)
             period = w.scanner.scan_period
-            rows.append({"section": "world", "scenario": name, "persons": n,
-                         "advance steps/s": 1 / aw, "step steps/s": 1 / sw,
-                         "cpu advance ms": ac * 1e3, "cpu step ms": scpu * 1e3,
-                         "cpu steps/s": 1 / scpu, "laser share": 1 - ac / scpu,
-                         "x real time": period / scpu, "build ms": build_wall * 1e3,
-                         "cpu build ms": build_cpu * 1e3})
+            row = {"section": "world", "scenario": name, "persons": n,
+                   "advance steps/s": 1 / aw, "step steps/s": 1 / sw,
+                   "cpu advance ms": ac * 1e3, "cpu step ms": scpu * 1e3,
+                   "cpu steps/s": 1 / scpu, "laser share": 1 - ac / scpu,
+                   "x real time": period / scpu, "build ms": build_wall * 1e3,
+                   "cpu build ms": build_cpu * 1e3}
+            if base is not None:
+                calls = _calibrate(w.step, min_time)
+                ours, theirs = [], []
+                for _ in range(max(repeats, 3)):          # interleaved: a load change hits both alike
+                    c0 = time.process_time()
+                    for _ in range(calls):
+                        w.step()
+                    ours.append((time.process_time() - c0) / calls)
+                    theirs.append(base.step_cpu(name, n, seed, calls))
+                mine, other = float(np.median(ours)), float(np.median(theirs))
+                row.update({"cpu step ms (interleaved)": mine * 1e3,
+                            f"baseline cpu step ms": other * 1e3, "vs baseline": other / mine})
+                notes.append(f"{name:9s} {n:4d} pedestrians: World.step {mine * 1e3:.3f} ms (CPU, median of "
+                             f"{len(ours)} interleaved rounds) vs {other * 1e3:.3f} ms at {base.ref}: "
+                             f"{100 * (mine / other - 1):+.1f} %")
+            rows.append(row)
     for r in rows:
         ratio = 1 / (1 - r["laser share"])
         notes.append(f"{r['scenario']:9s} {r['persons']:4d} pedestrians: a step costs {ratio:.2f}x "
@@ -586,7 +736,8 @@ def main(argv: list[str] | None = None) -> dict[str, tuple[list[dict], list[str]
                     help=f"comma- or space-separated subset of: {', '.join(SECTIONS)}")
     ap.add_argument("--persons", nargs="*", type=int, default=[10, 50, 200], help="crowd sizes (laser, world)")
     ap.add_argument("--baseline", default=None, help="laser: also time this version's measure (git revision or "
-                                                     "directory with raycast.py and scanner.py)")
+                                                     "directory with raycast.py and scanner.py); world: also "
+                                                     "time this git revision's World.step")
     ap.add_argument("--memory-steps", type=int, default=None, help="World.step calls of the memory section")
     ap.add_argument("--env-steps", type=int, default=None, help="env steps per mode of the env section")
     args = ap.parse_args(argv)
@@ -595,7 +746,8 @@ def main(argv: list[str] | None = None) -> dict[str, tuple[list[dict], list[str]
           f"load average {os.getloadavg()[0]:.2f}")
     if threads["OMP_NUM_THREADS"] != "1":
         print("# note: run with OMP_NUM_THREADS=1 for single-core figures")
-    extra = {"laser": {"baseline": args.baseline}, "memory": {"steps": args.memory_steps},
+    extra = {"laser": {"baseline": args.baseline}, "world": {"baseline": args.baseline},
+             "memory": {"steps": args.memory_steps},
              "env": {"steps": args.env_steps}}
     out = {}
     for name in _sections(args.sections):

@@ -4,7 +4,7 @@ Importing the package registers the Gymnasium environment ``crowdsim/Crowd-v0``.
 """
 from __future__ import annotations
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 import gymnasium as _gym
 

@@ -66,16 +66,20 @@ class SocialForceParams:
             raise ValueError(f"social.fov_deg = {self.fov_deg!r}: must be at most 360")
 
 
-def _pair_repulsion(p: SocialForceParams, px, py, ox, oy, ovx, ovy, extra) -> tuple[np.ndarray, np.ndarray]:
+def _pair_repulsion(p: SocialForceParams, px, py, ox, oy, ovx, ovy, extra, geometry: list | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
     """Acceleration on each of P agents from each of Q others, x and y parts (P,Q): ``-grad V(b)``.
 
     px, py (P,); ox, oy, ovx, ovy (Q,) positions and velocities of the others; extra (P,Q) size excess
     of the pair (subtracted from the centre distance, floored at 5 cm). Components rather than (P,Q,2)
-    arrays: this is the hot loop of the crowd (about half the cost per element).
+    arrays: this is the hot loop of the crowd (about half the cost per element). ``geometry``: a list that
+    receives ``(rx, ry, |r|)`` (P,Q), for callers that need them too.
     """
     rx = px[:, None] - ox[None, :]                      # from the other to me
     ry = py[:, None] - oy[None, :]
     rn = np.sqrt(rx * rx + ry * ry)
+    if geometry is not None:
+        geometry[:] = (rx, ry, rn)
     inv = 1.0 / np.maximum(rn, 1e-12)
     a = np.maximum(rn - extra, 0.05)
     sc = a * inv
@@ -154,11 +158,11 @@ def interaction_accelerations(p: SocialForceParams, pos: np.ndarray, vel: np.nda
     # pedestrian-pedestrian repulsion (standing people do not feel it)
     if P > 1:
         extra = size_excess[:, None] + size_excess[None, :]
-        fx, fy = _pair_repulsion(p, px, py, px, py, vel[:, 0], vel[:, 1], extra)
+        geo: list = []
+        fx, fy = _pair_repulsion(p, px, py, px, py, vel[:, 0], vel[:, 1], extra, geo)
         # the other is in view when the direction to it (-r) is within fov/2 of e
-        rx = px[:, None] - px[None, :]
-        ry = py[:, None] - py[None, :]
-        in_view = -(ex[:, None] * rx + ey[:, None] * ry) >= cos_half * np.sqrt(rx * rx + ry * ry)
+        rx, ry, rn = geo
+        in_view = -(ex[:, None] * rx + ey[:, None] * ry) >= cos_half * rn
         w = np.where(in_view, 1.0, p.outside_weight)
         np.fill_diagonal(w, 0.0)
         w *= walking[:, None]

@@ -25,8 +25,41 @@ leg, half a cycle later: its local phase is ``psi = phi + 0.5 (mod 1)``. A leg i
   (or starts walking) steps again.
 - Seated people (wheelchair users) have no gait: their legs are fixed in the body frame.
 
-Leg velocities (for the laser's linear motion over one sweep) are analytic: zero in stance, and
-``s'(u) f / (1 - beta) (landing - lift_off)`` in swing (the landing point is stationary at constant velocity).
+The foot model above moves each ankle's floor point (``feet``): still in stance, eased in swing.
+
+What the laser sees (``legs``): the scanner plane cuts the shank below the knee (SPEC section 4, REALISM.md),
+so the circle at scanner height lies on the knee-ankle line, from a sagittal leg with hip, knee and ankle:
+
+- Segment lengths from body height ``H`` (Winter, "Biomechanics and Motor Control of Human Movement", 4th
+  ed. 2009, table 4.1): thigh (hip-knee) ``0.245 H``, shank (knee-ankle) ``0.246 H``, ankle height
+  ``0.039 H``; ankle to the ball of the foot about half the foot length, ``0.076 H`` (foot length ``0.152 H``).
+- The knee flexion angle follows the normal gait curve of the leg's phase (Perry and Burnfield, "Gait
+  Analysis", 2nd ed. 2010, sagittal knee: 5 deg at initial contact, about 18 deg at the loading-response
+  peak, 5 deg in terminal stance, 38 deg at toe-off, 63 deg peak in initial swing, back to 2 deg before
+  contact): :data:`KNEE_FLEXION_KNOTS`, a periodic cubic spline.
+- Stance: the ankle stays over its planted floor point; from heel-off (35 % of the cycle, Perry's terminal
+  stance) the foot rolls about its ball up to ``toe_off_foot_angle`` at toe-off, which lifts the ankle and
+  moves it forward. Swing: the ankle follows the floor path above, lifted from its toe-off height down to
+  the ankle height at contact, with ``swing_clearance`` (of body height) more at mid-swing.
+- The hip lies above the walking line at the pelvis (plus the leg's lateral offset); its height is not
+  imposed: with the knee angle given, the hip-ankle distance is ``d = sqrt(l_t^2 + l_s^2 + 2 l_t l_s cos
+  knee)``, and the shank leans forward from the vertical by ``asin(dx / d) + asin(l_t sin(knee) / d)``
+  (``dx``: how far the hip is ahead of the ankle), so in stance it pivots over the planted foot.
+- The circle at scanner height ``h`` is where that shank line crosses ``h``: ``ankle + (h - z_ankle)
+  tan(lean)`` along the heading. A standing (stopped) person relaxes to straight knees and flat feet with
+  time constant ``stand_tau`` (the knee angle, the roll's forward offset and the ankle height blend
+  linearly between the gait curve and standing), and sways: both shins move together by ``sway_amplitude`` along and across
+  the heading, two sinusoids per person at ``sway_frequency`` times 0.7-1.3 with random phases (quiet
+  standing: centre-of-pressure sway of about 1 cm RMS, larger in older adults, mostly below 1 Hz; e.g.
+  Prieto et al. 1996, IEEE Trans. Biomed. Eng. 43(9); at shin height the body pivots about the ankles, so
+  the shin moves less than the centre of mass).
+
+In steady walking at 1.37 m/s this puts the stance shank at 37 cm moving at about 0.4x body speed and the
+two circles at most about 0.4 m apart, against a 0.72 m step (tests/test_gait.py measures both).
+
+Velocities (for the laser's linear motion over one sweep) are analytic: of the floor points, zero in stance
+and ``s'(u) f / (1 - beta) (landing - lift_off)`` in swing; of the circles at scanner height, the exact
+time derivative of the closed form above (forward-mode, term by term, in :meth:`Gait._shanks`).
 """
 from __future__ import annotations
 
@@ -35,6 +68,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.interpolate import CubicSpline
 
 # Bare-leg radius (m) against height above the floor (m): adult mean circumferences / 2 pi (ankle 22 cm,
 # calf 36 cm around 0.3-0.4 m, knee 37 cm, mid-thigh 50 cm, upper thigh 57 cm). At the DROW height of 0.37 m
@@ -62,7 +96,17 @@ class GaitParams:
     swing_ease: float = 0.6
     heading_tau: float = 0.25        # s: the heading follows the direction of motion with this lag
     heading_min_speed: float = 0.1   # m/s: slower than this the heading is kept
-
+    # the leg at scanner height (module docstring: Winter 2009, Perry and Burnfield 2010)
+    thigh_ratio: float = 0.245       # hip-knee length / body height
+    shank_ratio: float = 0.246       # knee-ankle length / body height
+    ankle_ratio: float = 0.039       # ankle height / body height
+    ball_ratio: float = 0.076        # ankle to the ball of the foot / body height
+    heel_off: float = 0.35           # share of the cycle at which the heel rises (terminal stance)
+    toe_off_foot_angle: float = 0.61 # rad (35 deg): the foot's angle to the floor at toe-off (an estimate)
+    swing_clearance: float = 0.018   # the ankle's extra lift at mid-swing / body height (3 cm at 1.70 m)
+    stand_tau: float = 0.3           # s: a stopped person relaxes to straight knees and flat feet
+    sway_amplitude: float = 0.012    # m: a standing person's postural sway at shin height (per axis)
+    sway_frequency: float = 0.3      # Hz: its typical frequency (quiet-standing sway is below 1 Hz)
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
@@ -76,11 +120,84 @@ class GaitParams:
             raise ValueError("gait.ref_speed, ref_cadence and heading_tau must be positive")
         if self.swing_ease > 1:
             raise ValueError(f"gait.swing_ease = {self.swing_ease!r}: must lie in [0, 1]")
+        if not 0 < self.heel_off < self.stance_fraction:
+            raise ValueError(f"gait.heel_off = {self.heel_off!r}: must lie in (0, stance_fraction)")
+        if not self.toe_off_foot_angle < 1.2:
+            raise ValueError(f"gait.toe_off_foot_angle = {self.toe_off_foot_angle!r}: must be below 1.2 rad")
+        if self.stand_tau <= 0:
+            raise ValueError("gait.stand_tau must be positive")
 
     def cadence(self, speed: np.ndarray, factor: np.ndarray | float = 1.0) -> np.ndarray:
         """Steps per minute at ``speed`` (m/s)."""
         c = self.ref_cadence * np.asarray(factor) * np.sqrt(np.maximum(speed, 0.0) / self.ref_speed)
-        return np.clip(c, self.min_cadence, self.max_cadence)
+        return np.minimum(np.maximum(c, self.min_cadence), self.max_cadence)
+
+
+#: (share of the gait cycle from initial contact, knee flexion in degrees) of normal walking (Perry and
+#: Burnfield 2010): initial contact, loading-response peak, terminal stance, toe-off, swing peak, terminal swing
+KNEE_FLEXION_KNOTS = ((0.0, 5.0), (0.13, 18.0), (0.40, 5.0), (0.62, 38.0), (0.73, 63.0), (0.87, 25.0),
+                      (0.97, 2.0), (1.0, 5.0))
+STAND_KNEE = math.radians(5.0)      # a standing person's knees
+_KNEE = CubicSpline([p for p, _ in KNEE_FLEXION_KNOTS], np.radians([a for _, a in KNEE_FLEXION_KNOTS]),
+                    bc_type="periodic")
+
+_TABLES: dict = {}
+_TABLE_SIZE = 4097
+
+
+def _walking_tables(q: "GaitParams") -> tuple[np.ndarray, np.ndarray, tuple[float, float]]:
+    """The leg's phase-only curves of walking, per unit body height where they are lengths, tabulated on
+    4,097 phases with their phase derivatives: the hip-ankle distance ``D`` and the knee's forward tilt of the
+    shank from the hip-ankle line ``G`` (both from the knee angle), the foot roll's forward offset of the
+    ankle and the ankle's height.
+
+    Returns ``(table, standing)``: ``table`` is ``(16, 4097)``, rows 0-7 the values (D, offset, height, G,
+    then their phase derivatives in the same order) and rows 8-15 the slopes, ``slopes[:, i]`` the step to
+    column ``i + 1`` (0 in the last): linear interpolation between table phases is ``values[:, i] + frac *
+    slopes[:, i]``; ``standing`` is ``(4, 1, 1)``: D, offset, height and G of a standing person. Cached per
+    parameter set."""
+    t = _TABLES.get(q)
+    if t is not None:
+        return t
+    x = np.linspace(0.0, 1.0, _TABLE_SIZE)
+    beta, span = q.stance_fraction, q.stance_fraction - q.heel_off
+    # the knee: hip-ankle distance d = sqrt(lt^2 + ls^2 + 2 lt ls cos k) and the tilt asin(lt sin k / d)
+    tr, sr = q.thigh_ratio, q.shank_ratio
+
+    def knee_geometry(k, k_rate):
+        ck, sk = np.cos(k), np.sin(k)
+        D = np.sqrt(tr * tr + sr * sr + 2.0 * tr * sr * ck)
+        D_rate = -tr * sr * sk * k_rate / D
+        u = tr * sk / D
+        G = np.arcsin(u)
+        G_rate = tr * (ck * k_rate * D - sk * D_rate) / (D * D) / np.sqrt(1.0 - u * u)
+        return D, D_rate, G, G_rate
+
+    D, D_rate, G, G_rate = knee_geometry(_KNEE(x), _KNEE.derivative()(x))
+    D_stand, _, G_stand, _ = knee_geometry(np.array(STAND_KNEE), np.array(0.0))
+    r = np.clip((x - q.heel_off) / span, 0.0, 1.0)
+    stance = x < beta
+    roll = q.toe_off_foot_angle * r * r                                   # the foot's angle to the floor
+    roll_rate = np.where(stance, 2.0 * q.toe_off_foot_angle * r / span, 0.0)
+    cr, sr_ = np.cos(roll), np.sin(roll)
+    b, a = q.ball_ratio, q.ankle_ratio
+    offset = np.where(stance, b * (1.0 - cr) + a * sr_, 0.0)
+    offset_rate = np.where(stance, (b * sr_ + a * cr) * roll_rate, 0.0)
+    u = np.clip((x - beta) / (1.0 - beta), 0.0, 1.0)
+    z_to = b * math.sin(q.toe_off_foot_angle) + a * math.cos(q.toe_off_foot_angle)
+    c4 = 4.0 * q.swing_clearance
+    height = np.where(stance, b * sr_ + a * cr, a + (z_to - a) * (1.0 - u) ** 2 + c4 * u * (1.0 - u))
+    height_rate = np.where(stance, (b * cr - a * sr_) * roll_rate,
+                           (-2.0 * (z_to - a) * (1.0 - u) + c4 * (1.0 - 2.0 * u)) / (1.0 - beta))
+    values = np.stack([D, offset, height, G, D_rate, offset_rate, height_rate, G_rate])
+    slopes = np.zeros_like(values)
+    slopes[:, :-1] = values[:, 1:] - values[:, :-1]
+    table = np.concatenate([values, slopes])                     # one gather finds both
+    standing = np.array([float(D_stand), 0.0, a, float(G_stand)]).reshape(4, 1, 1)
+    for arr in (table, standing):
+        arr.flags.writeable = False
+    _TABLES[q] = t = (table, standing)
+    return t
 
 
 _LEG_OFFSET = np.array([0.0, 0.5])   # local phase offsets: left, right
@@ -94,19 +211,25 @@ def _wrap(a: np.ndarray) -> np.ndarray:
 class Gait:
     """The legs of P people. All arrays world frame, float64.
 
-    State: ``phase`` (P,), ``heading`` (P,) rad, ``anchor`` (P,2,2) (stance: where the leg stands; swing:
-    where it lifted off), ``legs`` (P,2,2) current leg centres, ``leg_velocity`` (P,2,2), ``stopped`` (P,).
+    State of the foot model: ``phase`` (P,), ``heading`` (P,) rad, ``anchor`` (P,2,2) (stance: where the ankle's
+    floor point stands; swing: where it stood before lift-off), ``feet`` (P,2,2) the ankles' floor points now,
+    ``foot_velocity`` (P,2,2), ``stopped`` (P,). What the laser sees: ``legs`` (P,2,2), the shank's centre at
+    ``scan_height``, and ``leg_velocity`` (P,2,2) (see the module docstring).
     Per person: ``half_width`` (P,) lateral offset of each leg from the walking line, ``cadence_factor`` (P,),
     ``pelvis_offset`` (P,) forward offset of the pelvis from the body centre (walker users walk behind
-    their frame), ``seated`` (P,) bool with ``seated_legs`` (P,2,2) leg offsets in the body frame.
+    their frame), ``body_height`` (P,) m, ``seated`` (P,) bool with ``seated_legs`` (P,2,2) leg offsets in the
+    body frame (a seated person's shins are vertical: what the laser sees is where they stand).
     """
 
     def __init__(self, params: GaitParams, centre: np.ndarray, velocity: np.ndarray, heading: np.ndarray,
                  half_width: np.ndarray, cadence_factor: np.ndarray, phase: np.ndarray,
                  standing: np.ndarray, pelvis_offset: np.ndarray | None = None,
-                 seated: np.ndarray | None = None, seated_legs: np.ndarray | None = None) -> None:
+                 seated: np.ndarray | None = None, seated_legs: np.ndarray | None = None,
+                 scan_height: float = 0.37, body_height: np.ndarray | None = None) -> None:
         P = len(centre)
-        self.p = params
+        self.params = params
+        self.scan_height = float(scan_height)
+        self.body_height = np.full(P, 1.70) if body_height is None else np.asarray(body_height, np.float64).copy()
         self.half_width = np.asarray(half_width, dtype=np.float64).copy()
         self.cadence_factor = np.asarray(cadence_factor, dtype=np.float64).copy()
         self.pelvis_offset = np.zeros(P) if pelvis_offset is None else np.asarray(pelvis_offset, np.float64).copy()
@@ -119,12 +242,22 @@ class Gait:
         velocity = np.where(standing[:, None], 0.0, np.asarray(velocity, dtype=np.float64))
         self.phase = np.where(standing, 0.0, np.asarray(phase, dtype=np.float64) % 1.0)
         self.stopped = standing.copy()
+        self.stand = standing.astype(np.float64)          # posture weight: 1 standing, 0 walking
+        self.stand_rate = np.zeros(P)
+        self.time = 0.0
+        # postural sway: per person two frequencies and phases (a deterministic function of the inputs)
+        g = np.random.default_rng(np.random.SeedSequence([P, int(1e6 * float(np.sum(self.half_width)))]))
+        self._sway_w = 2.0 * np.pi * self.params.sway_frequency * g.uniform(0.7, 1.3, (P, 2))   # rad/s
+        self._sway_phase = g.uniform(0.0, 2.0 * np.pi, (P, 2))
+        self._legc = self._leg_constants()
+        self._side = _LEG_SIDE[None, :] * self.half_width[:, None]         # (P, 2) lateral offset, left +
+        self._toe_off = self._toe_off_offset()
         # legs consistent with steady walking at the current velocity and phase
         h, lat = self._axes()
         pelvis = centre + self.pelvis_offset[:, None] * h
         speed = np.hypot(velocity[:, 0], velocity[:, 1])
         f = self._frequency(speed)
-        beta = self.p.stance_fraction
+        beta = self.params.stance_fraction
         stride = speed / f
         dfwd = 0.5 * beta * stride
         psi = (self.phase[:, None] + _LEG_OFFSET[None, :]) % 1.0                  # (P,2)
@@ -134,36 +267,57 @@ class Gait:
         back = np.where(in_stance, dfwd[:, None] - stride[:, None] * psi,
                         -dfwd[:, None] - stride[:, None] * (psi - beta))           # lift-off point (swing)
         self.anchor = rest + back[..., None] * h[:, None, :]
-        self.legs = self.anchor.copy()
-        self.leg_velocity = np.zeros((P, 2, 2))
+        self.feet = self.anchor.copy()
+        self.foot_velocity = np.zeros((P, 2, 2))
         self._swing_update(pelvis, velocity, h, lat, f, psi, ~in_stance)
         self._update_seated(centre, velocity)
+        self._pelvis, self._pelvis_velocity, self._f = pelvis, velocity, f
+        self._shanks()
+
+    @property
+    def p(self) -> GaitParams:
+        """Deprecated alias of :attr:`params`."""
+        return self.params
 
     # --- helpers ---------------------------------------------------------------------------------
     def _axes(self) -> tuple[np.ndarray, np.ndarray]:
-        h = np.stack([np.cos(self.heading), np.sin(self.heading)], axis=1)
-        return h, np.stack([-h[:, 1], h[:, 0]], axis=1)
+        """The heading's unit vector and its left normal, each (P, 2); the vector as a complex number is kept
+        in ``_e`` (the legs at scanner height use it)."""
+        e = self._e = np.exp(1j * self.heading)
+        return e.view(np.float64).reshape(-1, 2), (1j * e).view(np.float64).reshape(-1, 2)
 
     def _frequency(self, speed: np.ndarray) -> np.ndarray:
-        return self.p.cadence(speed, self.cadence_factor) / 120.0
+        return self.params.cadence(speed, self.cadence_factor) / 120.0
+
+    def _toe_off_offset(self) -> np.ndarray:
+        """(P, 1, 1) how far the ankle has rolled forward of its floor point at toe-off, m."""
+        q = self.params
+        a = q.toe_off_foot_angle
+        return (self.body_height * (q.ball_ratio * (1.0 - math.cos(a)) + q.ankle_ratio * math.sin(a)))[:, None, None]
 
     def _landing(self, pelvis, velocity, h, lat, f, t_remaining) -> np.ndarray:
         """Landing points of both legs (P,2,2) if they land ``t_remaining`` (P,2) from now."""
         speed = np.hypot(velocity[:, 0], velocity[:, 1])
-        dfwd = 0.5 * self.p.stance_fraction * speed / f
-        base = pelvis[:, None, :] + velocity[:, None, :] * t_remaining[..., None] + dfwd[:, None, None] * h[:, None, :]
-        return base + (_LEG_SIDE[None, :, None] * self.half_width[:, None, None]) * lat[:, None, :]
+        dfwd = 0.5 * self.params.stance_fraction * speed / f
+        # the pelvis's forward point and the legs' sides, then the motion until landing
+        ahead = pelvis + dfwd[:, None] * h                                   # (P, 2)
+        base = self._side[..., None] * lat[:, None, :]                       # (P, 2, 2)
+        base += ahead[:, None, :]
+        base += velocity[:, None, :] * t_remaining[..., None]
+        return base
 
     def _swing_update(self, pelvis, velocity, h, lat, f, psi, swing) -> None:
-        beta, a = self.p.stance_fraction, self.p.swing_ease
-        u = np.clip((psi - beta) / (1.0 - beta), 0.0, 1.0)
+        beta, a = self.params.stance_fraction, self.params.swing_ease
+        u = np.minimum(np.maximum((psi - beta) * (1.0 / (1.0 - beta)), 0.0), 1.0)
         t_rem = (1.0 - u) * (1.0 - beta) / f[:, None]
         target = self._landing(pelvis, velocity, h, lat, f, t_rem)
         s = u - a * np.sin(2 * np.pi * u) / (2 * np.pi)
         ds = (1.0 - a * np.cos(2 * np.pi * u)) * (f[:, None] / (1.0 - beta))
-        span = target - self.anchor
-        self.legs = np.where(swing[..., None], self.anchor + s[..., None] * span, self.anchor)
-        self.leg_velocity = np.where(swing[..., None], ds[..., None] * span, 0.0)
+        # the swing starts where the rolled-off ankle is at toe-off, ahead of the planted floor point
+        start = self.anchor + self._toe_off * h[:, None, :]
+        span = target - start
+        self.feet = np.where(swing[..., None], start + s[..., None] * span, self.anchor)
+        self.foot_velocity = np.where(swing[..., None], ds[..., None] * span, 0.0)
 
     def _update_seated(self, centre, velocity) -> None:
         if not self.seated.any():
@@ -176,49 +330,161 @@ class Gait:
         rot = np.stack([-world_off[..., 1], world_off[..., 0]], axis=-1) * self.heading_rate[:, None, None]
         vel = velocity[:, None, :] + rot
         m = self.seated[:, None, None]
-        self.legs = np.where(m, legs, self.legs)
+        self.feet = np.where(m, legs, self.feet)
         self.anchor = np.where(m, legs, self.anchor)
-        self.leg_velocity = np.where(m, vel, self.leg_velocity)
+        self.foot_velocity = np.where(m, vel, self.foot_velocity)
 
     def rest_positions(self, centre: np.ndarray) -> np.ndarray:
-        """Where the legs stand when the person stands still, (P,2,2)."""
+        """Where the feet stand when the person stands still, (P,2,2)."""
         h, lat = self._axes()
         pelvis = centre + self.pelvis_offset[:, None] * h
-        return pelvis[:, None, :] + (_LEG_SIDE[None, :, None] * self.half_width[:, None, None]) * lat[:, None, :]
+        return pelvis[:, None, :] + self._side[..., None] * lat[:, None, :]
+
+    # --- the leg at scanner height ------------------------------------------------------------------
+    def _leg_constants(self) -> tuple:
+        """Per-leg constants, (P, 2) each: the shank's length, body height, the legs' lateral offsets (as ``i``
+        times a complex number: left of the heading), and the walking tables. (Every array of the shank's
+        computation is (P, 2): numpy's same-shape loops cost a fifth of its broadcasting ones here.)"""
+        q = self.params
+        H = np.repeat(self.body_height[:, None], 2, axis=1)                            # (P, 2): same shapes
+        side = (_LEG_SIDE[None, :] * self.half_width[:, None]).astype(np.complex128)   # (P, 2) left +
+        return q.shank_ratio * H, H, 1j * side, _walking_tables(q)
+
+    def _shanks(self) -> None:
+        """``legs`` and ``leg_velocity``: the shank's centre at ``scan_height`` and its exact time derivative.
+
+        Forward mode: every quantity ``q`` is followed by its rate ``q_dot`` (per second), from the phase
+        rate, the posture weight's rate, the pelvis and floor-point velocities and the heading rate.
+        Horizontal positions are complex numbers ``x + iy``; ``e`` is the heading's unit vector. The knee
+        angle, the foot roll's forward offset and the ankle height are functions of the leg's phase alone
+        (per unit body height), tabulated with their derivatives once (:func:`_walking_tables`).
+        """
+        q = self.params
+        ls, H, side_i, (base, standing) = self._legc
+        P = self.phase.shape[0]
+        # per person, repeated for both legs: (P, 2) each
+        omega, psi_dot, w, w_dot = np.stack((self.heading_rate, self._f * ~(self.stopped | self.seated), self.stand,
+                                             self.stand_rate)).repeat(2, axis=1).reshape(4, P, 2)
+        e = self._e.repeat(2).reshape(P, 2)                                # the heading (set by _axes)
+        e_dot = (1j * omega) * e
+        psi = self.phase[:, None] + _LEG_OFFSET
+        psi %= 1.0                                                         # (P, 2)
+        # the gait curves (one lookup in the stacked tables: linear interpolation between table phases)
+        pos = psi * (_TABLE_SIZE - 1)
+        i = pos.astype(np.intp)
+        both = base[:, i]                                                   # (16, P, 2): values, slopes
+        cur = both[:8]
+        cur += (pos - i) * both[8:]                                         # (8, P, 2)
+        val, rate = cur[:4], cur[4:]                                        # D, offset, height, G
+        rate *= (1.0 - w) * psi_dot                                         # phase rates -> time rates
+        # blended toward standing (straight knees, flat feet): x + w (x_stand - x)
+        to = standing - val
+        rate += w_dot * to
+        val += w * to
+        val[:3] *= H                                                        # lengths per unit height -> m
+        rate[:3] *= H
+        d, ax, za, G = val
+        d_dot, ax_dot, za_dot, G_dot = rate
+        # the ankle is its floor point (planted in stance, on its path in swing) rolled ``ax`` forward; how far
+        # the hip (above the walking line at the pelvis) is ahead of it
+        ec = np.conj(e)
+        feet = self.feet.view(np.complex128)[..., 0]
+        feet_dot = self.foot_velocity.view(np.complex128)[..., 0]
+        q_rel = (self._pelvis.view(np.complex128).repeat(2, axis=1) - feet) * ec
+        dx = q_rel.real - ax
+        dx_dot = ((self._pelvis_velocity.view(np.complex128).repeat(2, axis=1) - feet_dot) * ec).real
+        dx_dot += omega * q_rel.imag
+        dx_dot -= ax_dot
+        # the shank's lean from the vertical: the hip-ankle line's, plus the knee's tilt G
+        inv_d = 1.0 / d
+        u1 = dx * inv_d
+        held = np.abs(u1) >= 0.95                    # a hip farther ahead than the leg reaches: held there
+        if held.any():
+            u1 = np.minimum(np.maximum(u1, -0.95), 0.95)
+            dx_dot[held] = 0.0
+            d_dot[held] = 0.0
+        lean = np.arcsin(u1) + G
+        lean_dot = (dx_dot - u1 * d_dot) * inv_d / np.sqrt(1.0 - u1 * u1) + G_dot
+        # where the shank line crosses the scanner's height, ahead of the floor point along the heading
+        hgt = self.scan_height - za
+        tl = np.tan(lean)
+        along = hgt * tl + ax
+        along_dot = hgt * (1.0 + tl * tl) * lean_dot - za_dot * tl + ax_dot
+        legs = feet + along * e
+        vel = feet_dot + along_dot * e + along * e_dot
+        # postural sway of a standing person, both shins together
+        if q.sway_amplitude > 0 and self.stand.any():
+            arg = self._sway_w * self.time + self._sway_phase                      # (P, 2): along, across
+            # (P, 2) float viewed as (P, 1) complex: along + i across, in the heading's frame; both legs alike
+            sway = np.sin(arg).view(np.complex128).repeat(2, axis=1)
+            sway_dot = (self._sway_w * np.cos(arg)).view(np.complex128).repeat(2, axis=1)
+            amp, amp_dot = q.sway_amplitude * w, q.sway_amplitude * w_dot
+            sway_dot = amp * sway_dot + amp_dot * sway
+            sway = amp * sway
+            legs = legs + sway * e
+            vel = vel + sway_dot * e + sway * e_dot
+        if self.seated.any():
+            m = self.seated.repeat(2).reshape(-1, 2)
+            legs = np.where(m, feet, legs)
+            vel = np.where(m, feet_dot, vel)
+        self.legs = legs[..., None].view(np.float64)
+        self.leg_velocity = vel[..., None].view(np.float64)
+        self._joints = (feet, ax, za, lean, d, u1, e)        # for joints()
+
+    def joints(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Ankle, knee and hip of every leg in 3D, each ``(P, 2, 3)`` float64 ``(x, y, z)``, world frame, z up:
+        the sagittal leg whose shank :attr:`legs` cuts at ``scan_height`` (seated people: not meaningful).
+        The hip lies on the leg's walking line at the pelvis, as far ahead as the leg reaches."""
+        feet, ax, za, lean, d, u1, e = self._joints
+        ankle = feet + ax * e
+        ls = self._legc[0]
+
+        def stack(xy: np.ndarray, z: np.ndarray) -> np.ndarray:
+            return np.concatenate([xy[..., None].view(np.float64), np.broadcast_to(z, xy.shape)[..., None]], axis=-1)
+
+        knee = stack(ankle + ls * np.sin(lean) * e, za + ls * np.cos(lean))
+        return stack(ankle, za), knee, stack(ankle + d * u1 * e, za + d * np.sqrt(1.0 - u1 * u1))
 
     # --- the update --------------------------------------------------------------------------------
     def update(self, dt: float, centre: np.ndarray, velocity: np.ndarray) -> None:
         """Advance by ``dt`` seconds to the body state ``centre`` (P,2), ``velocity`` (P,2) at the new time.
 
-        Sub-divides internally so that no phase advances by more than 0.1 of a cycle per sub-step.
+        Sub-divides internally so that no phase advances by more than 0.1 of a cycle per sub-step; the legs at
+        scanner height are computed once, for the new time.
         """
         centre = np.asarray(centre, dtype=np.float64)
         velocity = np.asarray(velocity, dtype=np.float64)
         speed = np.hypot(velocity[:, 0], velocity[:, 1])
-        fmax = float(np.max(self._frequency(speed))) if len(speed) else 0.0
+        f = self._frequency(speed)
+        fmax = float(f.max()) if len(speed) else 0.0
         n = max(1, int(math.ceil(fmax * dt / 0.1)))
         for _ in range(n):
-            self._update(dt / n, centre, velocity, speed)
+            self._update(dt / n, centre, velocity, speed, f)
+        self.time += dt
+        h, _ = self._axes()
+        self._pelvis = centre + self.pelvis_offset[:, None] * h
+        self._pelvis_velocity = velocity
+        self._f = f
+        self._shanks()
 
-    def _update(self, dt: float, centre, velocity, speed) -> None:
-        p = self.p
+    def _update(self, dt: float, centre, velocity, speed, f) -> None:
+        p = self.params
         beta = p.stance_fraction
         # heading follows the direction of motion
         moving = speed > p.heading_min_speed
         want = np.arctan2(velocity[:, 1], velocity[:, 0])
         k = 1.0 - math.exp(-dt / p.heading_tau)
-        dh = np.where(moving & ~self.seated, _wrap(want - self.heading) * k, 0.0)
-        # wheelchairs turn with their velocity too (a chair has no lateral slip)
-        dh = np.where(moving & self.seated, _wrap(want - self.heading) * k, dh)
+        # everyone moving turns toward the direction of motion (a wheelchair too: a chair has no lateral slip)
+        dh = np.where(moving, _wrap(want - self.heading) * k, 0.0)
         self.heading = _wrap(self.heading + dh)
         self.heading_rate = dh / dt
         h, lat = self._axes()
         pelvis = centre + self.pelvis_offset[:, None] * h
-        f = self._frequency(speed)
-        # stop when slow and both legs are near their rest positions
-        rest = pelvis[:, None, :] + (_LEG_SIDE[None, :, None] * self.half_width[:, None, None]) * lat[:, None, :]
-        off = self.legs - rest
-        near = np.all(np.einsum("pjk,pjk->pj", off, off) < p.restep_distance ** 2, axis=1)
+        # stop when slow and both feet are near their rest positions
+        off = self.feet - pelvis[:, None, :]
+        off -= self._side[..., None] * lat[:, None, :]
+        off *= off
+        near = (off.sum(axis=2) < p.restep_distance ** 2).all(axis=1)
         stopping = (speed < p.stop_speed) & near
         in_double = (self.phase < beta - 0.5) | ((self.phase >= 0.5) & (self.phase < beta))
         self.stopped = stopping & (self.stopped | in_double)
@@ -244,3 +510,8 @@ class Gait:
         swing = psi >= beta
         self._swing_update(pelvis, velocity, h, lat, f, psi, swing)
         self._update_seated(centre, velocity)
+        # the posture relaxes toward standing while stopped, toward walking otherwise
+        target = (self.stopped | self.seated).astype(np.float64)
+        decay = math.exp(-dt / p.stand_tau)
+        self.stand = target + (self.stand - target) * decay
+        self.stand_rate = (target - self.stand) / p.stand_tau

@@ -33,6 +33,8 @@ The sidecar ``<name>.bag.labels.npz`` (S scans, N beams, M candidate agents)::
     seqs (S,) int64, times (S,) float64          as in the .csv
     beam_object (S, N) int64                     id of the agent each beam hit, -1 for walls / no return
     beam_part (S, N) int8                        crowdsim.ground_truth.Part of each beam
+    beam_return (S, N) int8                      crowdsim.ground_truth.ReturnCause: returned, or why not
+                                                 (nothing in range, too dark or far, glass, random dropout)
     num_agents () int64                          agents in the world (pedestrians, walker and wheelchair users)
     scenario_seed () int64                       the scenario seed the layout was built from
     robot_moving () bool                         whether the robot followed waypoints (else parked)
@@ -124,7 +126,7 @@ class Randomisation:
         dropout: probability that a beam returns nothing (``ScannerSpec.dropout_prob``).
     """
 
-    density: Range | None = (0.6, 1.4)
+    density: Range | None = (0.6, 1.2)
     speed: Range | None = (0.85, 1.15)
     leg_radius: Range | None = (0.05, 0.062)
     noise: Range | None = (0.008, 0.016)
@@ -176,12 +178,12 @@ class GenerateConfig:
 
     recordings: int = 20
     scans: int = 1000
-    scenarios: tuple[str, ...] = ("aisle", "hall", "corridor")
+    scenarios: tuple[str, ...] = ("care_aisle", "care_dayroom", "care_junction")
     split: tuple[float, float, float] = (0.8, 0.1, 0.1)
     annotate: str = "drow"
     scanner: str = "drow"
     robot: str = "mixed"
-    moving_fraction: float = 0.8
+    moving_fraction: float = 0.3
     seed: int = 0
     min_beams: int = 0
     annotate_range: float = 15.0
@@ -390,6 +392,7 @@ def simulate_recording(plan: RecordingPlan) -> dict[str, Any]:
     times = np.empty(s, np.float64)
     beam_object = np.empty((s, n), np.int64)
     beam_part = np.empty((s, n), np.int8)
+    beam_return = np.empty((s, n), np.int8)
     scanner_pose = np.empty((s, 3), np.float64)
     odom = np.empty((s, 5), np.float64)
     seqs = np.arange(s, dtype=np.int64)
@@ -400,6 +403,7 @@ def simulate_recording(plan: RecordingPlan) -> dict[str, Any]:
         times[k] = scan.time
         beam_object[k] = gt.beam_object
         beam_part[k] = gt.beam_part
+        beam_return[k] = gt.beam_return
         scanner_pose[k] = gt.scanner_pose
         odom[k, 0], odom[k, 1], odom[k, 2:] = k, scan.time, gt.odom_pose
         if ann_mask[k]:
@@ -423,7 +427,8 @@ def simulate_recording(plan: RecordingPlan) -> dict[str, Any]:
         annotations[suffix] = np.split(a_rphi[m], np.searchsorted(pos[m], np.arange(1, len(annotated_seqs))))
     sidecar = {"num_agents": np.int64(world.num_agents), "scenario_seed": np.int64(scenario_seed),
                "robot_moving": np.bool_(scenario.robot.controller != "parked"), "seqs": seqs,
-               "times": times, "beam_object": beam_object, "beam_part": beam_part, "scanner_pose": scanner_pose, "annotated_seqs": annotated_seqs, "agent_seq": a_seq, "agent_id": a_id,
+               "times": times, "beam_object": beam_object, "beam_part": beam_part, "beam_return": beam_return,
+               "scanner_pose": scanner_pose, "annotated_seqs": annotated_seqs, "agent_seq": a_seq, "agent_id": a_id,
                "agent_class": a_cls, "agent_rphi": a_rphi, "agent_beams": a_beams, "agent_written": written}
     return {"seqs": seqs, "times": times, "ranges": ranges, "annotations": annotations,
             "annotated_seqs": annotated_seqs, "odometry": odom, "sidecar": sidecar}

@@ -28,6 +28,20 @@ class Part(IntEnum):
     AID = 4          # walker tubes, wheelchair wheels and frame
 
 
+class ReturnCause(IntEnum):
+    """Whether one beam returned, and if not, why (``Scan.beam_return``, the sidecar's ``beam_return``)."""
+
+    RETURNED = 0     # the sensor reported a range
+    OUT_OF_RANGE = 1 # nothing within the maximum range: open space, a corridor longer than the range
+    TOO_DARK = 2     # a surface within range, but too little light came back: dark, far or at a glancing angle
+    GLASS = 3        # the beam passed through glass and nothing beyond it returned
+    DROPOUT = 4      # a random dropout without a physical cause (ScannerSpec.dropout_prob)
+    TOO_NEAR = 5     # nearer than the minimum range
+
+
+#: the causes that are physical (all but a random dropout)
+PHYSICAL_NO_RETURN = (ReturnCause.OUT_OF_RANGE, ReturnCause.TOO_DARK, ReturnCause.GLASS, ReturnCause.TOO_NEAR)
+
 NO_OBJECT = -1       # ``beam_object`` for beams that hit a wall or nothing
 
 
@@ -51,9 +65,12 @@ class GroundTruth:
     """The exact state of the world behind one scan.
 
     Everything positional is in the laser frame (x forward, y left) at the scan's reference time
-    (the middle beam), P agents, N beams. ``beam_object`` and ``beam_part`` describe what each beam
-    actually hit, at that beam's own time. Equality compares every array (so gymnasium's checker and
-    vector envs can compare infos that hold different numbers of agents).
+    (the middle beam), P agents, N beams. ``beam_object`` and ``beam_part`` describe the surface each
+    beam's detected echo came from, at that beam's own time (NO_OBJECT / NOTHING where no echo was
+    detected), as in :class:`~crowdsim.scanner.Scan`; ``beam_return`` says whether the sensor reported it
+    and if not why, and ``beam_hits`` counts the reported returns: what a detector can see. Equality compares
+    every array (so gymnasium's checker and vector envs can compare infos that hold different numbers of
+    agents).
     """
 
     time: float                  # the scan's reference time, s since the episode start
@@ -64,12 +81,19 @@ class GroundTruth:
     headings: np.ndarray         # (P,) float64, walking direction in the laser frame
     legs: np.ndarray             # (P, 2, 2) float64, left and right leg centres
     leg_radii: np.ndarray        # (P, 2) float64
-    beam_hits: np.ndarray        # (P,) int32, how many beams hit the agent (legs or aid)
+    beam_hits: np.ndarray        # (P,) int32, how many beams returned from the agent (legs or aid)
     beam_object: np.ndarray      # (N,) int64, the id of the agent each beam hit, or NO_OBJECT
     beam_part: np.ndarray        # (N,) int8, Part
     centers_world: np.ndarray    # (P, 2) float64, the same centres in the world frame
     scanner_pose: np.ndarray     # (3,) float64, true (x, y, theta) of the scanner in the world at the reference time
     odom_pose: np.ndarray        # (3,) float64, the robot's odometry estimate of the same pose
+    # (N,) int8 ReturnCause: whether each beam returned and if not why; None (ground truth built by hand,
+    # e.g. in a user's test): every beam returned
+    beam_return: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.beam_return is None:
+            object.__setattr__(self, "beam_return", np.zeros(np.shape(self.beam_object)[0], dtype=np.int8))
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, GroundTruth):

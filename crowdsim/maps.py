@@ -6,13 +6,19 @@ pymunk; :meth:`Map.add_to_space` puts the same geometry into a pymunk space as s
 Free space is everything inside ``bounds`` (and inside ``boundary`` when one is given) that is outside every
 solid polygon and every pillar. Plain segments are zero-thickness walls: they block motion and the laser but
 enclose nothing by themselves.
+
+Every segment and pillar has a :class:`~crowdsim.materials.Material` (``segment_materials``,
+``circle_materials``): its reflectivity decides whether the laser gets an echo back, and a transparent one
+(glass) blocks people but passes the beam (:attr:`Map.laser_segments`, :attr:`Map.glass_segments`).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Iterable, Sequence
+from typing import Iterable, Mapping, Sequence
 
 import numpy as np
+
+from crowdsim.materials import DEFAULT_PILLAR, DEFAULT_WALL, Material, get_material
 
 # pymunk collision categories (STACK.md section 1): the laser sees walls and legs, never torsos or the robot.
 CAT_WALL = 0b00001
@@ -80,7 +86,8 @@ class Map:
 
     segments: (S,2,2) float64 wall segments [[ax, ay], [bx, by]], including the edges of every polygon;
     circles: (K,3) float64 pillars (x, y, r); bounds: (xmin, ymin, xmax, ymax);
-    polygons: solid obstacles, each (V,2); boundary: optional outer outline (V,2), free space is inside it.
+    polygons: solid obstacles, each (V,2); boundary: optional outer outline (V,2), free space is inside it;
+    segment_materials (S,) and circle_materials (K,): the :class:`~crowdsim.materials.Material` of each.
     """
 
     segments: np.ndarray
@@ -88,22 +95,53 @@ class Map:
     bounds: tuple[float, float, float, float]
     polygons: tuple[np.ndarray, ...] = ()
     boundary: np.ndarray | None = None
+    segment_materials: tuple[Material, ...] = ()
+    circle_materials: tuple[Material, ...] = ()
 
     @classmethod
     def build(cls, segments: Iterable = (), polygons: Iterable = (), circles: Iterable = (),
-              bounds: Sequence[float] | None = None, boundary: Sequence | None = None) -> "Map":
+              bounds: Sequence[float] | None = None, boundary: Sequence | None = None, *,
+              segment_materials: Sequence[str] | None = None, polygon_materials: Sequence[str] | None = None,
+              circle_materials: Sequence[str] | None = None, boundary_material: str | Sequence[str] | None = None,
+              material: str = DEFAULT_WALL, custom_materials: Mapping[str, Material] | None = None) -> "Map":
         """Assemble a map. segments: [x1, y1, x2, y2] each; polygons: solid, [[x, y], ...] each (closed
         implicitly); circles: [x, y, r]; boundary: outer outline (its edges become walls); bounds default to
-        the bounding box of everything."""
+        the bounding box of everything.
+
+        Materials are names (:mod:`crowdsim.materials`, or ``custom_materials``): one per segment, per polygon
+        (all its edges), per circle and for the boundary (one name, or one per boundary edge: edge ``i`` runs
+        from vertex ``i`` to vertex ``i + 1``); what is not given is ``material`` (pillars:
+        :data:`~crowdsim.materials.DEFAULT_PILLAR` unless ``material`` is given otherwise)."""
         segs = [np.asarray(s, dtype=np.float64).reshape(2, 2) for s in segments]
         polys = tuple(np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in polygons)
         bnd = None if boundary is None else np.asarray(boundary, dtype=np.float64).reshape(-1, 2)
-        for p in polys + ((bnd,) if bnd is not None else ()):
+
+        def names(given: Sequence[str] | None, n: int, what: str, default: str) -> list[str]:
+            if given is None:
+                return [default] * n
+            given = list(given)
+            if len(given) != n:
+                raise ValueError(f"{what}_materials: {len(given)} materials for {n} {what}s")
+            return given
+
+        seg_mat = names(segment_materials, len(segs), "segment", material)
+        poly_mat = names(polygon_materials, len(polys), "polygon", material)
+        outlines = [(p, [m] * len(p)) for p, m in zip(polys, poly_mat)]
+        if bnd is not None:
+            if boundary_material is None or isinstance(boundary_material, str):
+                edge_mat = [boundary_material or material] * len(bnd)
+            else:
+                edge_mat = names(boundary_material, len(bnd), "boundary edge", material)
+            outlines.append((bnd, edge_mat))
+        for p, mats in outlines:
             for i in range(len(p)):
                 segs.append(np.stack([p[i], p[(i + 1) % len(p)]]))
+                seg_mat.append(mats[i])
         seg_arr = np.array(segs, dtype=np.float64).reshape(-1, 2, 2)
+        circles = list(circles)
         circ = np.array([np.asarray(c, dtype=np.float64).reshape(3) for c in circles],
                         dtype=np.float64).reshape(-1, 3)
+        circ_mat = names(circle_materials, len(circ), "circle", DEFAULT_PILLAR if material == DEFAULT_WALL else material)
         if bounds is None:
             pts = [seg_arr.reshape(-1, 2)]
             if len(circ):
@@ -115,7 +153,31 @@ class Map:
             a.setflags(write=False)
         if bnd is not None:
             bnd.setflags(write=False)
-        return cls(segments=seg_arr, circles=circ, bounds=b, polygons=polys, boundary=bnd)  # type: ignore[arg-type]
+        return cls(segments=seg_arr, circles=circ, bounds=b, polygons=polys, boundary=bnd,  # type: ignore[arg-type]
+                   segment_materials=tuple(get_material(m, custom_materials) for m in seg_mat),
+                   circle_materials=tuple(get_material(m, custom_materials) for m in circ_mat))
+
+    def __post_init__(self) -> None:
+        # what the laser needs, once: opaque walls with their reflectivity, and the glass apart
+        transparent = np.array([m.transparent for m in self.segment_materials], dtype=bool).reshape(-1)
+        if transparent.shape[0] != self.segments.shape[0]:   # a Map made directly, without materials
+            object.__setattr__(self, "segment_materials", (get_material(DEFAULT_WALL),) * self.segments.shape[0])
+            transparent = np.zeros(self.segments.shape[0], dtype=bool)
+        if len(self.circle_materials) != self.circles.shape[0]:
+            object.__setattr__(self, "circle_materials", (get_material(DEFAULT_PILLAR),) * self.circles.shape[0])
+        refl = np.array([m.reflectivity for m in self.segment_materials], dtype=np.float64).reshape(-1)
+        opaque = ~transparent
+        derived = {
+            "laser_seg_a": np.ascontiguousarray(self.segments[opaque, 0, :]),
+            "laser_seg_b": np.ascontiguousarray(self.segments[opaque, 1, :]),
+            "laser_seg_reflectivity": refl[opaque],
+            "glass_a": np.ascontiguousarray(self.segments[transparent, 0, :]),
+            "glass_b": np.ascontiguousarray(self.segments[transparent, 1, :]),
+            "circle_reflectivity": np.array([m.reflectivity for m in self.circle_materials], dtype=np.float64),
+        }
+        for k, v in derived.items():
+            v.setflags(write=False)
+            object.__setattr__(self, k, v)
 
     # --- queries ----------------------------------------------------------------------------
     @property
@@ -125,6 +187,16 @@ class Map:
     @property
     def seg_b(self) -> np.ndarray:
         return self.segments[:, 1, :]
+
+    @property
+    def laser_segments(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The walls the laser can hit: ``(seg_a (S', 2), seg_b (S', 2), reflectivity (S',))`` (no glass)."""
+        return self.laser_seg_a, self.laser_seg_b, self.laser_seg_reflectivity
+
+    @property
+    def glass_segments(self) -> tuple[np.ndarray, np.ndarray]:
+        """Transparent walls (they stop people, not the beam): ``(glass_a (G, 2), glass_b (G, 2))``."""
+        return self.glass_a, self.glass_b
 
     def distance_to_walls(self, points) -> np.ndarray:
         """Distance from each point to the nearest wall surface (segment or pillar), (P,) float64.

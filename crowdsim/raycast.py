@@ -184,16 +184,16 @@ def _prims(seg_a, seg_b, circ_center, circ_velocity, circ_radius):
 
 
 def _cast(o, d, off, dt, ang, seg_a, seg_b, circ_center, circ_velocity, circ_radius, max_range, broad_phase):
-    """Validate the primitives, then :func:`_cast_c`."""
+    """Validate the primitives, then :func:`raycast_prepared`."""
     sa, sb, cc, cv, cr = _prims(seg_a, seg_b, circ_center, circ_velocity, circ_radius)
-    return _cast_c(o, d, None if off is None else _subrays(off), dt, ang, sa, sb, cc, cv, cr,
+    return raycast_prepared(o, d, None if off is None else prepare_subrays(off), dt, ang, sa, sb, cc, cv, cr,
                    _check_max_range(max_range), broad_phase)
 
 
-def _subrays(offsets: np.ndarray) -> tuple[np.ndarray, float]:
-    """``(turn, halfwidth)`` of sub-ray offsets: ``exp(-1j offsets)`` as a (K, 1) column (it turns a
-    point from the beam's frame into each sub-ray's) and the largest |offset|; for callers of the
-    internal raycaster that reuse them across calls."""
+def prepare_subrays(offsets: np.ndarray) -> tuple[np.ndarray, float]:
+    """``(turn, halfwidth)`` of sub-ray offsets for :func:`raycast_prepared`: ``exp(-1j offsets)`` as a (K, 1)
+    column (it turns a point from the beam's frame into each sub-ray's) and the largest |offset|; computed
+    once by callers that reuse them across calls (the scanner, per spec)."""
     off = np.asarray(offsets, dtype=np.float64)
     turn = np.empty((off.shape[0], 1), dtype=np.complex128)
     turn.real = np.cos(off)[:, None]
@@ -201,11 +201,15 @@ def _subrays(offsets: np.ndarray) -> tuple[np.ndarray, float]:
     return turn, float(np.max(np.abs(off)))
 
 
-def _cast_c(o, d, sub, dt, ang, sa, sb, cc, cv, cr, max_range, broad_phase=True, hint=None):
-    """The raycaster on validated inputs (complex views): (N, K) views ``(t, hit)`` of (K, N) arrays.
+def raycast_prepared(o, d, sub, dt, ang, sa, sb, cc, cv, cr, max_range, broad_phase=True, hint=None,
+                     incidence=False):
+    """The raycaster's entry point for inputs that are already validated (complex views), as the scanner
+    calls it every scan: (N, K) views ``(t, hit)`` of (K, N) arrays, and with ``incidence`` also ``cos``, the
+    ``|cos|`` of the angle between each ray and the normal of the surface it hit (0 where it hit nothing).
+    No argument is checked here.
 
     o (N,) complex origins, d (N,) complex unit directions, dt (N,), ang (N,) beam angles or None;
-    sub: :func:`_subrays` of the K sub-ray offsets, or None (K = 1). ``hint``: optional tuple for the
+    sub: :func:`prepare_subrays` of the K sub-ray offsets, or None (K = 1). ``hint``: optional tuple for the
     broad phase from a caller that knows it (the scanner), as :func:`_sweep_hint` computes it: ``rel``
     (N,) non-decreasing within [-pi, pi] (``perm`` None) or sorted with ``perm`` the order,
     ``rel = ang - a_ref`` modulo 2 pi, ``|o - o_ref| <= d_o`` for every origin, ``dt_lo <= dt <= dt_hi``.
@@ -224,11 +228,11 @@ def _cast_c(o, d, sub, dt, ang, sa, sb, cc, cv, cr, max_range, broad_phase=True,
     else:
         beams = np.tile(np.arange(N, dtype=np.int64), S + C)
         prims = np.repeat(np.arange(S + C, dtype=np.int64), N)
-    t, hit = _narrow(o, np.conj(d), dt, beams, prims, sa, sb, cc, cv, cr, max_range, sub, N,
-                     cv_any and bool(dt.any()))
+    out = _narrow(o, np.conj(d), dt, beams, prims, sa, sb, cc, cv, cr, max_range, sub, N,
+                  cv_any and bool(dt.any()), incidence)
     # (K, N) layout, returned as (N, K) views: reductions over each beam's sub-rays run along
     # contiguous memory
-    return t.reshape(K, N).T, hit.reshape(K, N).T
+    return tuple(a.reshape(K, N).T for a in out)
 
 
 def _any_c(z: np.ndarray) -> bool:
@@ -236,10 +240,13 @@ def _any_c(z: np.ndarray) -> bool:
     return bool(z.view(np.float64).any()) if z.shape[0] else False
 
 
-def _narrow(o, cd, dt, beams, prims, sa, sb, cc, cv, cr, max_range, sub, N, moving):
-    """Narrow phase and reduction over candidate pairs: flat (K N,) ``t`` and ``hit``, ray k of beam j at
-    k N + j. ``cd``: conjugated unit directions (multiplying by them turns into the beam's frame).
-    ``moving``: whether any circle moves and any ray time is not zero (computed when None)."""
+def _narrow(o, cd, dt, beams, prims, sa, sb, cc, cv, cr, max_range, sub, N, moving, incidence=False):
+    """Narrow phase and reduction over candidate pairs: flat (K N,) ``t`` and ``hit`` (and with ``incidence``
+    ``cos``), ray k of beam j at k N + j. ``cd``: conjugated unit directions (multiplying by them turns into
+    the beam's frame). ``moving``: whether any circle moves and any ray time is not zero (computed when None).
+
+    Incidence comes from what the narrow phase has anyway: for a segment ``|cross(d, b - a)| / |b - a|``,
+    for a circle ``sqrt(1 - (b / r)^2)`` with ``b`` the ray's distance from its centre."""
     S = sa.shape[0]
     if sub is None:
         K = 1
@@ -253,8 +260,11 @@ def _narrow(o, cd, dt, beams, prims, sa, sb, cc, cv, cr, max_range, sub, N, movi
     hit_out = np.empty(K * N, dtype=np.int64)
     hit_out.fill(-1)
     n = beams.shape[0]
+    cos_out = None
+    if incidence:
+        cos_out = np.zeros(K * N)
     if n == 0:
-        return t_out, hit_out
+        return (t_out, hit_out) if cos_out is None else (t_out, hit_out, cos_out)
 
     # Distances and hit flags go to flat buffers: the segments' (K, n_seg) block first, then the circles'
     # (K, n_c), both contiguous; within each ray the pairs stay in increasing primitive order (the
@@ -264,6 +274,7 @@ def _narrow(o, cd, dt, beams, prims, sa, sb, cc, cv, cr, max_range, sub, N, movi
     cut = K * n_seg
     dist = np.empty(K * n)
     ok = np.empty(K * n, dtype=bool)
+    geo = np.empty(K * n) if incidence else None     # |cos| for segments, b / r for circles
     with np.errstate(divide="ignore", invalid="ignore"):
         if n_seg:
             jb, kp = beams[:n_seg], prims[:n_seg]
@@ -282,6 +293,8 @@ def _narrow(o, cd, dt, beams, prims, sa, sb, cc, cv, cr, max_range, sub, N, movi
             s = np.divide(cab, den, out=dist[:cut].reshape(K, n_seg))
             okb = np.less_equal(ca * (ca + den), 0.0, out=ok[:cut].reshape(K, n_seg))
             okb &= s >= 0.0                             # (the range limit is applied after the reduction)
+            if incidence:                               # |cross(d, b - a)| / |b - a|
+                np.multiply(np.abs(den), (1.0 / np.abs(sb - sa))[kp], out=geo[:cut].reshape(K, n_seg))
         if n_c:
             jb, kp = beams[n_seg:], prims[n_seg:] - S
             f = cc[kp] - o[jb]
@@ -297,6 +310,8 @@ def _narrow(o, cd, dt, beams, prims, sa, sb, cc, cv, cr, max_range, sub, N, movi
             s = np.subtract(along, np.sqrt(rk * rk - perp * perp), out=dist[cut:].reshape(K, n_c))
             # s > 0: ahead and the origin outside; nan (the line misses the circle) fails
             np.greater(s, 0.0, out=ok[cut:].reshape(K, n_c))
+            if incidence:
+                np.divide(perp, rk, out=geo[cut:].reshape(K, n_c))
 
     if K == 1:
         ray, prim = beams, prims
@@ -310,15 +325,16 @@ def _narrow(o, cd, dt, beams, prims, sa, sb, cc, cv, cr, max_range, sub, N, movi
         if n_c:
             np.add(beams[n_seg:], kN, out=ray[cut:].reshape(K, n_c))
             prim[cut:].reshape(K, n_c)[...] = prims[n_seg:]
-    _reduce(t_out, hit_out, ok, dist, ray, prim, max_range)
-    return t_out, hit_out
+    _reduce(t_out, hit_out, ok, dist, ray, prim, max_range, geo, cos_out, S)
+    return (t_out, hit_out) if cos_out is None else (t_out, hit_out, cos_out)
 
 
-def _reduce(t_out, hit_out, ok, dist, ray, prim, max_range):
+def _reduce(t_out, hit_out, ok, dist, ray, prim, max_range, geo=None, cos_out=None, S=0):
     """Nearest hit per ray, in place on flat ``t_out`` / ``hit_out`` (inf / -1 on entry): ``ok``, ``dist``,
     ``ray``, ``prim`` (flat, one entry per (sub-ray, pair) position) flag, measure and name the candidates
     (``dist`` is overwritten). Exact ties go to the lowest primitive index: each ray's positions must come
-    in non-decreasing primitive order."""
+    in non-decreasing primitive order. With ``geo``, ``cos_out`` (0 on entry) gets the winner's incidence
+    (``geo`` as :func:`_narrow` fills it; primitives from ``S`` on are circles)."""
     # Non-hits become inf and take part (cheaper than compacting the hits first): they never beat a hit,
     # and a ray left at inf is reset to "no hit" below whatever they wrote.
     np.copyto(dist, np.inf, where=~ok)
@@ -326,11 +342,19 @@ def _reduce(t_out, hit_out, ok, dist, ray, prim, max_range):
     # Among exact ties the lowest primitive comes first in each ray's run: write the winners in reverse
     # so that it is the last write (numpy keeps the last of repeated indices).
     w = np.flatnonzero(dist == t_out[ray])[::-1]
-    hit_out[ray[w]] = prim[w]
+    rw = ray[w]
+    hit_out[rw] = prim[w]
+    if cos_out is not None:
+        cos_out[rw] = geo[w]                            # the same reversed order: each ray keeps its winner's
+        circ = hit_out >= S
+        b = cos_out[circ]
+        cos_out[circ] = np.sqrt(np.maximum(1.0 - b * b, 0.0))
     far = t_out > max_range                             # the nearest hit is out of range: none in range
     if far.any():
         t_out[far] = np.inf
         hit_out[far] = -1
+        if cos_out is not None:
+            cos_out[far] = 0.0
 
 
 def _sweep_hint(o, ang, dt):

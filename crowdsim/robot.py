@@ -101,6 +101,8 @@ class Robot:
         self.controller = spec.controller
         self.waypoints = [np.asarray(w, dtype=np.float64) for w in spec.route()]
         self.loop = bool(spec.loop)
+        self.dwell = float(getattr(spec, "dwell", 0.0))
+        self._dwell_left = 0.0
         self._wp = 0
         self.odometry_noise = odometry_noise
         self._rng = rng if rng is not None else np.random.default_rng(0)
@@ -165,17 +167,21 @@ class Robot:
         self.twist = np.array([vx, vy, b.angular_velocity])
 
     # --- control ---------------------------------------------------------------------------------
-    def controller_command(self, people: np.ndarray | None = None, people_radius: np.ndarray | None = None
-                           ) -> tuple[float, float]:
+    def controller_command(self, people: np.ndarray | None = None, people_radius: np.ndarray | None = None,
+                           dt: float = 0.0) -> tuple[float, float]:
         """The built-in controller's (v, omega): parked, or pure-pursuit-ish waypoint following.
 
         Turns toward the current waypoint (omega proportional to the bearing error), drives at the cruise speed
         scaled by the cosine of the bearing error and slowed within 1 m of the waypoint, and slows to a stop when
-        a torso is closer than 0.6 m ahead (within +-45 deg). The waypoint advances within 0.3 m (loops if asked).
+        a torso is closer than 0.6 m ahead (within +-45 deg). The waypoint advances within 0.3 m (loops if asked);
+        there the robot first stands for ``spec.dwell`` seconds (``dt``: the time since the last call).
         """
         if self.controller != "waypoints" or not self.waypoints:
             return 0.0, 0.0
         if self._wp >= len(self.waypoints):
+            return 0.0, 0.0
+        if self._dwell_left > 0.0:
+            self._dwell_left -= dt
             return 0.0, 0.0
         to = self.waypoints[self._wp] - self.pose[:2]
         dist = math.hypot(to[0], to[1])
@@ -185,6 +191,9 @@ class Robot:
                 if not self.loop:
                     return 0.0, 0.0
                 self._wp = 0
+            if self.dwell > 0.0:
+                self._dwell_left = self.dwell
+                return 0.0, 0.0
             to = self.waypoints[self._wp] - self.pose[:2]
             dist = math.hypot(to[0], to[1])
         err = float(_wrap(math.atan2(to[1], to[0]) - self.pose[2]))

@@ -11,6 +11,15 @@ A scenario comes from a preset (:func:`make_scenario`, randomised from a seed) o
     polygons = [[[x, y], ...], ...]     # solid obstacles
     circles  = [[x, y, r], ...]         # pillars
     bounds   = [xmin, ymin, xmax, ymax] # default: bounding box of the walls (required for a map without walls)
+    material = "painted_wall"           # what every wall, obstacle and pillar is made of (crowdsim.materials)
+    boundary_material = "painted_wall"  # or one per boundary edge; and per element: one name per segment,
+                                        # polygon, circle:
+    segment_materials = ["glass", ...]
+    polygon_materials = [...]
+    circle_materials = [...]
+    [materials.frosted_glass]           # a scene's own materials
+    reflectivity = 0.02                 # diffuse reflectance at 905 nm
+    transparent = false                 # true: passes the beam (glass)
     [[regions]]                         # named boxes that random goals are drawn from
     name = "west"
     box = [xmin, ymin, xmax, ymax]
@@ -20,6 +29,8 @@ A scenario comes from a preset (:func:`make_scenario`, randomised from a seed) o
     goal = [x, y]                       # or waypoints = [[x, y], ...]; loop = false
     radius, max_speed, max_turn_rate, max_accel, max_angular_accel, cruise_speed
     scanner_offset = [x, y, yaw]        # the laser on the base: x forward, y left
+    dwell = 0.0                         # seconds the robot stands at each waypoint before driving on
+    material = "robot_shell"            # what another scanner would see of it (its own laser never does)
     [[pedestrians]]
     start = [x, y]                      # required
     goal = [x, y]                       # or waypoints = [[x, y], ...], loop = true; or regions = ["west", "east"]
@@ -29,6 +40,7 @@ A scenario comes from a preset (:func:`make_scenario`, randomised from a seed) o
     group = 0                           # optional group id (walking members stay together)
     radius = 0.25                       # collider; default by class: 0.25 / 0.5 / 0.5
     heading = 0.0                       # initial heading, rad (default: toward the first target)
+    legs = "jeans"                      # material of the shins at scanner height (default: drawn per person)
     [social]                            # optional overrides of crowdsim.crowd.SocialForceParams
 
 Route of a walking pedestrian: its waypoints in order (``goal`` is a route of one point). At the end of the
@@ -53,9 +65,11 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
+from crowdsim.care import CARE_PRESETS
 from crowdsim.crowd import SocialForceParams
 from crowdsim.ground_truth import AgentClass
 from crowdsim.maps import Map, box, rectangle
+from crowdsim.materials import DEFAULT_WALL, MATERIALS, ROBOT_BODY, Material, material_from_dict
 
 try:  # Python >= 3.11
     import tomllib
@@ -132,9 +146,15 @@ class MapSpec:
     circles: tuple[tuple[float, float, float], ...] = ()
     boundary: tuple[Point, ...] | None = None
     bounds: tuple[float, float, float, float] | None = None
+    material: str = DEFAULT_WALL                         # of everything not named below
+    boundary_material: str | tuple[str, ...] | None = None   # one, or one per boundary edge
+    segment_materials: tuple[str, ...] | None = None     # one per segment
+    polygon_materials: tuple[str, ...] | None = None     # one per polygon
+    circle_materials: tuple[str, ...] | None = None      # one per circle
 
     def __post_init__(self) -> None:
-        _coerce(self, ("segments", "polygons", "circles", "boundary", "bounds"))
+        _coerce(self, ("segments", "polygons", "circles", "boundary", "bounds", "segment_materials",
+                       "polygon_materials", "circle_materials", "boundary_material"))
 
     def check(self, path: str = "map") -> None:
         _vecs(f"{path}.segments", self.segments, 4)
@@ -162,9 +182,39 @@ class MapSpec:
                 and not self.circles:
             _fail(f"{path}.bounds", None, "a map without walls needs bounds")
 
-    def build(self) -> Map:
+    def check_materials(self, known: Mapping[str, Material], path: str = "map") -> None:
+        """Every material name is known (built in or the scenario's own) and each list has one per element."""
+        def name(field_path: str, v: Any) -> None:
+            if not isinstance(v, str) or v not in known:
+                _fail(field_path, v, f"unknown material; known materials: {sorted(known)}")
+
+        name(f"{path}.material", self.material)
+        bm = self.boundary_material
+        if isinstance(bm, str):
+            name(f"{path}.boundary_material", bm)
+        elif bm is not None:
+            n = len(self.boundary or ())
+            if isinstance(bm, bytes) or not hasattr(bm, "__len__") or len(bm) != n:
+                _fail(f"{path}.boundary_material", bm, f"must be a material name or a list of {n}, one per "
+                      "boundary edge (edge i runs from vertex i to vertex i + 1)")
+            for k, v in enumerate(bm):
+                name(f"{path}.boundary_material[{k}]", v)
+        for field_name, items in (("segment", self.segments), ("polygon", self.polygons), ("circle", self.circles)):
+            given = getattr(self, f"{field_name}_materials")
+            if given is None:
+                continue
+            if isinstance(given, (str, bytes)) or not hasattr(given, "__len__") or len(given) != len(items):
+                _fail(f"{path}.{field_name}_materials", given, f"must be a list of {len(items)} material names, "
+                      f"one per {field_name}")
+            for k, v in enumerate(given):
+                name(f"{path}.{field_name}_materials[{k}]", v)
+
+    def build(self, custom_materials: Mapping[str, Material] | None = None) -> Map:
         return Map.build(segments=[[s[0], s[1], s[2], s[3]] for s in self.segments], polygons=self.polygons,
-                         circles=self.circles, bounds=self.bounds, boundary=self.boundary)
+                         circles=self.circles, bounds=self.bounds, boundary=self.boundary,
+                         segment_materials=self.segment_materials, polygon_materials=self.polygon_materials,
+                         circle_materials=self.circle_materials, boundary_material=self.boundary_material,
+                         material=self.material, custom_materials=custom_materials)
 
 
 @dataclass(frozen=True)
@@ -200,6 +250,7 @@ class PedestrianSpec:
     group: int | None = None
     radius: float | None = None
     heading: float | None = None
+    legs: str | None = None          # material of the shins at scanner height; None: drawn per person (CLOTHING)
 
     def __post_init__(self) -> None:
         _coerce(self, ("start", "goal", "waypoints", "regions"))
@@ -258,6 +309,8 @@ class RobotSpec:
     max_angular_accel: float = 3.0   # rad/s^2
     cruise_speed: float = 0.6        # m/s, of the waypoint controller
     scanner_offset: tuple[float, float, float] = (0.2, 0.0, 0.0)
+    dwell: float = 0.0               # s: the waypoint controller stands this long at each waypoint
+    material: str = ROBOT_BODY       # what another scanner would see of the base (its own laser never does)
 
     def __post_init__(self) -> None:
         _coerce(self, ("start", "goal", "waypoints", "scanner_offset"))
@@ -280,6 +333,7 @@ class RobotSpec:
         for name in ("max_speed", "max_turn_rate", "max_accel", "max_angular_accel", "cruise_speed"):
             _num(f"{path}.{name}", getattr(self, name), positive=True, hi=20.0)
         _vec(f"{path}.scanner_offset", self.scanner_offset, 3)
+        _num(f"{path}.dwell", self.dwell, nonneg=True, hi=3600.0)
         if self.controller == "waypoints" and not self.route():
             _fail(f"{path}.waypoints", self.waypoints, "the waypoints controller needs a goal or waypoints")
 
@@ -295,12 +349,14 @@ class Scenario:
     regions: tuple[Region, ...] = ()
     social: SocialForceParams = SocialForceParams()
     description: str = ""
+    materials: tuple[Material, ...] = ()     # the scene's own materials, beside crowdsim.materials.MATERIALS
     source: str = field(default="<scenario>", compare=False)
     _map: Map | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "pedestrians", tuple(self.pedestrians))
         object.__setattr__(self, "regions", tuple(self.regions))
+        object.__setattr__(self, "materials", tuple(self.materials))
         try:
             self._validate()
         except _Bad as e:
@@ -313,7 +369,12 @@ class Scenario:
         if not isinstance(self.map, MapSpec):
             _fail("map", self.map, "must be a MapSpec")
         self.map.check("map")
-        m = self.map.build()
+        for k, mat in enumerate(self.materials):
+            if not isinstance(mat, Material):
+                _fail(f"materials[{k}]", mat, "must be a Material")
+        known = self.known_materials
+        self.map.check_materials(known, "map")
+        m = self.map.build(known)
         object.__setattr__(self, "_map", m)
         names = set()
         for k, reg in enumerate(self.regions):
@@ -326,6 +387,8 @@ class Scenario:
             if not m.contains_point(np.stack([gx.ravel(), gy.ravel()], 1), clearance=0.05).any():
                 _fail(f"regions[{k}].box", reg.box, "contains no free space")
         self.robot.check("robot")
+        if self.robot.material not in known:
+            _fail("robot.material", self.robot.material, f"unknown material; known materials: {sorted(known)}")
         rs = self.robot
         starts, radii = [], []
         for i, ped in enumerate(self.pedestrians):
@@ -333,6 +396,8 @@ class Scenario:
             if not isinstance(ped, PedestrianSpec):
                 _fail(path, ped, "must be a PedestrianSpec")
             ped.check(path)
+            if ped.legs is not None and ped.legs not in known:
+                _fail(f"{path}.legs", ped.legs, f"unknown material; known materials: {sorted(known)}")
             for k, r in enumerate(ped.regions):
                 if r not in names:
                     _fail(f"{path}.regions[{k}]", r, f"no such region (regions: {sorted(names)})")
@@ -369,6 +434,11 @@ class Scenario:
                       "obstacle, or out of bounds)")
 
     # --- use ------------------------------------------------------------------------------------
+    @property
+    def known_materials(self) -> dict[str, Material]:
+        """Built-in materials and the scene's own (which take precedence), by name."""
+        return {**MATERIALS, **{m.name: m for m in self.materials}}
+
     def build_map(self) -> Map:
         """The :class:`~crowdsim.maps.Map` (built once per scenario)."""
         assert self._map is not None
@@ -426,10 +496,19 @@ class Scenario:
             mp["circles"] = pts(self.map.circles)
         if self.map.bounds is not None:
             mp["bounds"] = list(self.map.bounds)
+        if self.map.material != DEFAULT_WALL:
+            mp["material"] = self.map.material
+        for name in ("boundary_material", "segment_materials", "polygon_materials", "circle_materials"):
+            v = getattr(self.map, name)
+            if v is not None:
+                mp[name] = v if isinstance(v, str) else list(v)
         out: dict[str, Any] = {"name": self.name}
         if self.description:
             out["description"] = self.description
         out["map"] = mp
+        if self.materials:
+            out["materials"] = {m.name: {"reflectivity": m.reflectivity, "transparent": m.transparent}
+                                for m in self.materials}
         if self.regions:
             out["regions"] = [{"name": r.name, "box": list(r.box)} for r in self.regions]
         rb: dict[str, Any] = {}
@@ -452,7 +531,7 @@ class Scenario:
             d["speed"] = p.speed
             d["standing"] = p.standing
             d["class"] = p.agent_class.name.lower()
-            for name in ("group", "radius", "heading"):
+            for name in ("group", "radius", "heading", "legs"):
                 if getattr(p, name) is not None:
                     d[name] = getattr(p, name)
             peds.append(d)
@@ -466,11 +545,11 @@ class Scenario:
 
 
 # --- parsing -----------------------------------------------------------------------------------------
-_TOP_KEYS = {"name", "description", "map", "regions", "pedestrians", "robot", "social"}
+_TOP_KEYS = {"name", "description", "map", "regions", "pedestrians", "robot", "social", "materials"}
 _MAP_KEYS = {f.name for f in dataclasses.fields(MapSpec)}
 _REGION_KEYS = {"name", "box"}
 _PED_KEYS = {"start", "goal", "waypoints", "loop", "regions", "speed", "standing", "class", "group", "radius",
-             "heading"}
+             "heading", "legs"}
 _ROBOT_KEYS = {f.name for f in dataclasses.fields(RobotSpec)}
 _SOCIAL_KEYS = {f.name for f in dataclasses.fields(SocialForceParams)}
 
@@ -497,6 +576,15 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Scena
         d = _table("", data, _TOP_KEYS)
         mp = _table("map", d.get("map", {}), _MAP_KEYS)
         map_spec = MapSpec(**mp)
+        mats = d.get("materials", {})
+        if not isinstance(mats, Mapping):
+            _fail("materials", mats, "must be a table of [materials.<name>] tables")
+        materials = []
+        for mname, mdata in mats.items():
+            try:
+                materials.append(material_from_dict(str(mname), mdata))
+            except ValueError as e:
+                raise _Bad(str(e)) from None
         regions = []
         for k, r in enumerate(_list("regions", d.get("regions", []))):
             r = _table(f"regions[{k}]", r, _REGION_KEYS)
@@ -527,7 +615,7 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Scena
     except _Bad as e:
         raise ValueError(f"{source}: {e}") from None
     return Scenario(name=name, map=map_spec, pedestrians=tuple(peds), robot=robot, regions=tuple(regions),
-                    social=social, description=desc, source=source)
+                    social=social, description=desc, materials=tuple(materials), source=source)
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -571,7 +659,11 @@ def to_toml(data: Mapping[str, Any]) -> str:
     for k, v in data.items():
         if isinstance(v, dict):
             lines.append(f"\n[{k}]")
-            lines += [f"{kk} = {_toml_value(vv)}" for kk, vv in v.items()]
+            lines += [f"{kk} = {_toml_value(vv)}" for kk, vv in v.items() if not isinstance(vv, dict)]
+            for kk, vv in v.items():
+                if isinstance(vv, dict):          # [table.sub] (materials)
+                    lines.append(f"\n[{k}.{kk}]")
+                    lines += [f"{kkk} = {_toml_value(vvv)}" for kkk, vvv in vv.items()]
         elif isinstance(v, list) and v and isinstance(v[0], dict):
             for item in v:
                 lines.append(f"\n[[{k}]]")
@@ -830,6 +922,7 @@ _PRESETS: dict[str, tuple[Callable, int]] = {
     "crossing": (_preset_crossing, 24),
     "doorway": (_preset_doorway, 16),
     "aisle": (_preset_aisle, 14),
+    **CARE_PRESETS,            # the DROW-like care-facility family (crowdsim.care), crowdsim-generate's default
 }
 SCENARIO_PRESETS: tuple[str, ...] = tuple(_PRESETS)
 

@@ -56,6 +56,7 @@ from crowdsim.crowd import Navigator, driving_accelerations, interaction_acceler
 from crowdsim.gait import Gait, GaitParams, leg_radius_at
 from crowdsim.ground_truth import NO_OBJECT, AgentClass, GroundTruth, Part
 from crowdsim.maps import CAT_ROBOT, CAT_TORSO, CAT_WALL, Map
+from crowdsim.materials import CLOTHING, WALKER_TUBES as WALKER_TUBE_MATERIAL, WHEELCHAIR_FRAME, WHEELCHAIR_TYRES, get_material
 from crowdsim.robot import ROBOT_COLLISION_TYPE, OdometryNoise, Robot
 from crowdsim.scanner import PRESETS, Scan, ScannerSpec, SweepGeometry, measure
 from crowdsim.scenario import Scenario
@@ -74,22 +75,29 @@ CHAIR_TUBE_RADIUS = 0.012
 SEATED_SHINS = np.array([[0.42, 0.10], [0.42, -0.10]])   # left, right
 
 
-def aid_circles(cls: AgentClass, height: float) -> tuple[np.ndarray, np.ndarray]:
-    """The aid's circles at scanner ``height`` in the body frame: centres (n,2) and radii (n,)."""
+def aid_circles(cls: AgentClass, height: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The aid's circles at scanner ``height`` in the body frame: centres (n,2), radii (n,) and reflectivities
+    (n,): walker tubes anodised aluminium; a wheelchair's frame tubes steel, the wheel's chord at scanner
+    height its steel push rim and spokes, with the black tyre at the chord's two ends."""
     if cls == AgentClass.WALKER:
-        return WALKER_TUBES.copy(), np.full(len(WALKER_TUBES), WALKER_TUBE_RADIUS)
+        n = len(WALKER_TUBES)
+        return WALKER_TUBES.copy(), np.full(n, WALKER_TUBE_RADIUS), np.full(n, get_material(WALKER_TUBE_MATERIAL).reflectivity)
     if cls == AgentClass.WHEELCHAIR:
-        pts, rad = [CHAIR_TUBES], [np.full(2, CHAIR_TUBE_RADIUS)]
+        frame, tyre = get_material(WHEELCHAIR_FRAME).reflectivity, get_material(WHEELCHAIR_TYRES).reflectivity
+        pts, rad, refl = [CHAIR_TUBES], [np.full(2, CHAIR_TUBE_RADIUS)], [np.full(2, frame)]
         dz = height - WHEEL_AXLE_H
         if abs(dz) < WHEEL_RADIUS:
             half = math.sqrt(WHEEL_RADIUS ** 2 - dz ** 2)
             n = int(math.ceil(2 * half / WHEEL_BEAD_SPACING)) + 1
             xs = WHEEL_AXLE_X + np.linspace(-half, half, n)
+            r = np.full(n, frame)
+            r[[0, -1]] = tyre
             for y in (WHEEL_Y, -WHEEL_Y):
                 pts.append(np.stack([xs, np.full(n, y)], axis=1))
                 rad.append(np.full(n, WHEEL_BEAD_RADIUS))
-        return np.concatenate(pts), np.concatenate(rad)
-    return np.zeros((0, 2)), np.zeros(0)
+                refl.append(r)
+        return np.concatenate(pts), np.concatenate(rad), np.concatenate(refl)
+    return np.zeros((0, 2)), np.zeros(0), np.zeros(0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -257,22 +265,44 @@ class World:
         phase = rg.uniform(0.0, 1.0, P)
         base = leg_radius_at(h) * rg.uniform(0.94, 1.07, P)
         trousers = np.where(rg.random(P) < 0.6, rg.uniform(0.005, 0.02, P), 0.0)
-        self.leg_radii = (base + trousers)[:, None] * rg.uniform(0.98, 1.02, (P, 2))
+        self._leg_radii = (base + trousers)[:, None] * rg.uniform(0.98, 1.02, (P, 2))
+        self._circles = None             # the laser's circle attributes that do not change step to step
+        self.leg_reflectivity = self._leg_reflectivity(rg, scenario)
         seated = self.classes == AgentClass.WHEELCHAIR
         pelvis = np.where(self.classes == AgentClass.WALKER, WALKER_PELVIS_OFFSET, 0.0)
+        # body height sizes the leg (gait.py): adults N(1.70, 0.09) m (both sexes pooled), clipped to 1.50-1.95
+        body_height = np.clip(rg.normal(1.70, 0.09, P), 1.50, 1.95)
         self.gait = Gait(GaitParams(), self._pos, self._vel, heading, half_width, cadence, phase, standing,
-                         pelvis_offset=pelvis, seated=seated, seated_legs=np.broadcast_to(SEATED_SHINS, (P, 2, 2)))
+                         pelvis_offset=pelvis, seated=seated, seated_legs=np.broadcast_to(SEATED_SHINS, (P, 2, 2)),
+                         scan_height=h, body_height=body_height)
         # aid circles
-        loc, rad, own = [], [], []
+        loc, rad, refl, own = [], [], [], []
         for i in range(P):
-            c, r = aid_circles(AgentClass(int(self.classes[i])), h)
-            loc.append(c); rad.append(r); own.append(np.full(len(r), i, dtype=np.int64))
+            c, r, rf = aid_circles(AgentClass(int(self.classes[i])), h)
+            loc.append(c); rad.append(r); refl.append(rf); own.append(np.full(len(r), i, dtype=np.int64))
         self._aid_local = np.concatenate(loc) if loc else np.zeros((0, 2))
         self._aid_radius = np.concatenate(rad) if rad else np.zeros(0)
+        self._aid_reflectivity = np.concatenate(refl) if refl else np.zeros(0)
         self._aid_owner = np.concatenate(own) if own else np.zeros(0, dtype=np.int64)
         self._aid_local = self._aid_local.reshape(-1, 2)
         self.robot.sync_from_body()
         self.robot.update_odometry()
+
+    @staticmethod
+    def _leg_reflectivity(rg: np.random.Generator, scenario: Scenario) -> np.ndarray:
+        """(P, 2) reflectivity of each shin: the pedestrian's ``legs`` material, or a garment drawn from
+        :data:`crowdsim.materials.CLOTHING` (one per person, both legs alike, within +-30 % of its kind)."""
+        P = len(scenario.pedestrians)
+        known = scenario.known_materials
+        names = [m for m, _ in CLOTHING]
+        share = np.array([w for _, w in CLOTHING], dtype=np.float64)
+        kind = rg.choice(len(names), size=P, p=share / share.sum())
+        spread = rg.uniform(0.7, 1.3, P)
+        refl = np.array([get_material(names[k], known).reflectivity for k in kind]) * spread
+        for i, p in enumerate(scenario.pedestrians):
+            if p.legs is not None:
+                refl[i] = get_material(p.legs, known).reflectivity
+        return np.repeat(np.minimum(refl, 10.0)[:, None], 2, axis=1)
 
     # --- routes ----------------------------------------------------------------------------------
     def _random_in_region(self, i: int, name: str) -> np.ndarray:
@@ -421,7 +451,7 @@ class World:
             command = (v, w)
         self._contact["hit"] = False
         if command is None:      # the built-in controller decides once per scan, like a real one
-            command = self.robot.controller_command(self._pos, self.radius)
+            command = self.robot.controller_command(self._pos, self.radius, self.scanner.scan_period)
         if self.num_agents:
             self._interactions()
         for _ in range(self._n_sub):
@@ -450,22 +480,52 @@ class World:
         vel = self._vel[o] + np.stack([-off[:, 1], off[:, 0]], axis=1) * w[:, None]
         return self._pos[o] + off, vel
 
-    def sweep_geometry(self) -> SweepGeometry:
-        """What the laser sees now (world frame): walls, pillars, legs and aids as moving circles."""
-        P = self.num_agents
-        pil = self.map.circles
+    @property
+    def leg_radii(self) -> np.ndarray:
+        """(P, 2) radius of each shin at scanner height, m (assign to change them: the laser follows)."""
+        return self._leg_radii
+
+    @leg_radii.setter
+    def leg_radii(self, value: np.ndarray) -> None:
+        value = np.asarray(value, dtype=np.float64)
+        if value.shape != (self.num_agents, 2) or not np.all(np.isfinite(value)) or not np.all(value > 0):
+            raise ValueError(f"World.leg_radii must be a ({self.num_agents}, 2) array of positive radii")
+        self._leg_radii = value.copy()
+        self._circles = None
+
+    def _circle_attributes(self) -> tuple:
+        """Radius, object, part and reflectivity of every circle the laser sees (pillars, legs, aids): they do
+        not change from step to step, so they are assembled once."""
+        if self._circles is None:
+            P, pil = self.num_agents, self.map.circles
+            radius = np.concatenate([pil[:, 2], self._leg_radii.reshape(-1), self._aid_radius])
+            obj = np.concatenate([np.full(len(pil), NO_OBJECT, dtype=np.int64), np.repeat(self.ids, 2),
+                                  self._aid_owner]).astype(np.int64)
+            part = np.concatenate([np.full(len(pil), int(Part.WALL)),
+                                   np.tile([int(Part.LEFT_LEG), int(Part.RIGHT_LEG)], P),
+                                   np.full(len(self._aid_owner), int(Part.AID))]).astype(np.int8)
+            refl = np.concatenate([self.map.circle_reflectivity, self.leg_reflectivity.reshape(-1),
+                                   self._aid_reflectivity])
+            still = np.zeros((len(pil), 2))
+            for a in (radius, obj, part, refl, still):
+                a.flags.writeable = False
+            self._circles = (radius, obj, part, refl, pil[:, :2], still)
+        return self._circles
+
+    def sweep_geometry(self, scanner_pose: np.ndarray | None = None) -> SweepGeometry:
+        """What the laser sees now (world frame): walls, glass, pillars, legs and aids as moving circles."""
+        radius, obj, part, refl, pillars, still = self._circle_attributes()
         aid_c, aid_v = self._aid_world()
-        centre = np.concatenate([pil[:, :2], self.gait.legs.reshape(-1, 2), aid_c]).astype(np.float64)
-        velocity = np.concatenate([np.zeros((len(pil), 2)), self.gait.leg_velocity.reshape(-1, 2), aid_v])
-        radius = np.concatenate([pil[:, 2], self.leg_radii.reshape(-1), self._aid_radius])
-        obj = np.concatenate([np.full(len(pil), NO_OBJECT, dtype=np.int64), np.repeat(self.ids, 2),
-                              self._aid_owner]).astype(np.int64)
-        part = np.concatenate([np.full(len(pil), int(Part.WALL)),
-                               np.tile([int(Part.LEFT_LEG), int(Part.RIGHT_LEG)], P),
-                               np.full(len(self._aid_owner), int(Part.AID))]).astype(np.int8)
-        return SweepGeometry(seg_a=np.ascontiguousarray(self.map.seg_a), seg_b=np.ascontiguousarray(self.map.seg_b),
-                  circ_center=centre, circ_velocity=velocity, circ_radius=radius, circ_object=obj, circ_part=part,
-                  scanner_pose=self.robot.scanner_pose.copy(), scanner_twist=self.robot.scanner_twist.copy())
+        seg_a, seg_b, seg_refl = self.map.laser_segments
+        glass_a, glass_b = self.map.glass_segments
+        centre = np.concatenate([pillars, self.gait.legs.reshape(-1, 2), aid_c])
+        velocity = np.concatenate([still, self.gait.leg_velocity.reshape(-1, 2), aid_v])
+        pose = self.robot.scanner_pose if scanner_pose is None else scanner_pose
+        # every array is made here, of the right dtype and shape: the validated constructor is not needed
+        return SweepGeometry.trusted(seg_a=seg_a, seg_b=seg_b, circ_center=centre, circ_velocity=velocity,
+                                     circ_radius=radius, circ_object=obj, circ_part=part, scanner_pose=pose,
+                                     scanner_twist=self.robot.scanner_twist, seg_reflectivity=seg_refl,
+                                     circ_reflectivity=refl, glass_a=glass_a, glass_b=glass_b)
 
     def centers_world(self) -> np.ndarray:
         """Each agent's ground-truth centre: midpoint of the legs, or the footprint centre for aid users, (P,2)."""
@@ -475,13 +535,12 @@ class World:
 
     def sense(self) -> tuple[Scan, GroundTruth]:
         """The scan centred on the current time and its ground truth, without advancing."""
-        geom = self.sweep_geometry()
-        scan = measure(self.scanner, geom, self.time, self.rng)
-        return scan, self._ground_truth(scan)
+        pose = self.robot.scanner_pose
+        scan = measure(self.scanner, self.sweep_geometry(pose), self.time, self.rng)
+        return scan, self._ground_truth(scan, pose)
 
-    def _ground_truth(self, scan: Scan) -> GroundTruth:
+    def _ground_truth(self, scan: Scan, pose: np.ndarray) -> GroundTruth:
         P = self.num_agents
-        pose = self.robot.scanner_pose.copy()
         R = _rot(pose[2])
         cw = self.centers_world()
         centres = (cw - pose[:2]) @ R
@@ -489,12 +548,14 @@ class World:
         vel = self._vel @ R
         head = (self.gait.heading - pose[2] + np.pi) % (2 * np.pi) - np.pi
         bo = np.asarray(scan.beam_object, dtype=np.int64)
-        hits = np.bincount(bo[bo >= 0], minlength=P)[:P].astype(np.int32) if P else np.zeros(0, np.int32)
+        seen = bo[(bo >= 0) & (scan.beam_return == 0)]                  # reported returns only
+        hits = np.bincount(seen, minlength=P)[:P].astype(np.int32) if P else np.zeros(0, np.int32)
         return GroundTruth(time=float(self.time), ids=self.ids.copy(), classes=self.classes.copy(),
                            centers=centres, velocities=vel, headings=head, legs=legs,
-                           leg_radii=self.leg_radii.copy(), beam_hits=hits, beam_object=bo.copy(),
-                           beam_part=np.asarray(scan.beam_part, dtype=np.int8).copy(), centers_world=cw,
-                           scanner_pose=pose, odom_pose=self.robot.odom_scanner_pose.copy())
+                           leg_radii=self._leg_radii.copy(), beam_hits=hits, beam_object=bo.copy(),
+                           beam_part=np.asarray(scan.beam_part, dtype=np.int8).copy(),
+                           beam_return=np.asarray(scan.beam_return, dtype=np.int8).copy(), centers_world=cw,
+                           scanner_pose=pose.copy(), odom_pose=self.robot.odom_scanner_pose.copy())
 
     # --- queries -------------------------------------------------------------------------------------------
     @property

@@ -42,7 +42,8 @@ from detector.targets import flip_targets, regression_targets
 
 __all__ = [
     "PointLists", "Recording", "DrowSample", "DrowSamples", "ANNOTATION_SUFFIXES", "RESERVED_SUFFIXES",
-    "laser_phi", "write_recording", "read_recording", "list_recordings", "read_split", "read_sidecar",
+    "laser_phi", "write_recording", "read_recording", "read_annotations", "read_odometry", "list_recordings",
+    "read_split", "read_sidecar",
     "npz_bytes", "recording_prefix", "flip_sample",
 ]
 
@@ -615,7 +616,7 @@ def _read_annotation_file(path: Path) -> tuple[np.ndarray, PointLists]:
     return np.array(seqs, dtype=np.int64), PointLists.from_arrays(arrays)
 
 
-def _read_annotations(prefix: Path, csv_path: Path, scan_seqs: np.ndarray):
+def _read_annotations(prefix: Path, csv_path: Path, scan_seqs: np.ndarray, check: bool = True):
     paths = {cls: Path(f"{prefix}.{suf}") for cls, suf in ANNOTATION_SUFFIXES.items()}
     exist = {cls: p.exists() for cls, p in paths.items()}
     if not any(exist.values()):
@@ -638,7 +639,7 @@ def _read_annotations(prefix: Path, csv_path: Path, scan_seqs: np.ndarray):
             longer, other = (paths[cls], paths[ref_cls]) if len(s) > len(ref_seqs) else (paths[ref_cls], paths[cls])
             extra = (s if len(s) > len(ref_seqs) else ref_seqs)[m]
             raise _err(longer, m + 1, f"seq has no line in {other.name} ({m} lines there)", int(extra))
-    absent = ~np.isin(ref_seqs, scan_seqs)
+    absent = ~np.isin(ref_seqs, scan_seqs) if check else np.zeros(len(ref_seqs), bool)
     if absent.any():
         i = int(np.flatnonzero(absent)[0])
         raise _err(paths[ref_cls], i + 1, f"seq is not a scan of {csv_path.name}", int(ref_seqs[i]))
@@ -655,6 +656,25 @@ def _read_odometry(path: Path) -> np.ndarray | None:
         raise _err(path, i + 1, "non-finite value", float(table[i, j]))
     _check_seqs(path, table[:, 0], ascending=False)
     return table
+
+
+def read_annotations(prefix: str | Path, scan_seqs: np.ndarray | None = None
+                     ) -> tuple[np.ndarray, dict[str, PointLists]]:
+    """The annotation files of one recording: ``(annotated seqs (A,), {"persons"|"walkers"|"wheelchairs":
+    PointLists of (k, 2) [r, phi]})``; empty when the recording has none. With ``scan_seqs``, every
+    annotated seq must be one of them. Raises ValueError naming the file and line, as :func:`read_recording`."""
+    prefix = recording_prefix(prefix)
+    seqs = np.asarray(scan_seqs, dtype=np.int64) if scan_seqs is not None else None
+    if seqs is None:
+        ann_seqs, ann = _read_annotations(prefix, Path(f"{prefix}.csv"), np.zeros(0, np.int64), check=False)
+    else:
+        ann_seqs, ann = _read_annotations(prefix, Path(f"{prefix}.csv"), seqs)
+    return ann_seqs, ann
+
+
+def read_odometry(prefix: str | Path) -> np.ndarray | None:
+    """A recording's ``.odom2`` as an ``(S, 5)`` float64 table ``seq, time, x, y, phi``, or None without one."""
+    return _read_odometry(Path(f"{recording_prefix(prefix)}.odom2"))
 
 
 def read_recording(path: str | Path) -> Recording:

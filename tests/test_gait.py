@@ -1,4 +1,5 @@
-"""The two-leg gait: stance legs still, alternation, stride and cadence from speed, standing, turning."""
+"""The two-leg gait: the foot model (stance feet still, alternation, stride and cadence from speed, standing,
+turning) and the shank at scanner height (on the knee-ankle line, its speed and spread, exact velocities)."""
 import math
 
 import numpy as np
@@ -16,16 +17,18 @@ def make(v, heading=0.0, phase=0.3, half_width=0.08, standing=False, cadence=1.0
                 np.full(n, cadence), np.full(n, phase), np.full(n, standing))
 
 
-def walk(g, pelvis_fn, vel_fn, seconds, dt=DT):
-    """Run the gait along an analytic pelvis path; returns times, legs (T,P,2,2), phases (T,P)."""
+def walk(g, pelvis_fn, vel_fn, seconds, dt=DT, shanks=False):
+    """Run the gait along an analytic pelvis path; returns times, feet (T,P,2,2) (the foot model's floor points;
+    with ``shanks`` the circles at scanner height instead), phases (T,P) and the matching velocities."""
     n = int(round(seconds / dt))
-    legs, phases, vels = [g.legs.copy()], [g.phase.copy()], [g.leg_velocity.copy()]
+    pick = (lambda: (g.legs, g.leg_velocity)) if shanks else (lambda: (g.feet, g.foot_velocity))  # noqa: E731
+    legs, phases, vels = [pick()[0].copy()], [g.phase.copy()], [pick()[1].copy()]
     for k in range(1, n + 1):
         t = k * dt
         g.update(dt, pelvis_fn(t), vel_fn(t))
-        legs.append(g.legs.copy())
+        legs.append(pick()[0].copy())
         phases.append(g.phase.copy())
-        vels.append(g.leg_velocity.copy())
+        vels.append(pick()[1].copy())
     return np.arange(n + 1) * dt, np.array(legs), np.array(phases), np.array(vels)
 
 
@@ -115,7 +118,7 @@ def test_sqrt_scaling_and_cadence_floor():
     assert np.all((c >= 90) & (c <= 140))
 
 
-def test_standing_person_legs_still_side_by_side():
+def test_standing_person_feet_still_side_by_side():
     g = make(0.0, heading=0.7, standing=True, half_width=0.1)
     centre = np.array([[2.0, -1.0]])
     g = Gait(GaitParams(), centre, np.zeros((1, 2)), np.array([0.7]), np.array([0.1]), np.ones(1),
@@ -130,7 +133,7 @@ def test_standing_person_legs_still_side_by_side():
     np.testing.assert_allclose(legs[0, 0].mean(axis=0), centre[0], atol=1e-12)
 
 
-def test_walker_who_stops_ends_with_still_legs_side_by_side():
+def test_walker_who_stops_ends_with_still_feet_side_by_side():
     g = make(1.2)
 
     def speed(t):
@@ -232,4 +235,92 @@ def test_many_people_vectorised_equals_one_by_one():
         for i, g in enumerate(ones):
             g.update(0.02, c[i:i + 1], vel[i:i + 1])
     for i, g in enumerate(ones):
+        np.testing.assert_allclose(gall.feet[i], g.feet[0], atol=1e-12)
         np.testing.assert_allclose(gall.legs[i], g.legs[0], atol=1e-12)
+        np.testing.assert_allclose(gall.leg_velocity[i], g.leg_velocity[0], atol=1e-12)
+
+
+# --- the shank at scanner height (REALISM.md "Legs at 37 cm") ------------------------------------------
+def test_shank_circle_lies_on_the_knee_ankle_line_at_scanner_height():
+    g = make(1.37, phase=0.1, n=1)
+    p = GaitParams()
+    pf, vf = straight(1.37)
+    for k in range(1, 200):
+        g.update(0.01, pf(0.01 * k), vf(0.01 * k))
+        ankle, knee, hip = g.joints()
+        H = g.body_height[0]
+        np.testing.assert_allclose(np.linalg.norm(knee - ankle, axis=-1), p.shank_ratio * H, rtol=1e-12)
+        # interpolate the knee-ankle line at 37 cm: that is the circle the laser sees
+        u = (g.scan_height - ankle[..., 2]) / (knee[..., 2] - ankle[..., 2])
+        on_line = ankle[..., :2] + u[..., None] * (knee[..., :2] - ankle[..., :2])
+        np.testing.assert_allclose(g.legs, on_line, atol=1e-12)
+        assert np.all((ankle[..., 2] < g.scan_height) & (g.scan_height < knee[..., 2] + 0.03))
+        # the hip sits on the walking line of its leg, the planted ankle in stance on the floor point
+        np.testing.assert_allclose(hip[0, :, 1], [0.08, -0.08], atol=1e-12)
+
+
+def test_stance_shank_pivots_over_the_planted_foot_and_legs_stay_close():
+    v = 1.37
+    g = make(v, n=1)
+    pf, vf = straight(v)
+    t, legs, ph, vel = walk(g, pf, vf, 8.0, dt=0.005, shanks=True)
+    _, feet, _, _ = walk(make(v, n=1), pf, vf, 8.0, dt=0.005)
+    late = t > 2.0
+    sep = np.linalg.norm(legs[:, 0, 0] - legs[:, 0, 1], axis=-1)[late]
+    fsep = np.linalg.norm(feet[:, 0, 0] - feet[:, 0, 1], axis=-1)[late]
+    # REALISM.md: the two shank centres at 37 cm are at most about 0.4-0.45 m apart at 1.4 m/s, against a
+    # 0.72-0.76 m step between the feet
+    assert 0.38 <= sep.max() <= 0.47
+    assert 0.70 <= fsep.max() <= 0.78
+    for leg in (0, 1):
+        psi = (ph[:, 0] + 0.5 * leg) % 1.0
+        early = late & (psi > 0.05) & (psi < 0.3)           # stance before heel-off: pivoting over the ankle
+        ratio = vel[early, 0, leg, 0] / v
+        assert 0.25 < ratio.mean() < 0.55                   # "roughly 0.4x" body speed at 37 cm
+        swing = late & (psi > BETA + 0.02) & (psi < 0.98)
+        assert 1.2 < vel[swing, 0, leg, 0].mean() / v < 2.6  # faster than the body, slower than the foot
+
+
+def test_standing_person_sways_a_little_on_straight_legs():
+    centre = np.array([[2.0, -1.0]])
+    g = Gait(GaitParams(), centre, np.zeros((1, 2)), np.array([0.7]), np.array([0.1]), np.ones(1),
+             np.array([0.4]), np.array([True]))
+    _, legs, _, vel = walk(g, lambda t: centre, lambda t: np.zeros((1, 2)), 10.0, shanks=True)
+    feet = g.feet[0]
+    off = legs[:, 0] - feet[None]                       # the shins over the still feet
+    a = GaitParams().sway_amplitude
+    assert 0.5 * a < np.abs(off).max() <= math.sqrt(2) * a + 0.02   # sway plus a nearly vertical shank
+    assert np.abs(off.std(axis=0)).max() > 0.2 * a                    # it does move
+    d = legs[:, 0, 0] - legs[:, 0, 1]
+    np.testing.assert_allclose(d, np.broadcast_to(d[0], d.shape), atol=1e-12)   # both shins together
+
+
+def test_the_scanner_sees_the_shank_within_the_target_radius_of_the_annotated_centre():
+    """Issue 9's measure: of the beams whose centre ray hits a leg of a person walking faster than 0.6 m/s,
+    at least 95 % lie within 0.35 m (the training target radius) of the annotated centre (it was 71.5 % with
+    circles on the foot path). Presets hall, corridor and crossing, seeds 3-5, scans 20-120."""
+    from crowdsim.env import make_world
+    from crowdsim.ground_truth import AgentClass, Part
+    from crowdsim.scanner import ScannerSpec
+
+    spec = ScannerSpec().ideal()                        # the centre ray's labels and exact ranges
+    hits = inside = 0
+    for preset in ("hall", "corridor", "crossing"):
+        for seed in (3, 4, 5):
+            w = make_world(preset, spec, seed)
+            for k in range(121):
+                scan, gt = w.step()
+                if k < 20:
+                    continue
+                fast = (gt.classes == AgentClass.PERSON) & (np.hypot(*gt.velocities.T) > 0.6)
+                leg = np.isin(scan.beam_part, (int(Part.LEFT_LEG), int(Part.RIGHT_LEG)))
+                leg &= np.isin(scan.beam_object, gt.ids[fast])
+                if not leg.any():
+                    continue
+                owner = {int(a): i for i, a in enumerate(gt.ids)}
+                c = gt.centers[[owner[int(a)] for a in scan.beam_object[leg]]]
+                d = np.hypot(*(scan.points()[leg] - c).T)
+                hits += int(leg.sum())
+                inside += int((d <= 0.35).sum())
+    assert hits > 20_000
+    assert inside / hits >= 0.95, inside / hits

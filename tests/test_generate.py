@@ -89,10 +89,12 @@ def test_command_line_defaults_are_the_config_defaults():
 
 def test_defaults_look_like_drow():
     c = GenerateConfig()
-    assert c.scanner == "drow" and c.annotate == "drow" and set(c.scenarios) == {"aisle", "hall", "corridor"}
+    assert c.scanner == "drow" and c.annotate == "drow"
+    assert c.scenarios == ("care_aisle", "care_dayroom", "care_junction")      # DROW: a care facility
+    assert c.randomisation.density == (0.6, 1.2)
     plans = plan_recordings(c)
     assert [sum(p.split == s for p in plans) for s in gen.SPLITS] == [16, 2, 2]
-    assert 0.6 <= np.mean([p.moving for p in plans]) < 1.0        # mostly moving, some parked
+    assert 0.1 <= np.mean([p.moving for p in plans]) <= 0.5         # mostly parked, some driving slowly
 
 
 # --- the data set ----------------------------------------------------------------------------------------
@@ -120,8 +122,11 @@ def test_files_manifest_and_sidecar(dataset):
         assert np.all(np.abs(sc["agent_rphi"][:, 1]) <= np.radians(112.25) + 1e-12)
         assert np.all(sc["agent_rphi"][:, 0] <= 15.0)
         # beams that hit an agent have its id; the beam count in the sidecar is the number of such beams
+        returned = sc["beam_return"] == 0
         for seq, aid, beams in zip(sc["agent_seq"], sc["agent_id"], sc["agent_beams"]):
-            assert int((sc["beam_object"][seq] == aid).sum()) == beams
+            assert int(((sc["beam_object"][seq] == aid) & returned[seq]).sum()) == beams
+        # why each beam returned nothing: exactly the no-return readings have a cause
+        np.testing.assert_array_equal(returned, r.scans != np.float32(29.96))
     log = json.loads((out / "run_log.json").read_text())
     assert log["workers"] == 1 and log["recordings_simulated"] == 3
 
@@ -221,3 +226,20 @@ def test_ray_backend_gives_identical_bytes(dataset, tmp_path):
         ray.shutdown()
     assert tree_hashes(out2) == ref
     assert json.loads((out2 / "run_log.json").read_text())["backend"] == "ray"
+
+
+def test_the_default_scenes_have_physical_no_returns(tmp_path):
+    """Issue 9: at least 90 % of no-return beams have a physical cause in the sidecar (random dropout
+    under 10 %), on the generator's default care scenes."""
+    from crowdsim.ground_truth import PHYSICAL_NO_RETURN, ReturnCause
+    out = tmp_path / "ds"
+    assert main([str(out), "--recordings", "3", "--scans", "60", "--split", "1,0,0", "--seed", "2024",
+                 "--no-progress", "--workers", "1"]) == 0
+    causes = np.concatenate([drow.read_sidecar(p.with_suffix(""), "labels.npz")["beam_return"].ravel()
+                             for p in sorted((out / "train").glob("*.bag.csv"))])
+    none = causes[causes != ReturnCause.RETURNED]
+    assert 0.03 < none.size / causes.size < 0.3
+    physical = np.isin(none, [int(c) for c in PHYSICAL_NO_RETURN])
+    assert physical.mean() >= 0.9
+    assert (none == ReturnCause.DROPOUT).mean() < 0.1
+    assert {int(ReturnCause.GLASS), int(ReturnCause.TOO_DARK), int(ReturnCause.OUT_OF_RANGE)} <= set(none.tolist())

@@ -1,4 +1,4 @@
-"""The raycaster's reduction and the scanner's mixed-pixel rule, against plain-Python references
+"""The raycaster's reduction and the echo model's spot resolution, against plain-Python references
 (exact equality: these internals were rewritten for speed and must give the same bits)."""
 from __future__ import annotations
 
@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from crowdsim.raycast import _reduce
-from crowdsim.scanner import _mix
 
 
 def _reference_reduce(n_rays, ok, dist, ray, prim, max_range):
@@ -37,44 +36,59 @@ def test_reduce_matches_a_loop_with_ties_misses_and_range(seed):
     assert (h == -1).sum() >= 1 and (h >= 0).sum() >= 10          # both outcomes occur
 
 
-def _reference_mixed(tk, hk, centre, threshold):
-    """Which beams are mixed pixels under the rule of crowdsim.scanner.measure, beam by beam (tk, hk: (K, N))."""
-    K, N = tk.shape
-    mixed = np.zeros(N, dtype=bool)
-    for j in range(N):
-        hc = hk[centre, j]
-        if hc < 0 or not any(hk[k, j] >= 0 and hk[k, j] != hc for k in range(K)):
-            continue
-        hits = [(hk[k, j], tk[k, j]) for k in range(K) if hk[k, j] >= 0]    # misses skipped
-        mixed[j] = any(a[0] != b[0] and abs(a[1] - b[1]) > threshold for a, b in zip(hits, hits[1:]))
-    return mixed
+def _reference_echoes(t, hit, power, centre, separation, threshold):
+    """The echo rule of crowdsim.echoes, spot by spot in plain Python: (range, label) per spot."""
+    n, K = t.shape
+    rng, label = np.full(n, np.inf), np.full(n, -1, dtype=np.int64)
+    for j in range(n):
+        rays = sorted(range(K), key=lambda k: t[j, k])              # stable: equal ranges keep ray order
+        rays = [k for k in rays if hit[j, k] >= 0]
+        echoes, cur = [], []
+        for k in rays:                                              # runs within `separation` of each other
+            if cur and t[j, k] - t[j, cur[-1]] > separation:
+                echoes.append(cur)
+                cur = []
+            cur.append(k)
+        if cur:
+            echoes.append(cur)
+        for e in echoes:
+            # summed as numpy's reduceat sums a short run: the first, plus the sum of the rest in order
+            p, m = power[j, e[0]], power[j, e[0]] * t[j, e[0]]
+            rest_p, rest_m = 0.0, 0.0
+            for k in e[1:]:
+                rest_p += power[j, k]
+                rest_m += power[j, k] * t[j, k]
+            if len(e) > 1:
+                p, m = p + rest_p, m + rest_m
+            if p > 0 and p >= threshold[j]:
+                hc = hit[j, centre]
+                whole = hc >= 0 and all(hit[j, k] == hc for k in e)
+                rng[j] = t[j, centre] if whole else m / p
+                top = max(power[j, k] for k in e)
+                label[j] = hit[j, next(k for k in e if power[j, k] == top)]   # the nearest of the strongest
+                break
+    return rng, label
 
 
-@pytest.mark.parametrize("K", [3, 5, 7, 63])
+@pytest.mark.parametrize("K", [3, 5, 7])
 @pytest.mark.parametrize("misses", [False, True])
-def test_mix_matches_the_rule_beam_by_beam(K, misses):
+def test_resolve_spots_matches_the_rule_spot_by_spot(K, misses):
+    from crowdsim.echoes import resolve_spots
     rng = np.random.default_rng(K + 100 * misses)
-    N = 400
-    # few primitives, depths on a coarse grid (ties, gaps just above and below the threshold)
-    hk = rng.integers(0, 4, (K, N))
-    hk[:, : N // 4] = hk[K // 2, : N // 4]                        # a quarter of the spots on one surface
+    n = 400
+    # few primitives, ranges on a coarse grid (ties, gaps just above and below the separation)
+    hit = rng.integers(0, 4, (n, K))
     if misses:
-        hk[rng.random((K, N)) < 0.25] = -1
-    tk = np.where(hk >= 0, 2.0 + rng.integers(0, 8, (K, N)) * 0.025, np.inf)
-    hk = np.ascontiguousarray(hk)
-    tk = np.ascontiguousarray(tk)
+        hit[rng.random((n, K)) < 0.25] = -1
+    t = np.where(hit >= 0, 2.0 + rng.integers(0, 12, (n, K)) * 0.1, np.inf)
+    power = np.where(hit >= 0, rng.choice([0.5, 1.0, 2.0], (n, K)) / t ** 2, 0.0)
+    threshold = rng.choice([0.0, 0.05, 0.2, 0.6], n)
     c = K // 2
-    r0 = tk[c].copy()
-    r = r0.copy()
-    _mix(r, tk.T, hk.T, c, 0.05)                                 # (N, K) views of (K, N) arrays
-    mixed = _reference_mixed(tk, hk, c, 0.05)
-    assert mixed.sum() >= 5
-    assert r[~mixed].tobytes() == r0[~mixed].tobytes()            # everything else untouched
-    # the mixed range is the mean depth of the sub-rays that hit, summed as numpy sums the rows
-    fin = hk[:, mixed] >= 0
-    mean = np.where(fin, tk[:, mixed], 0.0).sum(axis=0) / fin.sum(axis=0)
-    assert r[mixed].tobytes() == mean.tobytes()
-    if K <= 8:                                                    # (there numpy adds the rows in order)
-        seq = [sum((tk[k, j] if hk[k, j] >= 0 else 0.0 for k in range(1, K)), tk[0, j] if hk[0, j] >= 0 else 0.0)
-               / np.count_nonzero(hk[:, j] >= 0) for j in np.flatnonzero(mixed)]
-        assert r[mixed].tolist() == seq
+    got_r, got_l, det = resolve_spots(t, hit, power, c, 0.3, threshold, t[:, c].copy(), hit[:, c].copy())
+    want_r, want_l = _reference_echoes(t, hit, power, c, 0.3, threshold)
+    assert got_r.tobytes() == want_r.tobytes()
+    np.testing.assert_array_equal(got_l, want_l)
+    np.testing.assert_array_equal(det, np.isfinite(want_r))
+    assert 20 < det.sum() < n                                       # both outcomes occur
+    between = det & (got_r != t[:, c]) & ~np.isin(got_r, t)         # ranges between two rays' ranges
+    assert between.sum() >= 5

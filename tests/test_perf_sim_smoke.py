@@ -24,14 +24,15 @@ def test_laser_section_tiny():
     rows, notes = perf_sim.bench_laser(persons_list=(2,), n_scenes=1, min_time=0.002, repeats=1)
     _numbers(rows, ["ms/scan", "scans/s", "cpu ms/scan", "cpu scans/s"])
     got = {(r["method"], r["variant"]) for r in rows}
-    assert {("numpy measure", v) for v in ("skew+mixed", "skew, no mixed", "no skew+mixed", "no skew, no mixed")} <= got
+    assert {("numpy measure", v) for v in ("skew+echoes+refl.", "skew, no echoes", "no skew+echoes+refl.",
+                                           "no skew, no echoes")} <= got
     assert {("pymunk oracle", "no skew"), ("pymunk oracle", "skew (per-beam)")} <= got
     assert any("pymunk oracle" in n for n in notes)
 
 
 def test_laser_section_against_a_baseline_directory(tmp_path):
     # the current files as the baseline: its rows appear and its scans are bitwise the same
-    for name in ("raycast", "scanner"):
+    for name in perf_sim._BASELINE_MODULES:
         shutil.copy(ROOT / "crowdsim" / f"{name}.py", tmp_path / f"{name}.py")
     rows, notes = perf_sim.bench_laser(persons_list=(2,), n_scenes=1, min_time=0.002, repeats=1,
                                        pymunk_skew=False, baseline=str(tmp_path))
@@ -40,6 +41,9 @@ def test_laser_section_against_a_baseline_directory(tmp_path):
     equal = [n for n in notes if "bitwise equal" in n]
     assert len(equal) == 4 and all(n.endswith("yes") for n in equal)
     assert sum("the scans/s of the baseline" in n for n in notes) == 4
+    # the loaded modules are the copies, not the current ones
+    base = perf_sim.load_baseline(tmp_path)
+    assert base.measure.__module__.endswith("_measurement") and base.measure is not perf_sim.measure
     (tmp_path / "empty").mkdir()
     with pytest.raises(ValueError, match="no raycast.py"):
         perf_sim.load_baseline(tmp_path / "empty")

@@ -63,12 +63,13 @@ def test_render_scene_from_a_world_draws_every_layer(world_scan, tmp_path):
     pts = laser_to_world(scan.points(), gt.scanner_pose)
     drawn = {int(p) for p in np.unique(scan.beam_part) if p != Part.NOTHING}
     assert {int(Part.WALL), int(Part.LEFT_LEG), int(Part.RIGHT_LEG)} <= drawn
-    colours = np.array([_px(img, r, p) for p in pts])
-    want = part_colors(scan.beam_part)
+    returned = scan.ranges != w.scanner.no_return               # dark or glancing surfaces return nothing
+    assert returned.mean() > 0.5
+    colours = np.array([_px(img, r, p) for p in pts[returned]])
+    want = part_colors(scan.beam_part[returned])
     match = np.all(colours == want, axis=1)
-    returned = scan.beam_part != Part.NOTHING
     # a point can be overdrawn by a neighbouring beam's point of another part; nearly all keep their colour
-    assert match[returned].mean() > 0.95
+    assert match.mean() > 0.95
     for p in drawn:
         assert np.any(np.all(img.reshape(-1, 3) == PART_COLORS[p], axis=1)), Part(p).name
     # PNG round trip

@@ -39,7 +39,7 @@ def beam_rays(spec, g):
 
 
 def subray_offsets(spec):
-    K = spec.mixed_pixel_subrays
+    K = spec.spot_rays
     return ((np.arange(K) + 0.5) / K - 0.5) * spec.beam_divergence
 
 
@@ -163,7 +163,7 @@ def test_quantisation_to_centimetres():
 
 
 def test_noise_and_bias_statistics():
-    spec = DROW.replace(noise_sigma=0.012, range_bias=0.03, range_resolution=0.0, mixed_pixels=False)
+    spec = DROW.replace(noise_sigma=0.012, range_bias=0.03, range_resolution=0.0, echoes=False)
     scans = box_scans(spec, 40)
     err = np.concatenate([s.ranges - s.exact_ranges for s in scans])
     n = err.size
@@ -197,109 +197,200 @@ def test_deterministic_given_the_rng():
     assert s1 == s2 and s1 is not s2
     assert s1 != s3 and not np.array_equal(s1.ranges, s3.ranges)
     np.testing.assert_array_equal(s1.exact_ranges, s3.exact_ranges)
-    with pytest.raises(ValueError, match="Generator"):
+    with pytest.raises(TypeError, match="Generator"):
         measure(spec, g, 2.0, None)
 
 
-# --- mixed pixels --------------------------------------------------------------------------------
-def expected_mixed(spec, g):
-    """Per beam, by hand: the K sub-rays' hits; mixed where they hit several surfaces spread > threshold."""
-    origins, ang, dt = beam_rays(spec, g)
+# --- the echo model (crowdsim.echoes) ---------------------------------------------------------------
+ECHO = IDEAL.replace(echoes=True, time_skew=False)      # rays across the spot, no noise, every echo detected
+
+
+def spot_rays_by_hand(spec, g):
+    """Per beam and ray, by closed forms: (range, primitive, cos of incidence) of the nearest hit."""
     off = subray_offsets(spec)
-    out, mixed, near_far = [], [], []
-    for i in range(spec.num_beams):
-        hits = []
-        for o_k in off:
-            d = np.array([math.cos(ang[i] + o_k), math.sin(ang[i] + o_k)])
-            hits.append(nearest(origins[i], d, g, dt[i], spec.max_range))
-        d = np.array([math.cos(ang[i]), math.sin(ang[i])])
-        c, kc = nearest(origins[i], d, g, dt[i], spec.max_range)
-        ts = np.array([h[0] for h in hits])
-        ks = {h[1] for h in hits if h[1] >= 0}
-        fin = np.isfinite(ts)
-        seen = ts[fin]                                  # successive sub-rays that hit something
-        gap = np.abs(np.diff(seen)).max() if seen.size > 1 else 0.0
-        if math.isfinite(c) and len(ks) > 1 and gap > spec.mixed_pixel_threshold:
-            out.append(ts[fin].mean())
-            mixed.append(True)
-            near_far.append((ts[fin].min(), ts[fin].max()))
+    x, y, th = g.scanner_pose
+    out = []
+    for phi in th + spec.beam_angles():
+        row = []
+        for o_ in off:
+            d = np.array([math.cos(phi + o_), math.sin(phi + o_)])
+            t, k = nearest(np.array([x, y]), d, g, 0.0, spec.max_range)
+            if k < 0:
+                row.append((math.inf, -1, 0.0))
+                continue
+            if k < g.num_segments:
+                u = g.seg_b[k] - g.seg_a[k]
+                cos = abs(d[0] * u[1] - d[1] * u[0]) / math.hypot(*u)
+            else:
+                c = g.circ_center[k - g.num_segments]
+                p = np.array([x, y]) + t * d
+                n = (p - c) / np.linalg.norm(p - c)
+                cos = abs(float(d @ n))
+            row.append((t, k, cos))
+        out.append(row)
+    return out
+
+
+def test_spot_rays_are_slices_of_the_spot_with_the_centre_ray_in_the_middle():
+    off = sweep_offsets(DROW)
+    assert DROW.spot_rays == 3 and len(off) == 3 and off[1] == 0.0
+    np.testing.assert_allclose(off, subray_offsets(DROW), atol=1e-18)
+
+
+def test_a_small_depth_step_returns_the_power_weighted_range_between():
+    # two walls facing the scanner, 5.00 m and 5.12 m away, meeting at y = 1 cm (between the rays of the
+    # beam at +0.25 deg): a 12 cm step (< echo_separation)
+    a = np.array([[5.0, -10.0], [5.12, 0.01]])
+    b = np.array([[5.0, 0.01], [5.12, 10.0]])
+    g = SweepGeometry.build(seg_a=a, seg_b=b, seg_reflectivity=[0.8, 0.3])
+    scan = measure(ECHO, g, 0.0, None)
+    by_hand = spot_rays_by_hand(ECHO, g)
+    rho = g.seg_reflectivity
+    straddle = 0
+    for i, rays in enumerate(by_hand):
+        ks = {k for _, k, _ in rays}
+        if ks != {0, 1}:
+            continue
+        straddle += 1
+        p = np.array([rho[k] * c / t ** 2 for t, k, c in rays])
+        want = float(np.sum(p * [t for t, _, _ in rays]) / p.sum())
+        assert 5.0 < scan.ranges[i] < 5.13
+        assert scan.ranges[i] == pytest.approx(want, abs=1e-9)
+        # the label: the surface that gave most of the light
+        assert scan.beam_part[i] == Part.WALL
+    assert straddle >= 1
+    # every other beam: the centre ray's exact range
+    plain = measure(IDEAL.replace(time_skew=False), g, 0.0, None)
+    one = np.array([len({k for _, k, _ in rays}) == 1 for rays in by_hand])
+    np.testing.assert_array_equal(scan.ranges[one], plain.ranges[one])
+
+
+def test_a_leg_in_front_of_a_wall_gives_the_leg_or_the_wall_never_between():
+    # a leg 3 m in front of a wall 6 m away: the spots across its edges see both
+    a, b = np.array([[6.0, -20.0]]), np.array([[6.0, 20.0]])
+    g = SweepGeometry.build(seg_a=a, seg_b=b, circ_center=[[3.0, 0.0]], circ_radius=[0.06], circ_object=[7],
+                            circ_part=[int(Part.LEFT_LEG)], circ_reflectivity=[0.1])
+    by_hand = spot_rays_by_hand(ECHO, g)
+    edge = [i for i, rays in enumerate(by_hand) if {k for _, k, _ in rays} == {0, 1}]
+    assert len(edge) >= 2                                       # both edges of the leg
+    scan = measure(ECHO, g, 0.0, None)
+    for i in edge:                                              # every echo detected: the nearest, the leg's
+        leg = [t for t, k, _ in by_hand[i] if k == 1]
+        p = np.array([0.1 * c / t ** 2 for t, k, c in by_hand[i] if k == 1])
+        assert scan.ranges[i] == pytest.approx(float(np.sum(p * leg) / p.sum()), abs=1e-9)
+        assert scan.beam_object[i] == 7
+    # with the real threshold and noise, over many scans: a leg range or a wall range, nothing between
+    wall_r = 6.0 / np.cos(DROW.beam_angles())
+    for seed in range(40):
+        s = measure(DROW.replace(time_skew=False), g, 0.0, np.random.default_rng(seed))
+        r = s.ranges[edge]
+        ok = r == DROW.no_return
+        ok |= (r > 2.9) & (r < 3.1)
+        ok |= np.abs(r - wall_r[edge]) < 0.06
+        assert ok.all(), (seed, r)
+        assert set(s.beam_object[edge]) <= {7, NO_OBJECT}
+
+
+def test_a_wide_gap_across_a_spot_gives_the_far_surface_when_the_near_one_is_too_dark():
+    # the same leg, very dark and far enough that its one edge ray cannot be detected: the wall then
+    a, b = np.array([[6.0, -20.0]]), np.array([[6.0, 20.0]])
+    g = SweepGeometry.build(seg_a=a, seg_b=b, circ_center=[[4.0, 0.0]], circ_radius=[0.06], circ_object=[7],
+                            circ_part=[int(Part.LEFT_LEG)], circ_reflectivity=[0.005], seg_reflectivity=[0.9])
+    spec = DROW.replace(time_skew=False, noise_sigma=0.0, range_resolution=0.0, detection_sigma=0.0)
+    by_hand = spot_rays_by_hand(spec, g)
+    s = measure(spec, g, 0.0, np.random.default_rng(0))
+    thr = spec.detection_threshold
+    for i, rays in enumerate(by_hand):
+        leg = [(t, c) for t, k, c in rays if k == 1]
+        wall = [(t, c) for t, k, c in rays if k == 0]
+        if not leg or not wall:
+            continue
+        p_leg = sum(0.005 * c / t ** 2 for t, c in leg) / 3
+        p_wall = sum(0.9 * c / t ** 2 for t, c in wall) / 3
+        if p_leg >= thr:
+            assert s.beam_object[i] == 7
+        elif p_wall >= thr:
+            assert s.beam_object[i] == NO_OBJECT and abs(s.ranges[i] - 6.0 / math.cos(spec.beam_angles()[i])) < 0.01
         else:
-            out.append(c if math.isfinite(c) else spec.no_return)
-            mixed.append(False)
-            near_far.append((c, c))
-    return np.array(out), np.array(mixed), np.array(near_far)
+            assert s.ranges[i] == spec.no_return
 
 
-def test_mixed_pixels_at_leg_edges_against_a_wall():
-    spec = IDEAL.replace(mixed_pixels=True)
-    a, b = np.array([[6.0, -20.0]]), np.array([[6.0, 20.0]])
-    legs = np.array([[3.0, 0.0], [3.05, 0.35], [4.0, -1.0]])
-    g = SweepGeometry.build(seg_a=a, seg_b=b, circ_center=legs, circ_radius=[0.06, 0.055, 0.07],
-                            circ_object=[0, 0, 1], circ_part=[2, 3, 2], scanner_twist=[0.5, 0.2, 0.3],
-                            circ_velocity=[[0.0, 2.0], [0.0, 0.0], [1.0, -1.0]])
-    scan = measure(spec, g, 0.0, None)
-    expected, mixed, near_far = expected_mixed(spec, g)
-    np.testing.assert_allclose(scan.ranges, expected, rtol=0, atol=1e-9)
-    assert mixed.sum() >= 4                                     # both edges of each leg in view
-    # mixed pixels lie strictly between the near and the far surface; everything else is untouched
-    assert np.all(scan.ranges[mixed] > near_far[mixed, 0] + 1e-6)
-    assert np.all(scan.ranges[mixed] < near_far[mixed, 1] - 1e-6)
-    np.testing.assert_array_equal(scan.ranges[~mixed], scan.exact_ranges[~mixed])
-    # and they sit next to beams on a leg (depth edges), labelled by their centre ray
-    leg_beams = np.flatnonzero(scan.beam_part != Part.WALL)
-    assert all(np.min(np.abs(leg_beams - i)) <= 1 for i in np.flatnonzero(mixed))
-    off = sweep_offsets(spec)
-    np.testing.assert_allclose(off, subray_offsets(spec), atol=1e-15)
-    assert off[spec.mixed_pixel_subrays // 2] == 0.0
-    # switching mixed pixels off gives the exact ranges everywhere
-    plain = measure(spec.replace(mixed_pixels=False), g, 0.0, None)
-    np.testing.assert_array_equal(plain.ranges, plain.exact_ranges)
-    np.testing.assert_array_equal(plain.exact_ranges, scan.exact_ranges)
-
-
-def test_mixed_pixels_in_a_crowded_room_match_the_sub_ray_model():
-    """A room with a box and 30 moving legs, a moving and turning scanner: every beam as the K-sub-ray
-    model computed by hand (pure Python closed forms) says."""
-    rng = np.random.default_rng(5)
+def test_echoes_off_is_the_centre_ray():
+    rng = np.random.default_rng(3)
     a, b = room(12.0)
-    ba, bb = polygon_edges(np.array([[1.0, 1.0], [2.0, 1.0], [2.0, 1.6], [1.0, 1.6]]))
-    legs = []
-    while len(legs) < 30:                           # no leg touching another, a wall, or the scanner
-        p = rng.uniform(-5.5, 5.5, 2)
-        if np.hypot(*p) > 0.5 and not (0.8 < p[0] < 2.2 and 0.8 < p[1] < 1.8) \
-                and all(np.hypot(*(p - q)) > 0.15 for q in legs):
-            legs.append(p)
-    g = SweepGeometry.build(seg_a=np.vstack([a, ba]), seg_b=np.vstack([b, bb]), circ_center=np.array(legs),
-                            circ_velocity=rng.normal(0, 1.5, (30, 2)), circ_radius=rng.uniform(0.05, 0.065, 30),
-                            circ_object=np.arange(30) // 2, circ_part=2 + np.arange(30) % 2,
-                            scanner_pose=[0.0, 0.0, 1.0], scanner_twist=[0.8, 0.4, -0.7])
-    spec = IDEAL.replace(mixed_pixels=True)
-    scan = measure(spec, g, 0.0, None)
-    expected, mixed, _ = expected_mixed(spec, g)
-    np.testing.assert_allclose(scan.ranges, expected, rtol=0, atol=1e-9)
-    assert mixed.sum() >= 10
+    legs = rng.uniform(-5, 5, (40, 2))
+    legs = legs[np.hypot(*legs.T) > 0.5]
+    g = SweepGeometry.build(seg_a=a, seg_b=b, circ_center=legs, circ_radius=np.full(len(legs), 0.06))
+    s = measure(IDEAL, g, 0.0, None)
+    o, d, dt, _ = sweep_rays(IDEAL, g)
+    from crowdsim.raycast import cast_rays
+    t, _ = cast_rays(o, d, dt, g.seg_a, g.seg_b, g.circ_center, g.circ_velocity, g.circ_radius, IDEAL.max_range)
+    np.testing.assert_array_equal(s.ranges, np.where(np.isfinite(t), t, IDEAL.no_return))
 
 
-def test_no_mixed_pixels_against_empty_space_or_at_wall_corners():
-    spec = IDEAL.replace(mixed_pixels=True)
-    # a lone leg against nothing: a spot partly on nothing returns the leg (centre hits) or nothing
-    g = SweepGeometry.build(circ_center=[[3.0, 0.0]], circ_radius=[0.06], circ_object=[0], circ_part=[2])
-    s = measure(spec, g, 0.0, None)
-    np.testing.assert_array_equal(s.ranges, s.exact_ranges)
-    assert (s.ranges < 4).sum() >= 2
-    # inside a room, corners are continuous depth: no mixed pixels either
-    a, b = room(8.0, center=(0.5, 0.3))
-    s = measure(spec, SweepGeometry.build(seg_a=a, seg_b=b, scanner_pose=[0.0, 0.0, 0.7]), 0.0, None)
-    np.testing.assert_array_equal(s.ranges, s.exact_ranges)
+# --- reflectivity and returns ---------------------------------------------------------------------------
+def test_a_dark_wall_beyond_its_range_returns_nothing_and_nearer_it_does():
+    from crowdsim.ground_truth import ReturnCause
+    spec = DROW.replace(time_skew=False)
+    rho = 0.05
+    reach = spec.detection_range(rho)                          # 30 m sqrt(0.05 / 0.9) = 7.07 m
+    assert reach == pytest.approx(30 * math.sqrt(rho / 0.9))
+    front = np.abs(spec.beam_angles()) < math.radians(10)      # near normal incidence
+    for x, returns in ((1.6 * reach, False), (0.6 * reach, True)):
+        g = SweepGeometry.build(seg_a=[[x, -50.0]], seg_b=[[x, 50.0]], seg_reflectivity=[rho])
+        for seed in range(5):
+            s = measure(spec, g, 0.0, np.random.default_rng(seed))
+            if returns:
+                assert np.all(s.ranges[front] != spec.no_return)
+                assert np.all(s.beam_return[front] == ReturnCause.RETURNED)
+            else:
+                assert np.all(s.ranges[front] == spec.no_return)
+                assert np.all(s.beam_return[front] == ReturnCause.TOO_DARK)
+    # a white wall at the same far distance returns (30 m for bright targets)
+    g = SweepGeometry.build(seg_a=[[1.6 * reach, -50.0]], seg_b=[[1.6 * reach, 50.0]], seg_reflectivity=[0.9])
+    s = measure(spec, g, 0.0, np.random.default_rng(0))
+    assert np.all(s.ranges[front] != spec.no_return)
 
 
-def test_mixed_pixels_with_noise_stay_near_the_surfaces():
-    a, b = np.array([[6.0, -20.0]]), np.array([[6.0, 20.0]])
-    g = SweepGeometry.build(seg_a=a, seg_b=b, circ_center=[[3.0, 0.0], [2.0, 1.0]], circ_radius=[0.06, 0.06],
-                            circ_object=[0, 1], circ_part=[2, 2])
-    s = measure(DROW, g, 0.0, np.random.default_rng(1))
-    veil = (s.ranges > s.exact_ranges + 0.2) | (s.ranges < s.exact_ranges - 0.2)
-    assert 2 <= veil.sum() <= 12                    # a few veiling points at the leg edges only
+def test_at_the_detection_range_half_the_beams_return():
+    spec = DROW.replace(time_skew=False, noise_sigma=0.0)
+    rho = 0.15
+    x = spec.detection_range(rho)
+    assert 11.5 < x < 13.0                                     # the data sheet's 8 m at 15 % with a margin
+    g = SweepGeometry.build(seg_a=[[x, -3.0]], seg_b=[[x, 3.0]], seg_reflectivity=[rho])
+    front = np.abs(spec.beam_angles()) < 0.5 / x            # spots wholly on the wall, near normal incidence
+    n, k = 0, 0
+    for seed in range(200):
+        s = measure(spec, g, 0.0, np.random.default_rng(seed))
+        r = s.ranges[front]
+        n += r.size
+        k += int(np.sum(r != spec.no_return))
+    assert abs(k / n - 0.5) < 0.08
+
+
+def test_glass_passes_the_beam_and_is_named_when_nothing_returns():
+    from crowdsim.ground_truth import ReturnCause
+    spec = DROW.replace(time_skew=False)
+    # a glass pane at x = 2; a wall behind it for y > 0 only, nothing behind it for y < 0
+    g = SweepGeometry.build(seg_a=[[4.0, 0.0]], seg_b=[[4.0, 20.0]], glass_a=[[2.0, -20.0]], glass_b=[[2.0, 20.0]])
+    s = measure(spec, g, 0.0, np.random.default_rng(0))
+    phi = spec.beam_angles()
+    left = (phi > math.radians(5)) & (phi < math.radians(60))
+    right = (phi < math.radians(-5)) & (phi > math.radians(-80))
+    np.testing.assert_allclose(s.ranges[left], 4.0 / np.cos(phi[left]), atol=0.06)    # seen through the glass
+    assert np.all(s.ranges[right] == spec.no_return)
+    assert np.all(s.beam_return[right] == ReturnCause.GLASS)
+    behind = phi < math.radians(-100)                          # the far right: neither glass nor wall
+    assert np.all(s.beam_return[behind] == ReturnCause.OUT_OF_RANGE)
+
+
+def test_old_mixed_pixel_fields_are_refused_naming_the_new_ones():
+    for old in ("mixed_pixels", "mixed_pixel_threshold", "mixed_pixel_subrays"):
+        with pytest.raises(ValueError) as e:
+            ScannerSpec.from_dict({"base": "drow", old: 5}, source="old.toml")
+        msg = str(e.value)
+        assert msg.startswith("old.toml") and old in msg
+        assert all(f in msg for f in ("echoes", "spot_rays", "echo_separation", "reference_reflectivity"))
 
 
 # --- data types -------------------------------------------------------------------------------------
@@ -317,11 +408,11 @@ def test_scan_points_and_equality():
     yw = -1.0 + sn * p[:, 0] + c * p[:, 1]
     on_box = np.isclose(np.abs(xw), 5.0, atol=1e-9) | np.isclose(np.abs(yw), 5.0, atol=1e-9)
     assert np.all(on_box)
-    other = Scan(s.time, s.ranges.copy(), s.exact_ranges, s.beam_object, s.beam_part, s.beam_angles)
+    other = Scan(s.time, s.ranges.copy(), s.exact_ranges, s.beam_object, s.beam_part, s.beam_return, s.beam_angles)
     assert other == s
     other.ranges[0] += 1
     assert other != s
-    bare = Scan(s.time, s.ranges, s.exact_ranges, s.beam_object, s.beam_part)
+    bare = Scan(s.time, s.ranges, s.exact_ranges, s.beam_object, s.beam_part, s.beam_return)
     assert bare != s
     with pytest.raises(ValueError, match="beam_angles"):
         bare.points()
@@ -369,17 +460,19 @@ def test_geometry_validation():
     g = SweepGeometry.build(circ_center=[[1, 2]], circ_radius=[1])
     assert g.circ_center.dtype == np.float64 and g.circ_object.dtype == np.int64 and g.circ_part.dtype == np.int8
     assert g.circ_object[0] == NO_OBJECT and g.circ_part[0] == Part.WALL
-    with pytest.raises(ValueError, match="geometry"):
+    with pytest.raises(TypeError, match="geometry"):
         measure(DROW, "not a geometry", 0.0, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="seg_reflectivity"):
+        SweepGeometry.build(seg_a=np.zeros((1, 2)), seg_b=np.ones((1, 2)), seg_reflectivity=[0.0])
 
 
-def test_spec_subrays_field():
-    assert DROW.mixed_pixel_subrays == 5
+def test_spec_spot_rays_field():
+    assert DROW.spot_rays == 3
     for bad in (4, 0, True, 2.0):
-        with pytest.raises(ValueError, match="mixed_pixel_subrays"):
-            DROW.replace(mixed_pixel_subrays=bad)
-    spec = ScannerSpec.from_dict({"base": "drow", "mixed_pixel_subrays": 7})
-    assert spec.mixed_pixel_subrays == 7 and len(sweep_offsets(spec)) == 7
+        with pytest.raises(ValueError, match="spot_rays"):
+            DROW.replace(spot_rays=bad)
+    spec = ScannerSpec.from_dict({"base": "drow", "spot_rays": 7})
+    assert spec.spot_rays == 7 and len(sweep_offsets(spec)) == 7
     assert sweep_offsets(DROW.ideal()) is None
     with pytest.raises(ValueError, match="beam_divergence"):
         DROW.replace(beam_divergence=1.0)

@@ -14,8 +14,9 @@ EXAMPLES = Path(__file__).parent.parent / "crowdsim" / "scenarios"
 EXAMPLE_FILES = sorted(EXAMPLES.glob("*.toml"))
 
 
-def test_presets_are_the_six():
-    assert SCENARIO_PRESETS == ("empty", "corridor", "hall", "crossing", "doorway", "aisle")
+def test_presets_are_the_six_crowds_and_the_care_family():
+    assert SCENARIO_PRESETS == ("empty", "corridor", "hall", "crossing", "doorway", "aisle", "care_aisle",
+                                "care_dayroom", "care_junction")
 
 
 @pytest.mark.parametrize("name", SCENARIO_PRESETS)
@@ -195,3 +196,65 @@ def test_with_pedestrians():
     assert more == s.with_pedestrians(len(s.pedestrians) + 4, seed=1)
     with pytest.raises(ValueError, match="num_pedestrians"):
         s.with_pedestrians(-1)
+
+
+# --- materials ------------------------------------------------------------------------------------------
+def test_lobby_shows_materials_and_the_laser_sees_them(tmp_path):
+    import dataclasses
+    from crowdsim.world import World
+    s = load_scenario(EXAMPLES / "lobby.toml")
+    assert s.map.boundary_material == ("glass", "wood", "painted_wall", "painted_wall")
+    assert [m.name for m in s.materials] == ["marble"] and s.materials[0].reflectivity == 0.7
+    assert s.pedestrians[0].legs == "dark_trousers"
+    w = World(s, seed=0)
+    g = w.sweep_geometry(w.robot.scanner_pose)
+    # the glass edge is not a wall the laser can hit, but it is known as glass
+    np.testing.assert_array_equal(np.c_[g.glass_a, g.glass_b], [[0.0, 0.0, 16.0, 0.0]])
+    assert g.num_segments == 4 + 3                               # the desk's four edges, three opaque walls
+    assert sorted(g.seg_reflectivity.tolist()) == [0.1] * 4 + [0.35, 0.6, 0.6]
+    assert g.circ_reflectivity[:4].tolist() == [0.4, 0.4, 0.7, 0.7]
+    legs = g.circ_object == w.ids[0]
+    assert np.all(g.circ_reflectivity[legs] == 0.08)
+    # and the file round-trips
+    save_scenario(s, tmp_path / "again.toml")
+    again = load_scenario(tmp_path / "again.toml")
+    assert dataclasses.replace(again, source=s.source) == s
+
+
+@pytest.mark.parametrize("patch, match", [
+    ({"material": "cardboard"}, r"map.material = 'cardboard': unknown material"),
+    ({"circle_materials": ["steel"]}, r"map.circle_materials"),
+    ({"boundary_material": ["glass", "wood"]}, r"map.boundary_material"),
+])
+def test_bad_materials_name_the_field(tmp_path, patch, match):
+    data = {"map": {"boundary": [[0, 0], [8, 0], [8, 6], [0, 6]], "circles": [[4, 3, 0.3], [6, 3, 0.3]], **patch},
+            "pedestrians": [{"start": [1, 1], "goal": [7, 5]}]}
+    with pytest.raises(ValueError, match=match):
+        scenario_from_dict(data, source="s.toml")
+
+
+def test_a_bad_own_material_is_refused():
+    data = {"map": {"boundary": [[0, 0], [8, 0], [8, 6], [0, 6]], "material": "mine"},
+            "materials": {"mine": {"reflectivity": 0.0}}, "pedestrians": [{"start": [1, 1], "goal": [7, 5]}]}
+    with pytest.raises(ValueError, match="reflectivity"):
+        scenario_from_dict(data, source="s.toml")
+
+
+def test_care_presets_look_like_drow():
+    """DROW's scenes: under one pedestrian and about one wheelchair or walker user per scan, a robot that
+    mostly stands; corridors that run beyond the scanner's 30 m and glass."""
+    from crowdsim.ground_truth import AgentClass
+    for name in ("care_aisle", "care_dayroom", "care_junction"):
+        classes, parked, glass, far = [], 0, 0, 0
+        for seed in range(12):
+            s = make_scenario(name, seed)
+            classes += [p.agent_class for p in s.pedestrians]
+            parked += s.robot.controller == "parked" or s.robot.dwell > 0
+            m = s.map.build(dict((mm.name, mm) for mm in s.materials))
+            glass += len(m.glass_segments[0]) > 0
+            lo, hi = np.asarray(m.bounds[:2]), np.asarray(m.bounds[2:])
+            far += float(np.hypot(*(hi - lo))) > 30.0
+        aid = sum(c != AgentClass.PERSON for c in classes)
+        assert 0.6 <= aid / (len(classes) - aid) <= 1.6, name           # about as many aid users as walkers
+        assert len(classes) / 12 <= 6, name
+        assert glass >= 6 and far >= 6 and parked >= 6, name

@@ -41,9 +41,11 @@ def test_ground_truth_frames_and_beam_hits():
     person = gt.classes == AgentClass.PERSON
     np.testing.assert_allclose(gt.centers[person], gt.legs[person].mean(axis=1), atol=1e-12)
     # beam_hits counts beam_object
+    returned = gt.beam_return == 0
     for i, aid in enumerate(gt.ids):
-        assert gt.beam_hits[i] == np.count_nonzero(gt.beam_object == aid)
-    assert gt.beam_hits.sum() == np.count_nonzero(gt.beam_object != NO_OBJECT) > 0
+        assert gt.beam_hits[i] == np.count_nonzero((gt.beam_object == aid) & returned)
+    assert gt.beam_hits.sum() == np.count_nonzero((gt.beam_object != NO_OBJECT) & returned) > 0
+    np.testing.assert_array_equal(returned, scan.ranges != w.scanner.no_return)
     np.testing.assert_array_equal(gt.beam_object, scan.beam_object)
     np.testing.assert_array_equal(gt.beam_part, scan.beam_part)
     # every beam labelled with an agent hit one of its legs or its aid
@@ -57,8 +59,9 @@ def test_person_straight_ahead_appears_at_phi_zero_with_the_right_range():
     w = one_person(3.2, 0.0, heading=0.0)
     scan, gt = w.sense()
     r, phi = gt.polar()[0]
-    assert r == pytest.approx(3.0, abs=1e-12)
-    assert phi == pytest.approx(0.0, abs=1e-12)
+    # a standing person sways a little about where they stand (gait.py: postural sway, a few cm)
+    assert r == pytest.approx(3.0, abs=0.03)
+    assert phi == pytest.approx(0.0, abs=0.01)
     # the legs stand side by side across the beam: exact ranges follow from the ray-circle intersection
     hit = np.flatnonzero(scan.beam_object == 0)
     assert len(hit) >= 4
@@ -71,7 +74,7 @@ def test_person_straight_ahead_appears_at_phi_zero_with_the_right_range():
     b = np.einsum("nk,nk->n", d, c)
     expect = b - np.sqrt(b * b - np.einsum("nk,nk->n", c, c) + rad * rad)
     np.testing.assert_allclose(scan.exact_ranges[hit], expect, atol=1e-9)
-    assert np.all(gt.legs[0][:, 0] == pytest.approx(3.0, abs=1e-12))     # side by side at x = 3
+    assert np.all(gt.legs[0][:, 0] == pytest.approx(3.0, abs=0.05))      # side by side at x = 3
     assert set(part) == {int(Part.LEFT_LEG), int(Part.RIGHT_LEG)}
     assert np.all(ang[part == int(Part.LEFT_LEG)] > 0)                   # the left leg is on the left
     assert abs(ang.mean()) < IDEAL.angle_increment * 2                   # symmetric about phi = 0
@@ -81,7 +84,11 @@ def test_robot_rotation_moves_the_person_in_the_laser_frame():
     w = one_person(0.2 + 3.0 * math.cos(0.5), 3.0 * math.sin(0.5), robot=RobotSpec(start=(0.0, 0.0, 0.0)))
     _, gt = w.sense()
     r, phi = gt.polar()[0]
-    np.testing.assert_allclose([r, phi], [3.0, 0.5], atol=1e-12)         # CCW positive, to the left
+    np.testing.assert_allclose([r, phi], [3.0, 0.5], atol=0.03)          # CCW positive, to the left
+    # exactly: the world centre seen from the laser's pose
+    x, y, th = gt.scanner_pose
+    dx, dy = gt.centers_world[0] - (x, y)
+    np.testing.assert_allclose([r, phi], [math.hypot(dx, dy), math.atan2(dy, dx) - th], atol=1e-12)
 
 
 def test_walker_and_wheelchair_geometry():
