@@ -3,6 +3,7 @@
 Example::
 
     crowdsim-sim --scenario hall --seconds 30 --rerun run.rrd --png scene.png
+    crowdsim-sim --scenario hall --seconds 30 --mcap run.mcap      # a ROS 2 bag (crowdsim.ros2)
 
 Bad input (unknown scenario or scanner, unreadable file, bad numbers) prints one line naming the problem
 and exits with status 2, without a traceback.
@@ -31,6 +32,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="random seed of the world")
     p.add_argument("--rerun", type=Path, default=None, metavar="RUN.rrd", help="write a rerun recording here")
     p.add_argument("--png", type=Path, default=None, metavar="SCENE.png", help="save a top-down image of the last scan")
+    p.add_argument("--mcap", type=Path, default=None, metavar="RUN.mcap",
+                   help="write a ROS 2 bag (LaserScan, odometry, TF, ground truth; see crowdsim.ros2) here")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return p
 
@@ -56,7 +59,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _fail(f"--seconds {args.seconds!r} must be a positive number")
     if args.pedestrians is not None and args.pedestrians < 0:
         return _fail(f"--pedestrians {args.pedestrians!r} must not be negative")
-    for opt, path in (("--rerun", args.rerun), ("--png", args.png)):
+    for opt, path in (("--rerun", args.rerun), ("--png", args.png), ("--mcap", args.mcap)):
         if path is not None and not path.resolve().parent.is_dir():
             return _fail(f"{opt} {str(path)!r}: folder {str(path.resolve().parent)!r} does not exist")
 
@@ -80,6 +83,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         from crowdsim.recording import SimRecorder
 
         recorder = SimRecorder(args.rerun, fov=scanner.fov)
+    bag = None
+    if args.mcap is not None:
+        from crowdsim.ros2 import McapBagFile
+
+        bag = McapBagFile(args.mcap, world, {"scenario": str(args.scenario), "seed": str(args.seed),
+                                             "command": "crowdsim-sim"})
     in_view = np.zeros(steps, dtype=np.int64)
     persons_in_view = np.zeros(steps, dtype=np.int64)
     hit = np.zeros(steps, dtype=np.int64)
@@ -102,9 +111,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             collisions += bool(world.robot_collided)
             if recorder is not None:
                 recorder.log_world(world, scan, gt)
+            if bag is not None:
+                bag.write_world(world, scan, gt)
+        if bag is not None:
+            bag.close()        # complete: moved into place
     finally:
         if recorder is not None:
             recorder.close()
+        if bag is not None:
+            bag.abort()        # a partial bag is removed (nothing to do after close)
     wall = time.perf_counter() - t0
 
     print(f"{steps} scans ({steps * scanner.scan_period:.2f} s simulated, scanner {scanner.name}, "
@@ -119,6 +134,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"robot collisions: {collisions} scan(s) with contact")
     if recorder is not None:
         print(f"rerun recording: {args.rerun}")
+    if bag is not None:
+        print(f"ROS 2 bag: {args.mcap} (ros2 bag play --clock {args.mcap}; or open it in Foxglove)")
     if args.png is not None:
         from crowdsim.render import render_scene
 
