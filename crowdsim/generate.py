@@ -9,6 +9,7 @@ writes::
 
     data/sim/{train,val,test}/<name>.bag.{csv,wp,wa,wc,odom2}   DROW files (detector.drow writes them)
     data/sim/{train,val,test}/<name>.bag.labels.npz             per-beam labels (sidecar, see below)
+    data/sim/{train,val,test}/<name>.bag.mcap                   with --mcap: a ROS 2 bag (crowdsim.ros2)
     data/sim/manifest.json                                      configuration, seeds, version, counts
     data/sim/run_log.json                                       run details: workers, backend, host, timings
 
@@ -54,6 +55,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import errno
+import io
 import json
 import math
 import os
@@ -79,6 +81,7 @@ PROG = "crowdsim-generate"
 MANIFEST_FORMAT = "crowdsim-generate/1"
 SPLITS = ("train", "val", "test")
 SIDECAR_SUFFIX = "labels.npz"
+MCAP_SUFFIX = "mcap"                     # with --mcap: <name>.bag.mcap, the recording as a ROS 2 bag
 PLAN_FILE = ".crowdsim-generate.json"   # the configuration of a run in progress (removed when it completes)
 ANNOTATE_MODES = ("drow", "all")
 ROBOT_MODES = ("parked", "moving", "mixed")
@@ -172,6 +175,8 @@ class GenerateConfig:
         min_beams: agents hit by fewer beams are not written to the DROW files.
         annotate_range: agents farther from the scanner are not annotated (DROW: 15 m).
         randomisation: :class:`Randomisation`.
+        mcap: also write each recording as a ROS 2 bag ``<name>.bag.mcap`` (:mod:`crowdsim.ros2`), beside
+            its DROW files and written with them.
     """
 
     recordings: int = 20
@@ -186,6 +191,7 @@ class GenerateConfig:
     min_beams: int = 0
     annotate_range: float = 15.0
     randomisation: Randomisation = field(default_factory=Randomisation)
+    mcap: bool = False
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> None:
@@ -226,13 +232,18 @@ class GenerateConfig:
             bad("randomisation", "must be a Randomisation")
         if not isinstance(self.scanner, str) or not self.scanner:
             bad("scanner", "must be a scanner preset name or a scanner file path")
+        if not isinstance(self.mcap, (bool, np.bool_)):
+            bad("mcap", "must be True or False")
+        object.__setattr__(self, "mcap", bool(self.mcap))
 
     def scanner_spec(self) -> ScannerSpec:
         """The base scanner (before randomising noise, bias, dropout)."""
         return get_scanner(self.scanner)
 
     def to_dict(self) -> dict[str, Any]:
-        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "randomisation"}
+        # mcap only when set: data sets generated before the option existed keep their configuration
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+             if f.name != "randomisation" and (f.name != "mcap" or self.mcap)}
         d["scenarios"] = list(self.scenarios)
         d["split"] = list(self.split)
         d["randomisation"] = self.randomisation.to_dict()
@@ -280,11 +291,15 @@ class RecordingPlan:
     annotate_range: float = 15.0
     scanner: ScannerSpec = field(default_factory=ScannerSpec)   # with the randomised noise, bias, dropout
     scenario_source: str = ""   # what workers load: the preset name, or the scenario file's absolute path
+    mcap: bool = False          # also write <name>.bag.mcap
 
     def to_dict(self) -> dict[str, Any]:
-        return {"index": self.index, "name": self.name, "split": self.split, "scenario": self.scenario,
-                "scenario_seed": self.scenario_seed, "world_seed": self.world_seed,
-                "robot": "moving" if self.moving else "parked", "params": dict(self.params)}
+        d = {"index": self.index, "name": self.name, "split": self.split, "scenario": self.scenario,
+             "scenario_seed": self.scenario_seed, "world_seed": self.world_seed,
+             "robot": "moving" if self.moving else "parked", "params": dict(self.params)}
+        if self.mcap:
+            d["mcap"] = f"{self.split}/{self.name}.bag.{MCAP_SUFFIX}"
+        return d
 
 
 def _recording_name(index: int, scenario: str) -> str:
@@ -320,7 +335,7 @@ def plan_recordings(config: GenerateConfig) -> list[RecordingPlan]:
                                        scenario_source=_scenario_source(scenario),
                                        scenario_seed=scenario_seed, world_seed=world_seed, moving=moving, params=params,
                                        num_scans=config.scans, annotate=config.annotate, min_beams=config.min_beams,
-                                       annotate_range=config.annotate_range, scanner=scanner))
+                                       annotate_range=config.annotate_range, scanner=scanner, mcap=config.mcap))
             index += 1
     return plans
 
@@ -394,8 +409,18 @@ def simulate_recording(plan: RecordingPlan) -> dict[str, Any]:
     odom = np.empty((s, 5), np.float64)
     seqs = np.arange(s, dtype=np.int64)
     agents: dict[str, list] = {k: [] for k in ("seq", "id", "cls", "rphi", "beams")}
+    bag = bag_bytes = None
+    if plan.mcap:
+        from crowdsim.ros2 import McapBagWriter
+
+        bag_bytes = io.BytesIO()    # written with the DROW files (atomically, by detector.drow)
+        bag = McapBagWriter.for_world(bag_bytes, world, {
+            "recording": plan.name, "split": plan.split, "scenario": plan.scenario,
+            "scenario_seed": str(scenario_seed), "world_seed": str(plan.world_seed)})
     for k in range(s):
         scan, gt = world.step()
+        if bag is not None:
+            bag.write_world(world, scan, gt)
         ranges[k] = scan.ranges
         times[k] = scan.time
         beam_object[k] = gt.beam_object
@@ -425,8 +450,12 @@ def simulate_recording(plan: RecordingPlan) -> dict[str, Any]:
                "robot_moving": np.bool_(scenario.robot.controller != "parked"), "seqs": seqs,
                "times": times, "beam_object": beam_object, "beam_part": beam_part, "scanner_pose": scanner_pose, "annotated_seqs": annotated_seqs, "agent_seq": a_seq, "agent_id": a_id,
                "agent_class": a_cls, "agent_rphi": a_rphi, "agent_beams": a_beams, "agent_written": written}
-    return {"seqs": seqs, "times": times, "ranges": ranges, "annotations": annotations,
-            "annotated_seqs": annotated_seqs, "odometry": odom, "sidecar": sidecar}
+    out = {"seqs": seqs, "times": times, "ranges": ranges, "annotations": annotations,
+           "annotated_seqs": annotated_seqs, "odometry": odom, "sidecar": sidecar}
+    if bag is not None:
+        bag.finish()
+        out["mcap"] = bag_bytes.getvalue()
+    return out
 
 
 class RecordingFailed(Exception):
@@ -448,9 +477,12 @@ def run_recording(plan: RecordingPlan, out_dir: str) -> dict[str, Any]:
         raise RecordingFailed(f"recording {plan.name} (scenario {plan.scenario!r}, scenario seed {plan.scenario_seed}, "
                               f"world seed {plan.world_seed}) failed: {type(e).__name__}: {e}") from None
     t1 = time.perf_counter()
+    extra = {SIDECAR_SUFFIX: drow.npz_bytes(data["sidecar"])}
+    if "mcap" in data:
+        extra[MCAP_SUFFIX] = data["mcap"]
     drow.write_recording(Path(out_dir) / plan.split, plan.name, data["seqs"], data["times"], data["ranges"],
                          data["annotations"], data["annotated_seqs"], odometry=data["odometry"],
-                         extra_suffixes={SIDECAR_SUFFIX: drow.npz_bytes(data["sidecar"])})
+                         extra_suffixes=extra)
     t2 = time.perf_counter()
     return {"name": plan.name, "scans": plan.num_scans, "simulate_s": t1 - t0, "write_s": t2 - t1,
             "pid": os.getpid(), "host": socket.gethostname()}
@@ -469,7 +501,8 @@ def _prefix(out: Path, plan: RecordingPlan) -> Path:
 
 def _is_complete(out: Path, plan: RecordingPlan) -> bool:
     pre = _prefix(out, plan)
-    return all(Path(f"{pre}.{s}").is_file() for s in ("csv", "wp", "wa", "wc", "odom2", SIDECAR_SUFFIX))
+    suffixes = ("csv", "wp", "wa", "wc", "odom2", SIDECAR_SUFFIX) + ((MCAP_SUFFIX,) if plan.mcap else ())
+    return all(Path(f"{pre}.{s}").is_file() for s in suffixes)
 
 
 def _remove_stale_temporaries(out: Path, plan: RecordingPlan) -> None:
@@ -783,6 +816,7 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--noise", type=_range_or_none, default=fmt(r.noise), help="range noise sigma, m")
     g.add_argument("--bias", type=_range_or_none, default=fmt(r.bias), help="range bias, m (a negative MIN needs the = form: --bias=-0.03,0.03)")
     g.add_argument("--dropout", type=_range_or_none, default=fmt(r.dropout), help="beam dropout probability")
+    p.add_argument("--mcap", action="store_true", help="also write each recording as a ROS 2 bag <name>.bag.mcap")
     e = p.add_argument_group("execution (does not change the data)")
     e.add_argument("--workers", type=int, default=1, help="parallel worker processes (or Ray CPUs)")
     e.add_argument("--backend", choices=("local", "ray"), default="local", help="local processes or Ray tasks")
@@ -798,7 +832,7 @@ def config_from_args(args: argparse.Namespace) -> GenerateConfig:
                           scenarios=tuple(s.strip() for s in args.scenarios.split(",") if s.strip()),
                           split=args.split, annotate=args.annotate, scanner=args.scanner, robot=args.robot,
                           moving_fraction=args.moving_fraction, seed=args.seed, min_beams=args.min_beams,
-                          annotate_range=args.annotate_range, randomisation=rnd)
+                          annotate_range=args.annotate_range, randomisation=rnd, mcap=args.mcap)
 
 
 def _fail(msg: str) -> int:
