@@ -221,3 +221,25 @@ def test_ray_backend_gives_identical_bytes(dataset, tmp_path):
         ray.shutdown()
     assert tree_hashes(out2) == ref
     assert json.loads((out2 / "run_log.json").read_text())["backend"] == "ray"
+
+
+def test_mcap_bags_beside_the_drow_files(tmp_path):
+    """--mcap: one ROS 2 bag per recording, listed in the manifest, byte-identical with two workers, and
+    rebuilt (identically) when it is missing."""
+    args = ["--recordings", "2", "--scans", "12", "--scenarios", "hall,aisle", "--split", "1,0,0", "--seed", "3",
+            "--mcap", "--no-progress"]
+    one, two = tmp_path / "one", tmp_path / "two"
+    assert main([str(one), *args]) == 0
+    assert main([str(two), *args, "--workers", "2"]) == 0
+    ref = tree_hashes(one)
+    assert tree_hashes(two) == ref
+    man = json.loads((one / "manifest.json").read_text())
+    assert man["config"]["mcap"] is True
+    bags = [rec["mcap"] for rec in man["recordings"]]
+    assert bags == [f"train/{rec['name']}.bag.mcap" for rec in man["recordings"]]
+    assert all((one / b).is_file() and (one / b).read_bytes()[:8] == b"\x89MCAP0\r\n" for b in bags)
+    (one / bags[1]).unlink()
+    assert main([str(one), *args]) == 0
+    assert tree_hashes(one) == ref
+    assert json.loads((one / "run_log.json").read_text())["recordings_simulated"] == 1
+    assert "mcap" not in GenerateConfig().to_dict()          # data sets from before the option still resume
