@@ -304,5 +304,5 @@ def test_perf_mcap_smoke(tmp_path):
     assert r["steps"] == 5 and r["bag_bytes"] > 1000
     for k in ("loop_s", "loop_with_bag_s", "write_s"):
         assert math.isfinite(r[k]) and r[k] > 0
-    assert math.isfinite(r["overhead"])
+    assert math.isfinite(r["overhead"]) and r["write_share"] > 0
     assert list(tmp_path.iterdir()) == []
