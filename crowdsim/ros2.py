@@ -596,6 +596,8 @@ class McapBagWriter:
         K = len(batch)
         t, t_scan, ranges, map_odom, odom, twist, centers, headings, legs2, leg_radii, key, ids, classes = zip(*batch)
         if key[0] not in self._agent_layouts:
+            if len(self._agent_layouts) >= 64:    # a stream whose agents keep changing: keep the cache small
+                self._agent_layouts.clear()
             self._agent_layouts[key[0]] = self._ground_truth_layouts(ids[0], classes[0])
         per_class, markers, cyl_z = self._agent_layouts[key[0]]
         t = np.array(t, dtype=np.int64)

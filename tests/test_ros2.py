@@ -245,6 +245,13 @@ def test_layouts_are_the_field_by_field_encoding():
         assert fast == ros2._encoded(ros2._ground_truth_markers, t, ids, poses, scales, colors, legs, diam)
 
 
+def test_first_beam_time():
+    spec = get_scanner("drow")
+    assert ros2.first_beam_time(1.0, spec) == 1.0 - 224.5 * spec.beam_period
+    assert abs(spec.beam_period - 55.5556e-6) < 1e-10
+    assert ros2.first_beam_time(1.0, spec.replace(time_skew=False)) == 1.0     # every beam at the reference time
+
+
 def test_no_return_mapping_both_ways():
     spec = get_scanner("drow")
     r = np.array([0.0, 1.25, 29.95, 29.96, 29.94])
