@@ -52,6 +52,8 @@ from crowdsim.scanner import get_scanner
 from detector import drow
 from detector.evaluation import evaluate
 from detector.jsonio import write_json_atomic
+from detector.protocol import (BUILTIN, ENTRY_POINT_GROUP, CheckedDetector, DetectorError, DetectorSpec,
+                               installed_detectors, parse_detector_arg, parse_detector_option, resolve)
 
 PROG = "crowdsim-bench"
 RADII = (0.3, 0.5)
@@ -180,59 +182,91 @@ def load_sequences(split_dir: Path, with_beams: bool, max_scans: int | None = No
 # ----------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Method:
-    """A row of the table: a name and how to build its streaming detector."""
+    """A row of the table: a name and the detector it runs (any :mod:`detector.protocol` detector).
+
+    ``model`` is the network family (``"DR-SPAAM"``, ``"DROW3"``, ``"DROW"``) of the shipped models and
+    ``--ckpt`` rows, which also get the run's ``--precision`` and ``--device``; ``None`` for other detectors.
+    """
 
     name: str
-    model: str                   # "DR-SPAAM", "DROW3" or "DROW"
-    ckpt: Path
-    kwargs: dict = field(default_factory=dict, hash=False)
+    spec: DetectorSpec
+    model: str | None = None
 
-    def build(self, precision: str, device: str, beam_angles: np.ndarray | None = None):
-        from detector.detector import Detector
+    @property
+    def source(self) -> str:
+        """Where the detector comes from, for results.json."""
+        t = self.spec.target
+        try:
+            path = resolve(t)
+        except DetectorError:
+            return t
+        return t if path == t else f"{t} ({path})"
 
-        return Detector(self.ckpt, model=self.model, precision=precision, device=device,
-                        beam_angles=beam_angles, **self.kwargs)
+    def build(self, precision: str, device: str, beam_angles: np.ndarray, scan_period: float) -> CheckedDetector:
+        extra = {"precision": precision, "device": device} if self.model is not None else {}
+        return self.spec.build(beam_angles, scan_period, **extra)
 
 
-SHIPPED_NAMES = {"DR-SPAAM": "DR-SPAAM", "DROW3": "DROW3", "DROW": "DROW (T=5)"}
+SHIPPED_NAMES = {"DR-SPAAM": "DR-SPAAM", "DROW3": "DROW3", "DROW": "DROW (T=5)", "legs": "legs"}
 
 
 def default_methods(names: Sequence[str] | None = None) -> list[Method]:
-    """The shipped models (all, or those named by key or table name); a missing one is an error."""
+    """The shipped detectors (all, or those named by key or table name): the three networks and the
+    training-free leg detector; a missing network is an error."""
     from detector.pretrained import PRETRAINED, pretrained_path
 
-    keys = list(PRETRAINED)
+    keys = list(SHIPPED_NAMES)
     if names is not None:
         lookup = {**{k: k for k in keys}, **{v: k for k, v in SHIPPED_NAMES.items()}}
         unknown = [n for n in names if n not in lookup]
         if unknown:
-            raise ValueError(f"--methods: unknown {unknown}; shipped models: {keys}")
+            raise ValueError(f"--methods: unknown {unknown}; shipped detectors: {keys}")
         keys = [lookup[n] for n in names]
     out = []
     for key in keys:
-        _, model, kw = PRETRAINED[key]
-        out.append(Method(SHIPPED_NAMES[key], model, pretrained_path(key), dict(kw)))
+        model = None
+        if key in PRETRAINED:
+            pretrained_path(key)                  # a missing file fails here, not mid-run
+            model = PRETRAINED[key][1]
+        out.append(Method(SHIPPED_NAMES[key], DetectorSpec(SHIPPED_NAMES[key], key), model))
     return out
 
 
 def method_from_checkpoint(name: str, path: Path) -> Method:
     """A user's checkpoint: the model comes from its metadata, or from its keys (DR-SPAAM has a gate)."""
-    from detector.checkpoint import load_checkpoint
+    from detector.protocol import checkpoint_model
 
-    from detector.detector import canonical_model_name
+    model, _ = checkpoint_model(str(path))
+    return Method(name, DetectorSpec(name, f"ckpt:{path}"), model)
 
-    ckpt = load_checkpoint(path)
-    model = ckpt.get("model")
-    cfg = ckpt.get("model_config") or {}
-    if model is None:
-        model = "DR-SPAAM" if any(k.startswith("gate.") for k in ckpt["model_state"]) else "DROW3"
-    model = canonical_model_name(model)
-    kwargs: dict[str, Any] = {}
-    if model == "DROW":
-        kwargs["num_scans"] = int(cfg.get("num_scans", 5))
-    if model == "DR-SPAAM" and "window_size" in cfg:
-        kwargs["window_size"] = int(cfg["window_size"])
-    return Method(name, model, Path(path), kwargs)
+
+def methods_from_options(detectors: Sequence[str], detector_args: Sequence[str]) -> list[Method]:
+    """``--detector NAME=TARGET`` rows with their ``--detector-arg NAME:key=value`` keyword arguments."""
+    named = [parse_detector_option(d) for d in detectors]
+    kwargs: dict[str, dict[str, Any]] = {n: {} for n, _ in named}
+    for text in detector_args:
+        n, key, value = parse_detector_arg(text)
+        if n not in kwargs:
+            raise ValueError(f"--detector-arg {text!r}: no --detector named {n!r} (named: {', '.join(kwargs) or 'none'})")
+        kwargs[n][key] = value
+    if len(kwargs) != len(named):
+        dup = sorted({n for n, _ in named if [m for m, _ in named].count(n) > 1})
+        raise ValueError(f"--detector: the row name {dup[0]!r} is given twice")
+    from detector.pretrained import PRETRAINED
+
+    builtin_model = {k: PRETRAINED[k][1] for k in PRETRAINED}
+    for _, t in named:
+        resolve(t)                  # an unknown name is bad input (exit 2); a broken plug-in fails its row
+    return [Method(n, DetectorSpec(n, t, kwargs[n]), builtin_model.get(t)) for n, t in named]
+
+
+def list_detectors() -> str:
+    """The ``--list-detectors`` text: the built-in detectors, then the installed ``crowdsim.detectors`` plug-ins."""
+    lines = ["built in:"] + [f"  {n:<20} {t}" for n, t in BUILTIN.items()]
+    installed = installed_detectors()
+    lines.append(f"installed plug-ins (entry points '{ENTRY_POINT_GROUP}'):")
+    lines += [f"  {n:<20} {t}" for n, t in installed.items()] or ["  (none)"]
+    return "\n".join(lines)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -245,56 +279,32 @@ class Detections:
     xy: list = field(default_factory=list)       # per scored scan (K, 2)
     cls: list = field(default_factory=list)      # per scored scan (K,)
     calls: int = 0                               # scored detector calls
-    seconds: float = 0.0                         # time in those calls (cutout, network, post-processing)
+    seconds: float = 0.0                         # time in those calls (the whole call: cutout, network, grouping)
 
     def add(self, xy, cls):
         self.xy.append(np.asarray(xy, np.float64).reshape(-1, 2))
         self.cls.append(np.asarray(cls, np.float64).reshape(-1))
 
 
-class _Timed:
-    """A Detector seen through :func:`detector.eval_cli.predict_recording`, with its network calls timed."""
-
-    def __init__(self, det, out: Detections, tick: Callable[[int], None]):
-        self.det, self.out, self.tick = det, out, tick
-
-    def reset(self):
-        self.det.reset()
-
-    def check_scan(self, scan):
-        return self.det.check_scan(scan)
-
-    def observe(self, scan):
-        # context scans are not timed: FPS is the cost of one scored scan in a stream
-        self.det.observe(scan)
-        self.tick(1)
-
-    def predict(self, scan):
-        t0 = time.perf_counter()
-        pred = self.det.predict(scan)
-        self.out.seconds += time.perf_counter() - t0
-        self.out.calls += 1
-        self.tick(1)
-        return pred
-
-
 def run_method(det, seqs: Sequence[BenchSequence], stride: int, context: int, out: Detections,
                tick: Callable[[int], None]) -> None:
-    """Detections of ``det`` on the annotated scans of every sequence at temporal ``stride``.
+    """Detections of ``det`` (a :mod:`detector.protocol` detector) on the annotated scans of every sequence
+    at temporal ``stride``, through :func:`detector.eval_cli.detect_recordings` (batched streams when the
+    detector has them).
 
     ``context = 0``: the ``stride`` interleaved every-s-th streams of each sequence (simulated suite);
     ``context = K``: each annotated scan after the ``K - 1`` scans before it at ``stride`` (real DROW).
+    Only the scored calls are timed: FPS is the cost of one scored scan in a stream.
     """
-    from detector.eval_cli import predict_recording
+    from detector.eval_cli import StreamTiming, detect_recordings
 
-    timed = _Timed(det, out, tick)
-    for seq in seqs:
-        preds = predict_recording(timed, seq, stride=stride, context=context)
-        for p in preds.scans:
-            t0 = time.perf_counter()
-            xy, cls, _ = det.postprocess_predictions(p.scan, p.pred_cls, p.pred_reg)
-            out.seconds += time.perf_counter() - t0
+    timing = StreamTiming()
+    per_seq = detect_recordings(det, seqs, stride=stride, context=context, timing=timing, tick=tick)
+    for dets in per_seq:
+        for xy, cls in dets:
             out.add(xy, cls)
+    out.calls += timing.calls
+    out.seconds += timing.seconds
 
 
 # ----------------------------------------------------------------------------------------------
@@ -336,7 +346,7 @@ def _fmt_table(rows: list[dict]) -> str:
     head = ["data", "stride", "method", "AP0.3", "AP0.5", "peak-F1", "EER", "FPS"]
     pct = lambda v: "-" if v is None else f"{100 * v:.1f}"  # noqa: E731
     body = [[r["data"], str(r["stride"]), r["method"], pct(r["ap_0.3"]), pct(r["ap_0.5"]), pct(r["peak_f1_0.5"]),
-             pct(r["eer_0.5"]), f"{r['fps']:.1f}"] for r in rows]
+             pct(r["eer_0.5"]), "FAILED" if r.get("status") == FAILED else f"{r['fps']:.1f}"] for r in rows]
     w = [max(len(x[i]) for x in [head, *body]) for i in range(len(head))]
     line = lambda r: "  ".join(c.ljust(w[i]) if i < 3 else c.rjust(w[i]) for i, c in enumerate(r))  # noqa: E731
     return "\n".join([line(head), "  ".join("-" * x for x in w), *map(line, body)])
@@ -360,16 +370,30 @@ def _side_by_side(rows: list[dict], datas: list[str]) -> str:
     return "\n".join([line(head), "  ".join("-" * x for x in w), *map(line, body)])
 
 
+OK, FAILED = "ok", "failed"
+#: a row's keys, in the CSV's column order
+ROW_KEYS = ("data", "stride", "method", "status", "fps", "calls", "scored_scans", "ap_0.3", "peak_f1_0.3", "eer_0.3",
+            "ap_0.5", "peak_f1_0.5", "eer_0.5", "num_gt", "num_ignored", "num_dropped_0.5", "error")
+
+
 def _row(data: str, stride: int, method: str, res, dets: Detections, num_ignored: int) -> dict:
-    row = {"data": data, "stride": stride, "method": method,
-           "fps": dets.calls / dets.seconds if dets.seconds > 0 else float("nan"),
-           "calls": dets.calls, "scored_scans": len(dets.xy)}
+    row = {k: None for k in ROW_KEYS}
+    row.update({"data": data, "stride": stride, "method": method, "status": OK,
+                "fps": dets.calls / dets.seconds if dets.seconds > 0 else float("nan"),
+                "calls": dets.calls, "scored_scans": len(dets.xy)})
     for r in RADII:
         d = res[r].to_dict()          # NaN (nobody to find) becomes None
         row[f"ap_{r}"], row[f"peak_f1_{r}"], row[f"eer_{r}"] = d["ap"], d["peak_f1"], d["eer"]
     row["num_gt"] = res[0.5].num_gt
     row["num_ignored"] = num_ignored
     row["num_dropped_0.5"] = res[0.5].num_dropped
+    return row
+
+
+def _failed_row(data: str, stride: int, method: str, error: str) -> dict:
+    """A row whose detector could not be built or failed on a scan: no scores, the reason in ``error``."""
+    row = {k: None for k in ROW_KEYS}
+    row.update({"data": data, "stride": stride, "method": method, "status": FAILED, "error": error})
     return row
 
 
@@ -433,8 +457,15 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--drow-split", default="test")
     p.add_argument("--no-sim", action="store_true", help="skip the simulated suite (only with --drow-dir)")
     p.add_argument("--ckpt", action="append", default=[], metavar="NAME=PATH", help="add a checkpoint as a row")
-    p.add_argument("--methods", default=None, help="comma-separated subset of the shipped models: DR-SPAAM,DROW3,DROW")
-    p.add_argument("--no-shipped", action="store_true", help="run only the --ckpt checkpoints")
+    p.add_argument("--detector", action="append", default=[], metavar="NAME=TARGET",
+                   help="add any detector as a row: TARGET is package.module:factory, an installed "
+                        f"'{ENTRY_POINT_GROUP}' entry point or a built-in name (see --list-detectors)")
+    p.add_argument("--detector-arg", action="append", default=[], metavar="NAME:key=value",
+                   help="keyword argument of --detector NAME's factory (value: a JSON literal, else a string)")
+    p.add_argument("--list-detectors", action="store_true", help="list the built-in and installed detectors and exit")
+    p.add_argument("--methods", default=None,
+                   help="comma-separated subset of the shipped detectors: DR-SPAAM,DROW3,DROW,legs")
+    p.add_argument("--no-shipped", action="store_true", help="run only the --ckpt / --detector rows")
     p.add_argument("--precision", choices=("auto", "float32", "bfloat16"), default="auto")
     p.add_argument("--device", default="cpu")
     p.add_argument("--rerun", type=Path, default=None, metavar="FILE.rrd", help="record scans, truth and detections")
@@ -447,7 +478,11 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """``crowdsim-bench``: 0 when every row ran, 1 when a detector failed (its rows marked), 2 on bad input."""
     args = _parser().parse_args(argv)
+    if args.list_detectors:
+        print(list_detectors())
+        return 0
     try:
         return _run(args)
     except (ValueError, OSError) as e:
@@ -471,8 +506,13 @@ def _run(args) -> int:
             raise ValueError(f"--ckpt {spec!r}: expected NAME=PATH")
         name, path = spec.split("=", 1)
         methods.append(method_from_checkpoint(name, Path(path)))
+    methods += methods_from_options(args.detector, args.detector_arg)
     if not methods:
-        raise ValueError("no detectors to run: the shipped models are missing and no --ckpt was given")
+        raise ValueError("no detectors to run: --no-shipped and no --ckpt or --detector was given")
+    names = [m.name for m in methods]
+    if len(set(names)) != len(names):
+        raise ValueError(f"two rows are named {sorted({n for n in names if names.count(n) > 1})[0]!r}: "
+                         "give each --ckpt / --detector its own NAME")
     if args.min_beams < 0:
         raise ValueError(f"--min-beams {args.min_beams}: must be >= 0")
 
@@ -490,8 +530,9 @@ def _run(args) -> int:
         datasets.append((f"DROW {args.drow_split}",
                          load_sequences(split_dir, with_beams=False, max_scans=args.max_scans), False))
     # Both the simulated suite and DROW use the S300 as DROW recorded it; the scanner spec is the one
-    # source of its beam angles.
-    beam_angles = get_scanner("drow").beam_angles()
+    # source of its beam angles and scan period.
+    scanner = get_scanner("drow")
+    beam_angles = scanner.beam_angles()
     if not datasets:
         raise ValueError("--no-sim needs --drow-dir")
 
@@ -501,20 +542,38 @@ def _run(args) -> int:
     all_dets: dict[tuple[str, int, str], Detections] = {}
     from detector.eval_cli import DEFAULT_CONTEXT
 
-    # one detector per method; every stream starts with its reset()
-    detectors = {m.name: m.build(precision, args.device, beam_angles) for m in methods}
+    # One detector per method; every stream starts with its reset(). A detector that cannot be built or
+    # fails on a scan is reported in one line and its rows are marked failed; the other rows still run.
+    detectors: dict[str, CheckedDetector] = {}
+    failed: dict[str, str] = {}
+    for m in methods:
+        try:
+            detectors[m.name] = m.build(precision, args.device, beam_angles, scanner.scan_period)
+        except DetectorError as e:
+            failed[m.name] = str(e)
+            print(f"{PROG}: {e}", file=sys.stderr)
     for data, seqs, simulated in datasets:
         gt = ground_truth_arrays(seqs, args.min_beams if simulated else 0)
         for stride in strides:
             for m in methods:
+                if m.name in failed:
+                    rows.append(_failed_row(data, stride, m.name, failed[m.name]))
+                    continue
                 det = detectors[m.name]
-                context = 0 if simulated else DEFAULT_CONTEXT.get(m.model, det.num_scans)
+                # real DROW: DROW's own T scans, else the paper's 10 (enough for any temporal detector)
+                context = 0 if simulated else DEFAULT_CONTEXT.get(m.model, getattr(det.det, "num_scans", 10))
                 work = sum(s.scans.shape[0] if simulated else
                            sum(len(context_rows(int(r), stride, context)) for r in s.annotated_rows) for s in seqs)
                 dets = Detections()
-                with tqdm(total=work, desc=f"{data} s={stride} {m.name}", unit="scan", disable=args.quiet,
-                          leave=False, file=sys.stderr) as bar:
-                    run_method(det, seqs, stride, context, dets, bar.update)
+                try:
+                    with tqdm(total=work, desc=f"{data} s={stride} {m.name}", unit="scan", disable=args.quiet,
+                              leave=False, file=sys.stderr) as bar:
+                        run_method(det, seqs, stride, context, dets, bar.update)
+                except DetectorError as e:
+                    failed[m.name] = str(e)
+                    print(f"{PROG}: {e}", file=sys.stderr)
+                    rows.append(_failed_row(data, stride, m.name, failed[m.name]))
+                    continue
                 res = score(dets, *gt, num_frames=sum(len(x.annotated_rows) for x in seqs))
                 results[(data, stride, m.name)] = res
                 all_dets[(data, stride, m.name)] = dets
@@ -524,7 +583,9 @@ def _run(args) -> int:
     if len(datasets) > 1:
         print("\n" + _side_by_side(rows, [d for d, _, _ in datasets]))
     info = {"suite_version": SUITE_VERSION, "strides": strides, "min_beams": args.min_beams, "burn_in": args.burn_in,
-            "precision": precision, "methods": [{"name": m.name, "model": m.model, "ckpt": str(m.ckpt)} for m in methods],
+            "precision": precision,
+            "methods": [{"name": m.name, "model": m.model, "source": m.source, "kwargs": dict(m.spec.kwargs),
+                         "status": FAILED if m.name in failed else OK, "error": failed.get(m.name)} for m in methods],
             "datasets": {d: {"sequences": len(s), "scans": int(sum(x.scans.shape[0] for x in s)),
                              "scored_scans": int(sum(len(x.annotated_rows) for x in s)),
                              "persons": int(sum(sum(len(p) for p in x.persons) for x in s))}
@@ -533,7 +594,7 @@ def _run(args) -> int:
     write_json_atomic(args.out / "results.json", info)
     tmp = args.out / "results.csv.tmp"
     with open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w = csv.DictWriter(f, fieldnames=list(ROW_KEYS))
         w.writeheader()
         w.writerows(rows)
     os.replace(tmp, args.out / "results.csv")
@@ -541,11 +602,16 @@ def _run(args) -> int:
         tag = "" if data == "sim" else "_" + data.replace(" ", "_").lower()
         for stride in strides:
             _plot(args.out / f"pr_stride{stride}{tag}.png", stride,
-                  {m.name: results[(data, stride, m.name)] for m in methods}, data)
+                  {m.name: results[(data, stride, m.name)] for m in methods if (data, stride, m.name) in results},
+                  data)
     if args.rerun is not None:
-        _record(args.rerun, datasets, strides, methods, all_dets, args.min_beams)
+        _record(args.rerun, datasets, strides, [m for m in methods if m.name not in failed], all_dets,
+                args.min_beams)
     print(f"\nwrote {args.out / 'results.json'}, {args.out / 'results.csv'} and "
           f"{len(strides) * len(datasets)} precision-recall plots to {args.out}/")
+    if failed:
+        print(f"{PROG}: {len(failed)} detector(s) failed: {', '.join(failed)} (rows marked failed)", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -33,6 +33,7 @@ from detector import _fp
 __all__ = [
     "PostprocessConfig",
     "distance_nms",
+    "suppress_near",
     "drow_voting",
     "postprocess",
     "regressed_centres",
@@ -115,6 +116,31 @@ def _descending(scores: np.ndarray) -> np.ndarray:
 
 # ---------------------------------------------------------------------------------------------
 # distance NMS
+
+
+def suppress_near(xy: np.ndarray, scores: np.ndarray, min_dist: float) -> np.ndarray:
+    """Greedy distance NMS of a few detections: highest score first, drop those closer than ``min_dist``.
+
+    The detection-level twin of :func:`distance_nms` (which works on per-point regressed centres, with a
+    KD-tree for hundreds of points and an instance mask): for the tens of candidates of a rule-based
+    detector a dense ``(K, K)`` distance test is faster. Same tie rule (ascending index).
+
+    Args:
+        xy: ``(K, 2)`` float detection centres, metres; scores: ``(K,)`` float; min_dist: metres, > 0.
+
+    Returns:
+        ``(K',)`` int64 indices of the kept detections, highest score first.
+    """
+    order = _descending(np.asarray(scores))
+    if order.size <= 1:
+        return order.astype(np.int64)
+    p = np.asarray(xy, np.float64)[order]
+    near = np.square(p[:, None, 0] - p[None, :, 0]) + np.square(p[:, None, 1] - p[None, :, 1]) < min_dist * min_dist
+    keep = np.ones(order.size, bool)
+    for i in range(order.size):
+        if keep[i]:
+            keep[i + 1:] &= ~near[i, i + 1:]
+    return order[keep].astype(np.int64)
 
 
 def distance_nms(scan, phi, pred_cls, pred_reg, min_dist: float = 0.5):

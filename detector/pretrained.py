@@ -45,3 +45,24 @@ def load_pretrained(name: str, **kwargs: Any):
     file, model, defaults = PRETRAINED[name] if name in PRETRAINED else (None, None, None)
     path = pretrained_path(name)
     return Detector(path, model=model, **{**defaults, **kwargs})
+
+
+# --- factories of the detector protocol (detector.protocol.BUILTIN) -----------------------------------
+def _factory(name: str, beam_angles, scan_period: float, kwargs: dict[str, Any]):
+    del scan_period             # the networks see scans, not times
+    return load_pretrained(name, beam_angles=beam_angles, **kwargs)
+
+
+def dr_spaam(*, beam_angles, scan_period: float, **kwargs: Any):
+    """The shipped DR-SPAAM as a :mod:`detector.protocol` factory (``kwargs`` go to :class:`detector.Detector`)."""
+    return _factory("DR-SPAAM", beam_angles, scan_period, kwargs)
+
+
+def drow3(*, beam_angles, scan_period: float, **kwargs: Any):
+    """The shipped DROW3 as a :mod:`detector.protocol` factory."""
+    return _factory("DROW3", beam_angles, scan_period, kwargs)
+
+
+def drow5(*, beam_angles, scan_period: float, **kwargs: Any):
+    """The shipped DROW (T=5) as a :mod:`detector.protocol` factory."""
+    return _factory("DROW", beam_angles, scan_period, kwargs)

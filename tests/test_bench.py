@@ -16,7 +16,7 @@ SPAAM = GOLDEN / "golden_dr_spaam_state.pt"
 
 
 class Recorder:
-    """A stand-in detector that remembers what it was fed (each scan k has range k)."""
+    """A protocol detector that remembers what it was fed (each scan k has range k) and detects at (k, 0)."""
 
     def __init__(self):
         self.calls: list[tuple[int, int, str]] = []   # (sequence number, scan, "observe" | "predict")
@@ -25,17 +25,11 @@ class Recorder:
     def reset(self):
         self.resets += 1
 
-    def check_scan(self, scan):
-        return np.asarray(scan, np.float32)
-
     def observe(self, scan):
         self.calls.append((self.resets, int(scan[0]), "observe"))
 
-    def predict(self, scan):
+    def __call__(self, scan):
         self.calls.append((self.resets, int(scan[0]), "predict"))
-        return np.full(len(scan), 0.9, np.float32), np.zeros((len(scan), 2), np.float32)
-
-    def postprocess_predictions(self, scan, cls, reg):
         return np.array([[float(scan[0]), 0.0]]), np.array([0.9]), np.zeros(len(scan), np.int32)
 
 
