@@ -5,12 +5,14 @@ STAMP  := $(VENV)/.installed-stamp
 
 .PHONY: bench demo test models clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml tests/plugin_pkg/pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	# the CPU build of torch first: left to itself pip may pull a multi-GB CUDA build
 	$(PY) -m pip install -q torch==2.13.0
 	$(PY) -m pip install -q -e ".[test]"
+	# the tests' detector plug-in, registered by entry point as a user's package would be
+	$(PY) -m pip install -q -e tests/plugin_pkg
 	touch $(STAMP)
 
 bench: $(STAMP)

@@ -387,7 +387,12 @@ def build_parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("data_dir", help="DROW-format dataset root")
     p.add_argument("--split", default="test")
-    p.add_argument("--ckpt", required=True, help="checkpoint ({'model_state': ...}: published or ours)")
+    p.add_argument("--ckpt", default=None, help="checkpoint ({'model_state': ...}: published or ours)")
+    p.add_argument("--detector", default=None, metavar="[NAME=]TARGET",
+                   help="instead of --ckpt, any detector (detector.protocol): package.module:factory, an installed "
+                        "'crowdsim.detectors' entry point or a built-in name (DR-SPAAM, DROW3, DROW, legs)")
+    p.add_argument("--detector-arg", action="append", default=[], metavar="NAME:key=value",
+                   help="keyword argument of the --detector factory (value: a JSON literal, else a string)")
     p.add_argument("--model", default="DR-SPAAM", help="DR-SPAAM, DROW3 or DROW")
     p.add_argument("--num-scans", type=int, default=None, help="DROW: scans fused (default: checkpoint's, else 5)")
     p.add_argument("--window-size", type=int, default=None, help="DR-SPAAM window (default: checkpoint's, else 17)")
@@ -407,13 +412,27 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _scan_period(rec) -> float:
+    """Seconds between scans of a DROW-format recording (the median step of its times; DROW's 0.08 s without)."""
+    t = np.asarray(rec.times, np.float64) if getattr(rec, "times", None) is not None else np.zeros(0)
+    step = np.diff(t)
+    step = step[np.isfinite(step) & (step > 0)]
+    return float(np.median(step)) if step.size else 0.08
+
+
 def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
     """``crowdsim-eval`` as a function; returns the JSON dict it writes."""
     from detector.detector import Detector, canonical_model_name
     from detector.drow import laser_phi, list_recordings, read_recording
 
     a = build_parser().parse_args(argv)
-    model = canonical_model_name(a.model)
+    if (a.ckpt is None) == (a.detector is None):
+        raise ValueError("crowdsim-eval: give exactly one of --ckpt CKPT and --detector [NAME=]TARGET")
+    if a.detector is None and a.detector_arg:
+        raise ValueError("crowdsim-eval: --detector-arg needs --detector")
+    if a.detector is not None and a.tune_postprocess:
+        raise ValueError("crowdsim-eval: --tune-postprocess re-groups a network's cached raw predictions: "
+                         "it needs --ckpt, not --detector")
     if a.stride < 1:
         raise ValueError(f"crowdsim-eval: --stride {a.stride} must be >= 1")
     if a.trials < 1:
@@ -422,6 +441,9 @@ def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
     paths = list_recordings(root / a.split) if (root / a.split).is_dir() else []
     if not paths:
         raise ValueError(f"crowdsim-eval: no recordings in {root / a.split}")
+    if a.detector is not None:
+        return _run_protocol(a, root, out, paths)
+    model = canonical_model_name(a.model)
     num_beams = read_recording(paths[0]).num_beams
     det = Detector(a.ckpt, model=model, num_scans=a.num_scans, window_size=a.window_size, device=a.device,
                    beam_angles=laser_phi(num_beams), precision=a.precision)
@@ -449,7 +471,6 @@ def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
     print(f"{model} on {root / a.split}: stride {a.stride}, context {context}, {config.method}")
     print(table)
 
-    out.mkdir(parents=True, exist_ok=True)
     result = {
         "model": model, "ckpt": str(a.ckpt), "data_dir": str(root), "split": a.split, "stride": a.stride,
         "context": context, "num_scans": det.num_scans, "window_size": det.window_size,
@@ -460,6 +481,63 @@ def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "recordings": {n: {"num_annotated_scans": counts[n], **r.to_dict()} for n, r in per_rec.items()},
         "seconds": time.perf_counter() - t0,
     }
+    _write_outputs(out, result, overall, model)
+    return result
+
+
+class _DetectorFailed(Exception):
+    """The --detector could not be built or failed on a scan (exit status 1, not a usage error)."""
+
+
+def _run_protocol(a, root: Path, out: Path, paths: list) -> dict[str, Any]:
+    """``crowdsim-eval --detector``: any :mod:`detector.protocol` detector, its detections scored directly."""
+    from detector.drow import laser_phi, read_recording
+    from detector.protocol import DetectorError, DetectorSpec, parse_detector_arg, parse_detector_option, resolve
+
+    name, target = parse_detector_option(a.detector)
+    resolve(target)
+    kwargs: dict[str, Any] = {}
+    for text in a.detector_arg:
+        n, key, value = parse_detector_arg(text)
+        if n != name:
+            raise ValueError(f"crowdsim-eval: --detector-arg {text!r}: the detector is named {name!r}")
+        kwargs[key] = value
+    recs = [read_recording(p) for p in paths]
+    spec = DetectorSpec(name, target, kwargs)
+    network = target in ("DR-SPAAM", "DROW3", "DROW") or target.startswith("ckpt:")
+    extra = {"precision": a.precision, "device": a.device} if network else {}
+    if a.context is not None and a.context < 0:
+        raise ValueError(f"crowdsim-eval: --context {a.context} must be >= 0")
+    t0 = time.perf_counter()
+    timing = StreamTiming()
+    try:
+        det = spec.build(laser_phi(recs[0].num_beams), _scan_period(recs[0]), **extra)
+        # default context: DROW's own T, else the paper's 10 scans (enough for any temporal detector)
+        context = a.context if a.context is not None else DEFAULT_CONTEXT.get(target, getattr(det.det, "num_scans", 10))
+        dets = detect_recordings(det, recs, a.stride, context, timing=timing)
+    except DetectorError as e:
+        raise _DetectorFailed(str(e)) from e
+    per_rec = {rec.name: evaluate_frames([(xy, sc, rec.persons[i]) for i, (xy, sc) in enumerate(d)])
+               for rec, d in zip(recs, dets)}
+    overall = evaluate_frames([(xy, sc, rec.persons[i]) for rec, d in zip(recs, dets) for i, (xy, sc) in enumerate(d)])
+    counts = {rec.name: len(d) for rec, d in zip(recs, dets)}
+    print(f"{name} ({resolve(target)}) on {root / a.split}: stride {a.stride}, context {context}")
+    print(format_table(overall, per_rec, counts))
+    result = {
+        "model": name, "detector": resolve(target), "detector_args": kwargs, "ckpt": None, "data_dir": str(root),
+        "split": a.split, "stride": a.stride, "context": context,
+        "num_recordings": len(recs), "num_annotated_scans": sum(counts.values()),
+        "fps": timing.calls / timing.seconds if timing.seconds > 0 else None,
+        "overall": overall.to_dict(),
+        "recordings": {n: {"num_annotated_scans": counts[n], **r.to_dict()} for n, r in per_rec.items()},
+        "seconds": time.perf_counter() - t0,
+    }
+    _write_outputs(out, result, overall, name)
+    return result
+
+
+def _write_outputs(out: Path, result: dict[str, Any], overall: EvalResult, label: str) -> None:
+    out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "results.json", result)
     curves = {}
     for r in overall.results:
@@ -467,14 +545,16 @@ def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
         curves.update({f"{tag}_precisions": r.curve.precisions, f"{tag}_recalls": r.curve.recalls,
                        f"{tag}_thresholds": r.curve.thresholds})
     np.savez_compressed(out / "curves.npz", **curves)
-    plot_pr(overall, out / "pr_curve.png", model)
+    plot_pr(overall, out / "pr_curve.png", label)
     print(f"wrote {out / 'results.json'}, {out / 'curves.npz'}, {out / 'pr_curve.png'}")
-    return result
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     try:
         run(argv)
+    except _DetectorFailed as e:
+        print(f"crowdsim-eval: {e}", file=sys.stderr)
+        return 1
     except ValueError as e:
         print(f"crowdsim-eval: error: {e}", file=sys.stderr)
         return 2

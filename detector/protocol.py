@@ -309,7 +309,7 @@ def check_output(out: Any, who: str) -> tuple[np.ndarray, np.ndarray]:
         bad = ~np.isfinite(a)
         if bad.any():
             raise DetectorError(f"{who}: returned {int(bad.sum())} non-finite value(s) in {what} "
-                                f"(first {a.reshape(-1)[np.flatnonzero(bad.reshape(-1))[0]]!r})")
+                                f"(first {float(a.reshape(-1)[np.flatnonzero(bad.reshape(-1))[0]])})")
     return xy, scores
 
 
@@ -354,8 +354,8 @@ class CheckedDetector:
         """Advance the sequence by an unscored scan (the detector's ``observe``, else a dropped call)."""
         if self._observe is not None:
             self._guard("observe()", lambda: self._observe(ranges))
-        else:
-            self._guard("__call__()", lambda: self.det(ranges))
+        else:                       # the result is dropped, but a broken one is reported where it happens
+            check_output(self._guard("__call__()", lambda: self.det(ranges)), self._where())
         self.scans_fed += 1
 
     def detect_streams(self, ranges: np.ndarray, slots: np.ndarray, new: np.ndarray,

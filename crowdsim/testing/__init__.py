@@ -42,6 +42,7 @@ from crowdsim.scanner import ScannerSpec, get_scanner
 __all__ = [
     "ScenarioStream", "scenario_stream", "DetectionScore", "MissedAgent", "FalseDetection", "ScanResult",
     "score_detections", "oracle_detector", "assert_detects_all", "assert_min_ap", "assert_no_false_positives",
+    "load_detector",
 ]
 
 DEFAULT_MAX_RANGE = 15.0   # DROW annotates people up to 15 m
@@ -127,6 +128,28 @@ def scenario_stream(scenario: Any = "hall", scanner: Any = "drow", seed: int = 0
     agent's exact centre in the laser frame at the scan's reference time and what each beam hit.
     """
     return iter(ScenarioStream(scenario, scanner, seed, num_scans, num_pedestrians, ideal))
+
+
+# --- loading a detector by name -----------------------------------------------------------------------
+def load_detector(target: str | None = None, *, ckpt: str | Path | None = None, scanner: Any = "drow",
+                  name: str | None = None, **kwargs: Any):
+    """A detector by the names ``crowdsim-bench --detector`` takes (:mod:`detector.protocol`), built for ``scanner``.
+
+    ``target``: ``"package.module:factory"``, an installed ``crowdsim.detectors`` entry point or a built-in
+    (``"legs"``, ``"DR-SPAAM"``, ``"DROW3"``, ``"DROW"``); or ``ckpt=`` a checkpoint file (as ``--ckpt``).
+    ``kwargs`` go to the factory (``--detector-arg``). The factory gets the scanner's beam angles and scan
+    period. Returns a :class:`detector.protocol.CheckedDetector`: ``det(scan.ranges)`` gives checked
+    ``(xy (K, 2), scores (K,))`` and a misbehaving detector raises a :class:`detector.protocol.DetectorError`
+    naming it. A network detector imports torch when it is built.
+    """
+    from detector.protocol import DetectorSpec
+
+    if (target is None) == (ckpt is None):
+        raise ValueError("load_detector: give exactly one of target and ckpt=")
+    spec_target = f"ckpt:{ckpt}" if ckpt is not None else str(target)
+    spec = get_scanner(scanner if isinstance(scanner, ScannerSpec) else str(scanner))
+    return DetectorSpec(name or (str(target) if target is not None else Path(ckpt).stem), spec_target,
+                        kwargs).build(spec.beam_angles(), spec.scan_period)
 
 
 # --- the oracle ---------------------------------------------------------------------------------------

@@ -20,6 +20,9 @@ Fixtures:
   Streams are simulated once per test session and shared by every test that asks for the same arguments.
 - ``score_detections``: :func:`crowdsim.testing.score_detections`.
 - ``oracle_detector``: :func:`crowdsim.testing.oracle_detector`.
+- ``crowd_detector``: :func:`crowdsim.testing.load_detector`: ``crowd_detector("legs")``,
+  ``crowd_detector("my_package.detector:make_detector", threshold=0.3)``, ``crowd_detector("my-entry-point")``
+  or ``crowd_detector(ckpt="model.pt")``: a detector by the names ``crowdsim-bench --detector`` takes.
 - ``crowd_assert``: a namespace with ``detects_all``, ``min_ap`` and ``no_false_positives``
   (:func:`crowdsim.testing.assert_detects_all`, ...).
 
@@ -97,6 +100,14 @@ def oracle_detector() -> Callable[..., Any]:
     from crowdsim.testing import oracle_detector as f
 
     return f
+
+
+@pytest.fixture
+def crowd_detector() -> Callable[..., Any]:
+    """:func:`crowdsim.testing.load_detector`: a detector by name, entry point, ``module:factory`` or ``ckpt=``."""
+    from crowdsim.testing import load_detector
+
+    return load_detector
 
 
 @pytest.fixture

@@ -1,0 +1,1 @@
+"""Detector plug-ins for crowdsim's tests (entry points in the group ``crowdsim.detectors``)."""
