@@ -39,25 +39,26 @@ __all__ = ["LegParams", "LegDetector", "make_detector", "detect_legs", "SEARCH_S
 #: the commands that produced :class:`LegParams`'s defaults (a validation split; never the bench suite)
 TUNED_WITH = (
     "crowdsim-generate data/legs --recordings 8 --scans 200 --split 0,1,0 --annotate all --robot mixed "
-    "--scenarios hall,corridor,crossing,doorway,aisle --seed 5 --workers 1",
-    "python -m benchmarks.tune_legs data/legs --split val --trials 300 --seed 0",
+    "--scenarios hall,corridor,crossing,doorway,aisle --min-beams 0 --seed 5 --workers 1",
+    "python -m benchmarks.tune_legs data/legs --split val --trials 200 --seed 0",
 )
 
 #: Optuna's search range of every tuned field, with where the range comes from (see :class:`LegParams`)
 SEARCH_SPACE: dict[str, tuple[float, float]] = {
     "jump_distance": (0.03, 0.40),
     "min_leg_width": (0.0, 0.08),
-    "max_leg_width": (0.14, 0.30),
+    "max_leg_width": (0.14, 0.25),
     "leg_width": (0.06, 0.18),
     "width_sigma": (0.02, 0.15),
     "leg_curvature": (0.0, 0.5),
     "curvature_sigma": (0.05, 1.0),
     "max_concavity": (0.0, 0.3),
     "sparse_weight": (0.05, 1.0),
+    "occluded_weight": (0.0, 1.0),
     "center_offset": (0.0, 0.10),
     "pair_distance": (0.2, 0.8),
     "single_weight": (0.05, 1.0),
-    "max_blob_width": (0.30, 0.60),
+    "max_blob_width": (0.25, 0.35),
     "blob_weight": (0.0, 1.0),
     "nms_radius": (0.2, 0.8),
 }
@@ -82,14 +83,16 @@ class LegParams:
     * ``max_concavity``: segments bulging away from the scanner by more than this share of their extent are
       no legs (a room corner seen from inside).
     * ``sparse_weight``: the curvature score of a segment of 1-2 points (no curvature measurable).
+    * ``occluded_weight``: score factor of a segment with a nearer neighbour at one end (half hidden; 1-2 point
+      segments need both ends open: a wall seen at a grazing angle breaks into such pieces).
     * ``center_offset``: from the mean of a leg's visible points to its centre, along the ray (a circle of
       radius R seen as a half circle: pi/4 R, 4-5 cm for a shin).
     * ``pair_distance``: legs closer than this pair into a person (SPEC section 4: the shank centres at
       37 cm are at most about 0.4-0.45 m apart walking).
     * ``single_weight``: score factor of an unpaired leg (its partner hidden).
     * ``max_blob_width``, ``blob_weight``: convex segments wider than a leg and up to this wide are two legs
-      side by side (a standing person), scored ``blob_weight`` times their curvature score (pillars in
-      crowdsim's scenes are 0.4-0.8 m across).
+      side by side (a standing person), scored ``blob_weight`` times their curvature score; at most 0.35 m, since
+      the pillars of crowdsim's scenes are 0.4-0.8 m across (a chord can be two beam spacings short of that).
     * ``nms_radius``: detections closer than this are merged (highest score kept).
     """
 
@@ -103,10 +106,11 @@ class LegParams:
     curvature_sigma: float = 0.3
     max_concavity: float = 0.1
     sparse_weight: float = 0.3
+    occluded_weight: float = 0.5
     center_offset: float = 0.045
     pair_distance: float = 0.5
     single_weight: float = 0.4
-    max_blob_width: float = 0.4
+    max_blob_width: float = 0.32
     blob_weight: float = 0.4
     nms_radius: float = 0.4
 
@@ -124,7 +128,7 @@ class LegParams:
         if not self.min_leg_width < self.max_leg_width <= self.max_blob_width:
             raise ValueError(f"LegParams: field max_leg_width = {self.max_leg_width!r}: must lie in "
                              f"(min_leg_width = {self.min_leg_width!r}, max_blob_width = {self.max_blob_width!r}]")
-        for f in ("sparse_weight", "single_weight", "blob_weight"):
+        for f in ("sparse_weight", "occluded_weight", "single_weight", "blob_weight"):
             if getattr(self, f) > 1:
                 raise ValueError(f"LegParams: field {f} = {getattr(self, f)!r}: must lie in [0, 1]")
 
@@ -183,6 +187,20 @@ def detect_legs(ranges: np.ndarray, cos_phi: np.ndarray, sin_phi: np.ndarray, in
     dip = -np.minimum.reduceat(d, starts) / extent
     shape = np.where(n >= 3, _gauss(bulge, p.leg_curvature, p.curvature_sigma), p.sparse_weight)
     convex = dip <= p.max_concavity
+
+    # A person stands out in front of what is behind: at each end the next beam returns nothing or lies
+    # farther. A stretch of wall seen at a grazing angle (broken up at every beam) has a nearer neighbour at
+    # one end; so does a leg half hidden behind the other leg. Too few points to judge the curvature: both
+    # ends must be open; otherwise one open end will do, at occluded_weight.
+    first, last = idx[starts], idx[ends]
+    prev_open = np.ones(starts.size, bool)
+    prev_open[1:] = (idx[starts[1:] - 1] != first[1:] - 1) | (rv[starts[1:] - 1] > rv[starts[1:]])
+    next_open = np.ones(starts.size, bool)
+    next_open[:-1] = (idx[ends[:-1] + 1] != last[:-1] + 1) | (rv[ends[:-1] + 1] > rv[ends[:-1]])
+    open_ends = prev_open.astype(np.int8) + next_open
+    stands_out = np.where(n >= 3, open_ends >= 1, open_ends == 2)
+    shape = shape * np.where(open_ends == 2, 1.0, p.occluded_weight)
+    convex &= stands_out
 
     # centres: from the visible surface back along the ray
     push = 1.0 + p.center_offset / np.maximum(np.hypot(mx, my), 1e-9)
