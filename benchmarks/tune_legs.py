@@ -9,9 +9,9 @@ Run (the commands that produced the shipped defaults, :data:`detector.legs.TUNED
 Never point it at the bench suite: the suite is for scoring, and tuning on it would tune to it. The
 objective is the bench's own: AP0.5 of the DROW protocol over every annotated scan of the split, persons
 hit by fewer than ``--min-beams`` beams (default 3, as ``crowdsim-bench``) don't-care. Optuna's seeded TPE
-sampler searches :data:`detector.legs.SEARCH_SPACE`; trial 0 is the current defaults, so the result is never
-worse than them on the split. Single-threaded and deterministic for a given seed and data. It prints the
-best AP0.5, the default's, and the fields to paste into ``LegParams`` (those that changed).
+sampler searches :data:`detector.legs.SEARCH_SPACE`; trial 0 is :data:`START` (fixed, so that rerunning the command
+gives the same result whatever the current defaults). Single-threaded and deterministic for a given seed and data.
+It prints the best AP0.5, that of trial 0 and of the current defaults, and the fields to paste into ``LegParams``.
 """
 from __future__ import annotations
 
@@ -47,8 +47,16 @@ def ap_of(params: LegParams, scans: np.ndarray, gt, phi: np.ndarray, radius: flo
     return -1.0 if res is None or math.isnan(res) else float(res)
 
 
+#: trial 0 of every study, fixed here (not the current defaults) so that the command's result does not depend on
+#: the defaults it produced: physically reasoned starting values (SPEC section 4; see LegParams)
+START = {"jump_distance": 0.15, "min_leg_width": 0.02, "max_leg_width": 0.22, "leg_width": 0.12, "width_sigma": 0.06,
+         "leg_curvature": 0.3, "curvature_sigma": 0.3, "max_concavity": 0.1, "sparse_weight": 0.3,
+         "occluded_weight": 0.5, "center_offset": 0.045, "pair_distance": 0.5, "single_weight": 0.4,
+         "max_blob_width": 0.32, "blob_weight": 0.4, "nms_radius": 0.4}
+
+
 def tune(scans: np.ndarray, gt, phi: np.ndarray, trials: int, seed: int = 0):
-    """Optuna TPE over :data:`SEARCH_SPACE`; returns ``(best LegParams, study)``."""
+    """Optuna TPE over :data:`SEARCH_SPACE` from :data:`START`; returns ``(best LegParams, study)``."""
     import optuna
 
     defaults = LegParams()
@@ -66,7 +74,7 @@ def tune(scans: np.ndarray, gt, phi: np.ndarray, trials: int, seed: int = 0):
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.create_study(direction="maximize", sampler=optuna.samplers.TPESampler(seed=seed))
-    study.enqueue_trial({k: min(max(getattr(defaults, k), lo), hi) for k, (lo, hi) in SEARCH_SPACE.items()})
+    study.enqueue_trial({k: START[k] for k in SEARCH_SPACE})
     def progress(study, trial) -> None:
         if (trial.number + 1) % 20 == 0:
             print(f"  trial {trial.number + 1}: best AP0.5 {100 * study.best_value:.2f}", flush=True)
@@ -103,13 +111,15 @@ def main(argv=None) -> int:
           f"(min beams {a.min_beams}); {a.trials} trials, seed {a.seed}")
     t0 = time.perf_counter()
     best, study = tune(scans, gt, phi, a.trials, a.seed)
-    default_ap = study.trials[0].value
-    print(f"best AP0.5 {100 * study.best_value:.2f} (trial {study.best_trial.number}; defaults {100 * default_ap:.2f}) "
-          f"in {time.perf_counter() - t0:.0f} s; AP0.3 {100 * ap_of(best, scans, gt, phi, 0.3):.2f}")
+    start_ap, default_ap = study.trials[0].value, ap_of(LegParams(), scans, gt, phi)
+    print(f"best AP0.5 {100 * study.best_value:.2f} (trial {study.best_trial.number}; trial 0 {100 * start_ap:.2f}, "
+          f"current defaults {100 * default_ap:.2f}) in {time.perf_counter() - t0:.0f} s; "
+          f"AP0.3 {100 * ap_of(best, scans, gt, phi, 0.3):.2f}")
     changed = {k: round(v, 4) for k, v in best.to_dict().items() if v != getattr(LegParams(), k)}
     print("LegParams fields:", ", ".join(f"{k} = {v}" for k, v in changed.items()))
     if a.json:
-        a.json.write_text(json.dumps({"best_ap_0.5": study.best_value, "default_ap_0.5": default_ap,
+        a.json.write_text(json.dumps({"best_ap_0.5": study.best_value, "start_ap_0.5": start_ap,
+                                      "default_ap_0.5": default_ap,
                                       "trials": len(study.trials), "seed": a.seed, "params": best.to_dict(),
                                       "rounded": changed}, indent=2) + "\n")
     return 0

@@ -55,7 +55,7 @@ SEARCH_SPACE: dict[str, tuple[float, float]] = {
     "max_concavity": (0.0, 0.3),
     "sparse_weight": (0.05, 1.0),
     "occluded_weight": (0.0, 1.0),
-    "center_offset": (0.0, 0.10),
+    "center_offset": (0.03, 0.06),
     "pair_distance": (0.2, 0.8),
     "single_weight": (0.05, 1.0),
     "max_blob_width": (0.25, 0.35),
@@ -86,7 +86,8 @@ class LegParams:
     * ``occluded_weight``: score factor of a segment with a nearer neighbour at one end (half hidden; 1-2 point
       segments need both ends open: a wall seen at a grazing angle breaks into such pieces).
     * ``center_offset``: from the mean of a leg's visible points to its centre, along the ray (a circle of
-      radius R seen as a half circle: pi/4 R, 4-5 cm for a shin).
+      radius R seen as a half circle: pi/4 R; searched over 3-6 cm, shins of 4-7.5 cm radius: a geometric
+      quantity, not a free knob, so that a leg's centre stays where it is).
     * ``pair_distance``: legs closer than this pair into a person (SPEC section 4: the shank centres at
       37 cm are at most about 0.4-0.45 m apart walking).
     * ``single_weight``: score factor of an unpaired leg (its partner hidden).
@@ -97,22 +98,22 @@ class LegParams:
     """
 
     max_range: float = 15.0
-    jump_distance: float = 0.15
-    min_leg_width: float = 0.02
-    max_leg_width: float = 0.22
-    leg_width: float = 0.12
-    width_sigma: float = 0.06
-    leg_curvature: float = 0.3
-    curvature_sigma: float = 0.3
-    max_concavity: float = 0.1
-    sparse_weight: float = 0.3
-    occluded_weight: float = 0.5
-    center_offset: float = 0.045
-    pair_distance: float = 0.5
-    single_weight: float = 0.4
-    max_blob_width: float = 0.32
-    blob_weight: float = 0.4
-    nms_radius: float = 0.4
+    jump_distance: float = 0.1042
+    min_leg_width: float = 0.0314
+    max_leg_width: float = 0.2364
+    leg_width: float = 0.0614
+    width_sigma: float = 0.146
+    leg_curvature: float = 0.2397
+    curvature_sigma: float = 0.8756
+    max_concavity: float = 0.2776
+    sparse_weight: float = 0.5678
+    occluded_weight: float = 0.2129
+    center_offset: float = 0.0564
+    pair_distance: float = 0.7436
+    single_weight: float = 0.5888
+    max_blob_width: float = 0.3373
+    blob_weight: float = 0.0161
+    nms_radius: float = 0.3098
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):

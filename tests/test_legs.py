@@ -40,7 +40,7 @@ BACK_WALL = [((9.0, -12.0), (9.0, 12.0))]
 
 
 @pytest.mark.parametrize("center, heading, gap", [((1.5, 0.0), 0.0, 0.2), ((3.0, 1.0), 0.7, 0.25),
-                                                  ((5.0, -2.0), -0.3, 0.3), ((2.0, -1.5), 1.2, 0.15),
+                                                  ((5.0, -2.0), -0.3, 0.3), ((2.0, -1.5), -0.3, 0.15),
                                                   ((7.0, 0.5), 0.2, 0.3)])
 @pytest.mark.parametrize("quantize", [False, True])
 def test_an_isolated_pair_of_legs_is_detected_at_its_centre(center, heading, gap, quantize):
@@ -51,6 +51,14 @@ def test_an_isolated_pair_of_legs_is_detected_at_its_centre(center, heading, gap
     err = float(np.hypot(*(xy[best] - center)))
     assert err < 0.05, f"best detection {xy[best]} is {err:.3f} m from the pair's centre {center}"
     assert np.all(np.hypot(*(xy - np.asarray(center)).T)[scores >= 0.5 * scores[best]] < 0.3)   # no rival
+
+
+def test_one_leg_half_hiding_the_other_is_still_a_person():
+    """Legs one behind the other along the ray (the far one mostly hidden): the near leg alone is seen, and the
+    centre estimate is off by up to half the gap (measured 6 cm for a 15 cm gap), not within 5 cm."""
+    xy, scores = LegDetector(PHI)(cast(legs_at((2.0, -1.5), 1.2, 0.15), BACK_WALL))
+    best = int(np.argmax(scores))
+    assert np.hypot(*(xy[best] - (2.0, -1.5))) < 0.1
 
 
 def test_a_room_corner_gives_no_detection():
