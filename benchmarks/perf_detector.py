@@ -1,8 +1,11 @@
 """Per-stage timings and frames per second of the streaming ``detector.Detector`` on the golden scans.
 
-Run: ``.venv/bin/python -m benchmarks.perf_detector [--rounds 30] [--threads 2] [--no-bf16] [--json out.json]``
+Run: ``.venv/bin/python -m benchmarks.perf_detector [--rounds 30] [--threads 2] [--no-bf16] [--no-onnx]
+[--calib DATA] [--json out.json]``
 
-For DROW3 and DR-SPAAM (w17), float32 and bfloat16, on the CPU (and CUDA when available), it times,
+For DROW3 and DR-SPAAM (w17), PyTorch float32 and bfloat16 and ONNX Runtime float32 and int8 (:mod:`detector.onnx`:
+exported from the same weights at the start of the run; int8 calibrated on ``--calib``, a ``crowdsim-generate``
+folder's val split, by default two small recordings generated here), on the CPU (and CUDA when available), it times,
 per call on the golden 450-beam scans (fed in order, again and again, so DR-SPAAM's template stays warm):
 
 * ``cutout``: scan checks + ``scans_to_cutout`` of the new scan;
@@ -17,7 +20,8 @@ Ratios are given against it and against the reference code's figures on the 2-co
 (shared/reference/timings.md: cutout 3.90 ms, DR-SPAAM network 147 ms, DROW3 network 166 ms, NMS
 1.18 ms, voting 2.65 ms, whole call DR-SPAAM 161.85 ms / DROW3 148.36 ms); those were measured on
 another machine (with AMX), so they compare only roughly. Goals (2 cores): DR-SPAAM fp32 call at least
-1.3x faster than 161.85 ms, bf16 under 50 ms.
+1.3x faster than 161.85 ms, bf16 under 50 ms; on a CPU without bf16 units, the int8 ONNX network at least 1.5x
+faster than PyTorch float32 (the network stage, the same run).
 """
 from __future__ import annotations
 
@@ -79,6 +83,27 @@ def time_stages(det: Detector, scan: np.ndarray) -> dict[str, float]:
     return out
 
 
+def export_onnx_variants(models, calib: str | None) -> dict[str, dict[str, Path]]:
+    """ONNX float32 and int8 files of the golden weights, in a temporary folder kept for the run."""
+    import tempfile
+
+    from detector.onnx import export_onnx, quantize_int8, stream_scans
+
+    tmp = Path(tempfile.mkdtemp(prefix="perf_detector_onnx_"))
+    if calib is None:                 # generated validation data, never the bench suite
+        from crowdsim.generate import GenerateConfig, generate
+
+        calib = tmp / "calib"
+        generate(calib, GenerateConfig(recordings=2, scans=60, scenarios=("hall", "crossing"), split=(0, 1, 0),
+                                       annotate="drow", seed=77), progress=False)
+    streams = stream_scans(calib, "val", max_scans=100)
+    out = {}
+    for model in models:
+        fp32 = export_onnx(STATE[model], tmp / f"{model}.onnx", model=model)
+        out[model] = {"fp32": fp32, "int8": quantize_int8(fp32, tmp / f"{model}_int8.onnx", streams)}
+    return out
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=30, help="timed rounds (each variant once per round)")
@@ -87,6 +112,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--no-bf16", action="store_true", help="skip bfloat16 (slow on CPUs without bf16 units)")
     ap.add_argument("--no-cuda", action="store_true")
     ap.add_argument("--models", default="DROW3,DR-SPAAM")
+    ap.add_argument("--no-onnx", action="store_true", help="skip the ONNX Runtime variants")
+    ap.add_argument("--calib", default=None, help="int8 calibration data: a crowdsim-generate folder (val split)")
     ap.add_argument("--json", default=None, help="write the medians here")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -101,6 +128,7 @@ def main(argv=None) -> dict:
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() and not args.no_cuda else [])
     precisions = ["float32"] + ([] if args.no_bf16 else ["bfloat16"])
     variants: dict[str, Detector] = {}
+    onnx_files = {} if args.no_onnx else export_onnx_variants(args.models.split(","), args.calib)
     for model in args.models.split(","):
         for dev in devices:
             if dev == "cpu":
@@ -110,6 +138,8 @@ def main(argv=None) -> dict:
             for p in precisions:
                 variants[f"{model} {dev} {'fp32' if p == 'float32' else 'bf16'}"] = \
                     Detector(STATE[model], model=model, beam_angles=phi, device=dev, precision=p)
+        for tag, path in onnx_files.get(model, {}).items():
+            variants[f"{model} cpu ort-{tag}"] = Detector(path, beam_angles=phi)
 
     times = {k: {s: [] for s in STAGES} for k in variants}
     for r in range(args.warmup + args.rounds):
@@ -155,6 +185,15 @@ def main(argv=None) -> dict:
         goals["dr_spaam_bf16_goal_met"] = c < 50.0
         print(f"goal DR-SPAAM bf16 call < 50 ms: {c:.1f} ms -> {'MET' if c < 50 else 'MISSED'}"
               + ("" if bf16_hw else " (this CPU has no bf16 units)"))
+    for model in args.models.split(","):
+        key = f"{model} cpu ort-int8"
+        if key in med:
+            r = med[f"{model} cpu fp32"]["network"] / med[key]["network"]
+            rc = med[f"{model} cpu fp32"]["call"] / med[key]["call"]
+            goals[f"{model}_int8_vs_fp32_network"] = r
+            goals[f"{model}_int8_vs_fp32_call"] = rc
+            print(f"goal {model} int8 (ONNX Runtime) network >= 1.5x PyTorch fp32: x{r:.2f} (whole call x{rc:.2f}) -> "
+                  f"{'MET' if r >= 1.5 else 'MISSED'}" + ("" if not bf16_hw else " (this CPU has bf16 units)"))
     result = {"threads": torch.get_num_threads(), "rounds": args.rounds, "cpu_bf16_units": bf16_hw,
               "median_ms": med, "p90_ms": p90, "reference_ms": REF, "goals": goals}
     if args.json:

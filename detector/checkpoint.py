@@ -212,7 +212,8 @@ def export_model(src: str | os.PathLike, dst: str | os.PathLike, *, half: bool =
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m detector.checkpoint export SRC DST [--full]``: write a model-only (float16) copy."""
+    """``python -m detector.checkpoint export SRC DST [--full] [--onnx [--int8 --calib DATA]]``: write a model-only
+    (float16) copy, or the network as an ONNX model (:mod:`detector.onnx`), float32 or int8."""
     import argparse
     import sys
 
@@ -222,10 +223,36 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("src")
     e.add_argument("dst")
     e.add_argument("--full", action="store_true", help="keep float32 weights")
+    e.add_argument("--onnx", action="store_true", help="write DST as an ONNX model for ONNX Runtime (detector.onnx)")
+    e.add_argument("--int8", action="store_true", help="with --onnx: int8, calibrated on --calib")
+    e.add_argument("--calib", default=None, metavar="DATA",
+                   help="with --int8: a crowdsim-generate folder whose --calib-split is the calibration data "
+                        "(generated validation data, never the bench suite)")
+    e.add_argument("--calib-split", default="val")
+    e.add_argument("--calib-scans", type=int, default=100, help="calibration scans (in up to 4 streams)")
     a = p.parse_args(argv)
     try:
-        out = export_model(a.src, a.dst, half=not a.full)
-    except (CheckpointError, OSError) as err:
+        if a.int8 and not (a.onnx and a.calib):
+            raise ValueError("--int8 needs --onnx and --calib DATA")
+        if a.onnx and a.full:
+            raise ValueError("--full is for checkpoint copies; an ONNX model is float32 (or --int8)")
+        if a.onnx and not str(a.dst).endswith(".onnx"):
+            raise ValueError(f"--onnx: DST {a.dst!r} must end in .onnx")
+        if a.calib_scans < 1:
+            raise ValueError(f"--calib-scans {a.calib_scans}: must be >= 1")
+        if a.onnx:
+            from detector.onnx import export_onnx, quantize_int8, stream_scans
+
+            if a.int8:
+                streams = stream_scans(a.calib, a.calib_split, max_scans=a.calib_scans)
+                with tempfile.TemporaryDirectory() as tmp:
+                    fp32 = export_onnx(a.src, Path(tmp) / "float32.onnx")
+                    out = quantize_int8(fp32, a.dst, streams)
+            else:
+                out = export_onnx(a.src, a.dst)
+        else:
+            out = export_model(a.src, a.dst, half=not a.full)
+    except (ValueError, ImportError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB)")

@@ -112,6 +112,22 @@ def cpu_has_bf16() -> bool:
         return True
 
 
+BACKENDS = ("torch", "onnxruntime")
+
+
+def _parse_backend(backend: str | None, path: Any) -> str:
+    """``None``: ``"onnxruntime"`` for a ``.onnx`` file, else ``"torch"``."""
+    if backend is None:
+        return "onnxruntime" if str(path).endswith(".onnx") else "torch"
+    if backend not in BACKENDS:
+        raise ValueError(f"Detector: field backend = {backend!r}: must be one of {BACKENDS}")
+    if (backend == "onnxruntime") != str(path).endswith(".onnx"):
+        raise ValueError(f"Detector: field backend = {backend!r}: {path} is "
+                         + ("not an .onnx file (export it: python -m detector.checkpoint export --onnx)"
+                            if backend == "onnxruntime" else "an ONNX model (backend='onnxruntime')"))
+    return backend
+
+
 def _parse_device(device: str | torch.device) -> torch.device:
     dev = torch.device(device)
     if dev.type == "cuda" and not torch.cuda.is_available():
@@ -126,7 +142,12 @@ class Detector:
 
     Args:
         ckpt_path: checkpoint with a ``"model_state"`` state dict (published or ours); loaded strictly.
-        model: ``"DR-SPAAM"``, ``"DROW3"`` or ``"DROW"`` (case and ``-``/``_`` do not matter).
+            Or an ONNX model exported by :func:`detector.onnx.export_onnx` (``.onnx``): ONNX Runtime runs it.
+        model: ``"DR-SPAAM"``, ``"DROW3"`` or ``"DROW"`` (case and ``-``/``_`` do not matter); default: the
+            file's own (our checkpoints and ONNX models name it), else ``"DR-SPAAM"``.
+        backend: ``"torch"`` or ``"onnxruntime"`` (default: ``"onnxruntime"`` for a ``.onnx`` file). ONNX
+            Runtime runs the exported graph on the CPU in the file's precision (float32 or int8), with the same
+            cutouts, template handling and post-processing; ``precision`` must stay ``"float32"``.
         num_scans: DROW only: scans fused per detection (default: the checkpoint's, else 5).
         window_size: DR-SPAAM attention window in cutouts (default: the checkpoint's ``model_config``,
             else 17 as in the released detector; the paper trained with 11). The window holds no
@@ -140,14 +161,24 @@ class Detector:
         panoramic_scan: DR-SPAAM: the scan closes a full circle (attention wraps around).
     """
 
-    def __init__(self, ckpt_path: str | Path, model: str = "DR-SPAAM", *, num_scans: int | None = None,
+    def __init__(self, ckpt_path: str | Path, model: str | None = None, *, num_scans: int | None = None,
                  window_size: int | None = None, device: str | torch.device = "cpu", stride: int = 1,
                  beam_angles: np.ndarray | None = None, fov: float | None = None, fov_deg: float | None = None,
                  num_beams: int | None = None, precision: str = "float32",
-                 postprocess: PostprocessConfig | None = None, panoramic_scan: bool = False) -> None:
-        self.model_name = canonical_model_name(model)
+                 postprocess: PostprocessConfig | None = None, panoramic_scan: bool = False,
+                 backend: str | None = None) -> None:
+        self.backend = _parse_backend(backend, ckpt_path)
+        onnx_net = None
+        if self.backend == "onnxruntime":
+            from detector.onnx import OnnxNetwork
+
+            onnx_net = OnnxNetwork(ckpt_path)
+        self.model_name = None if model is None else canonical_model_name(model)
         self.device = _parse_device(device)
         self.dtype = _parse_precision(precision)
+        if onnx_net is not None and (self.device.type != "cpu" or self.dtype != torch.float32):
+            raise ValueError(f"Detector: backend='onnxruntime' runs the file's own precision on the CPU; got "
+                             f"device={str(device)!r}, precision={precision!r} (int8: export with --int8)")
         if self.dtype == torch.bfloat16 and self.device.type == "cpu" and not cpu_has_bf16():
             warnings.warn("Detector: precision='bfloat16' on a CPU without bf16 units (no AVX512-BF16 / AMX): "
                           "bf16 is emulated and about 4x slower than float32 here", RuntimeWarning, stacklevel=2)
@@ -160,8 +191,17 @@ class Detector:
         self.beam_angles = self._resolve_angles(beam_angles, fov, fov_deg, num_beams)
         self.num_beams = int(self.beam_angles.shape[0])
 
-        ckpt = load_checkpoint(ckpt_path, map_location="cpu")
+        if onnx_net is not None:
+            ckpt = {"model": onnx_net.model_name, "model_config": {"num_scans": onnx_net.num_scans,
+                                                                   "window_size": onnx_net.window_size}}
+        else:
+            ckpt = load_checkpoint(ckpt_path, map_location="cpu")
         saved = ckpt.get("model")
+        if self.model_name is None:             # the file's own model, else DR-SPAAM (the published default)
+            try:
+                self.model_name = canonical_model_name(saved if saved is not None else "DR-SPAAM")
+            except ValueError:
+                self.model_name = "DR-SPAAM"
         if saved is not None:
             try:
                 saved_c = canonical_model_name(saved)
@@ -188,13 +228,24 @@ class Detector:
             raise ValueError(f"Detector: window_size must be an integer >= 1, got {window_size!r}")
         self.window_size = int(window_size)
         self.cutout_config = CutoutConfig(fixed=self.model_name != "DROW", stride=self.stride)
+        self._buffer: deque[np.ndarray] = deque(maxlen=self.num_scans)
+        if onnx_net is not None:
+            # the graph holds T and the attention window: they must be the ones asked for
+            for what, asked, held in (("num_scans", self.num_scans, onnx_net.num_scans),
+                                      ("window_size", self.window_size, onnx_net.window_size)):
+                if asked != held and (what == "num_scans" or self.model_name == "DR-SPAAM"):
+                    raise ValueError(f"Detector: field {what} = {asked}: {ckpt_path} was exported with {held}")
+            if panoramic_scan:
+                raise ValueError("Detector: field panoramic_scan = True: the ONNX export is for open scans")
+            self.net = onnx_net
+            self.checkpoint_info = dict(onnx_net.metadata)
+            return
 
         net = build_model(self.model_name, window_size=self.window_size, panoramic_scan=panoramic_scan)
         load_model_state(net, ckpt["model_state"], ckpt_path)
         self.net = net.to(self.device).eval()
         self.checkpoint_info = {k: v for k, v in ckpt.items()
                                 if k not in ("model_state", "optimizer_state", "rng_state")}
-        self._buffer: deque[np.ndarray] = deque(maxlen=self.num_scans)
 
     # --- set-up helpers -------------------------------------------------------------------
     @staticmethod
@@ -270,6 +321,8 @@ class Detector:
 
         DR-SPAAM carries its template to the next call.
         """
+        if self.backend == "onnxruntime":
+            return self.net.run(cutout)
         x = torch.from_numpy(cutout).to(self.device)[None]
         with torch.inference_mode(), self._autocast():
             if self.model_name == "DR-SPAAM":

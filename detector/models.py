@@ -459,7 +459,7 @@ class SpatialAttentionMemory(_FoldedWeightsCache, nn.Module):
         hw = w // 2
         dev = emb_x.device
         rb = max(32, 2 * w)                                                   # rows per block
-        nb = -(-N // rb)
+        nb = (N + rb - 1) // rb                                              # ceil; non-negative, so also as ONNX integer division
         width = rb + 2 * hw                                                   # templates a block meets
         src = torch.arange(-hw, nb * rb + hw, device=dev)                    # padded template sequence
         # wrapped, or clamped: a clamped duplicate always gets weight 0

@@ -253,9 +253,18 @@ def parse_detector_arg(text: str, option: str = "--detector-arg") -> tuple[str, 
 # checkpoints (--ckpt): the shipped network family
 # ----------------------------------------------------------------------------------------------
 def checkpoint_model(path: str) -> tuple[str, dict[str, Any]]:
-    """The Detector model of a checkpoint and its kwargs: from its metadata, or from its keys (DR-SPAAM has a gate)."""
-    from detector.checkpoint import load_checkpoint
+    """The Detector model of a checkpoint and its kwargs: from its metadata, or from its keys (DR-SPAAM has a gate).
+
+    An ``.onnx`` file (:mod:`detector.onnx`) names its model in its metadata; ONNX Runtime then runs it."""
     from detector.detector import canonical_model_name
+
+    if str(path).endswith(".onnx"):
+        from detector.onnx import read_metadata
+
+        meta = read_metadata(path)
+        model = canonical_model_name(meta["crowdsim.model"])
+        return model, ({"num_scans": int(meta["crowdsim.num_scans"])} if model == "DROW" else {})
+    from detector.checkpoint import load_checkpoint
 
     ckpt = load_checkpoint(path)
     model = ckpt.get("model")
