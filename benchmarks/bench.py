@@ -3,7 +3,9 @@
     crowdsim-bench --stride 3                 # stride 1 and 3 on the built-in simulated suite
     crowdsim-bench --strides 1,2,3,4,5        # the paper's Table V
     crowdsim-bench --stride 3 --drow-dir ~/data/DROW-v2     # ... beside the real DROW test split
-    crowdsim-bench --stride 3 --ckpt mine=runs/dr_spaam.pt  # add your own checkpoint as a row
+    crowdsim-bench --stride 3 --ckpt mine=runs/dr_spaam.pt  # add your own checkpoint (or .onnx model) as a row
+    crowdsim-bench --stride 3 --detector mine=my_pkg.det:make --detector-arg mine:threshold=0.3   # any detector
+    crowdsim-bench --list-detectors                          # built-ins and installed crowdsim.detectors plug-ins
 
 What it measures (the paper's Table V, on simulated data): a scanner running at 1/s of its rate
 delivers every s-th scan. For each stride s the detectors see exactly that stream:
@@ -26,8 +28,12 @@ the plain DROW rule where everyone counts. Real DROW has no beam counts, so ther
 As in DROW's person evaluation, only persons are ground truth: walker and wheelchair users are
 neither targets nor don't-care (the shipped detectors are trained to leave them out).
 
-FPS is scored scans per second of detector time (cutout, network, post-processing); context scans fed
-before a scored real-DROW scan are not timed.
+Every row is a :mod:`detector.protocol` detector (the shipped networks and the leg detector included), run
+through :func:`detector.eval_cli.detect_recordings`: ``reset()`` per stream, ``observe()`` for unscored
+scans, ``__call__`` for scored ones, or the batched ``detect_streams`` when the detector has it. FPS is scored
+scans per second of detector time (the whole call: cutout, network, post-processing); context and unscored
+scans are not timed. A detector that fails (import, factory, a wrong or non-finite output, an exception) is
+reported in one line, its rows are marked ``"status": "failed"`` and the exit status is 1.
 
 Outputs in ``--out``: ``results.json``, ``results.csv``, ``pr_stride<s>.png`` (precision-recall at
 0.5 m, one curve per method), and with ``--rerun FILE.rrd`` a recording of the scans, the ground truth
@@ -128,8 +134,9 @@ def ensure_suite(cache_dir: Path, progress: bool = True) -> Path:
 class BenchSequence:
     """One recording as the benchmark uses it: every scan, and ground truth on the annotated ones.
 
-    It offers what :func:`detector.eval_cli.predict_recording` reads of a :class:`detector.drow.Recording`
-    (``name``, ``seqs``, ``scans``, ``persons``, ``annotation_index()``), so both share one streaming loop.
+    It is a :class:`detector.eval_cli.AnnotatedRecording` (``name``, ``seqs``, ``scans``, ``persons``,
+    ``annotation_index()``), like a :class:`detector.drow.Recording`, so the bench and ``crowdsim-eval`` share
+    one streaming loop (:func:`detector.eval_cli.detect_recordings`).
     """
 
     name: str

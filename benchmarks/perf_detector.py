@@ -96,7 +96,7 @@ def export_onnx_variants(models, calib: str | None) -> dict[str, dict[str, Path]
         calib = tmp / "calib"
         generate(calib, GenerateConfig(recordings=2, scans=60, scenarios=("hall", "crossing"), split=(0, 1, 0),
                                        annotate="drow", seed=77), progress=False)
-    streams = stream_scans(calib, "val", max_scans=100)
+    streams = stream_scans(calib, "val", max_scans=32)      # timing does not depend on the calibration
     out = {}
     for model in models:
         fp32 = export_onnx(STATE[model], tmp / f"{model}.onnx", model=model)

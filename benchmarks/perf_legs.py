@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 
-def measure(num_scans: int = 200, rounds: int = 5) -> dict[str, float]:
+def measure(num_scans: int = 200, rounds: int = 5, warmup: int = 5) -> dict[str, float]:
     """``{"legs_scans_per_s", "drow3_scans_per_s", "ratio"}``: medians over ``rounds`` interleaved rounds."""
     import torch
 
@@ -31,7 +31,7 @@ def measure(num_scans: int = 200, rounds: int = 5) -> dict[str, float]:
     legs = LegDetector(get_scanner("drow").beam_angles())
     drow3 = load_pretrained("DROW3", precision="float32")
     few = scans[:max(1, num_scans // 10)]
-    for s in scans[:5]:                                  # warm-up
+    for s in scans[:warmup]:
         legs(s)
         drow3(s)
     t_legs, t_net = [], []

@@ -288,6 +288,8 @@ def checkpoint_factory(path: str) -> DetectorFactory:
 
         del scan_period             # the networks see scans, not times
         model, defaults = checkpoint_model(path)
+        if str(path).endswith(".onnx"):     # an exported model runs its own precision on the CPU (detector.onnx)
+            kwargs = {k: v for k, v in kwargs.items() if k not in ("precision", "device")}
         return Detector(path, model=model, beam_angles=beam_angles, **{**defaults, **kwargs})
 
     make.__name__ = make.__qualname__ = f"checkpoint_factory({path!r})"

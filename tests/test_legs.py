@@ -116,3 +116,10 @@ def test_params_are_checked_and_every_tuned_field_exists():
     with pytest.raises(ValueError, match=r"unknown field\(s\) \['nope'\]"):
         make_detector(beam_angles=PHI, scan_period=0.08, nope=1)
     assert make_detector(beam_angles=PHI, scan_period=0.08, pair_distance=0.4).params.pair_distance == 0.4
+
+
+def test_perf_legs_measures_both_detectors(one_torch_thread):
+    from benchmarks.perf_legs import measure
+
+    r = measure(num_scans=10, rounds=1, warmup=0)
+    assert r["legs_scans_per_s"] > 0 and r["drow3_scans_per_s"] > 0 and r["scans"] == 10

@@ -50,6 +50,13 @@ def test_golden_drow3_onnx_equals_pytorch_and_the_golden_outputs(g, tmp_path):
     d = describe(path)
     assert [i[0] for i in d["inputs"]] == ["cutout"] and [o[0] for o in d["outputs"]] == ["pred_cls", "pred_reg"]
     assert d["metadata"]["crowdsim.quantization"] == "none"
+    # a bench row (--ckpt NAME=file.onnx): the model from the metadata; the runner's precision is left aside
+    from benchmarks.bench import method_from_checkpoint
+
+    m = method_from_checkpoint("x", path)
+    assert m.model == "DROW3"
+    row = m.build("bfloat16", "cpu", phi, 0.08)
+    assert row.det.backend == "onnxruntime" and len(row(g["scans"][0])[0]) > 0
 
     # int8, calibrated on generated scans (a crowdsim-generate split of its own, never the suite)
     from crowdsim.generate import GenerateConfig, generate
