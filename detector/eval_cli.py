@@ -33,7 +33,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any, Callable, Iterable, Protocol, Sequence
 
 import numpy as np
 
@@ -42,7 +42,8 @@ from detector.jsonio import write_json_atomic
 from detector.postprocess import PostprocessConfig
 
 __all__ = ["evaluate_frames", "ScanPrediction", "RecordingPredictions", "predict_recording", "predict_split",
-           "score_predictions", "context_rows", "tune_voting", "main", "VOTING_BIN_SIZES"]
+           "score_predictions", "context_rows", "tune_voting", "main", "VOTING_BIN_SIZES", "AnnotatedRecording",
+           "PredictingDetector", "stream_plan", "detect_recordings", "StreamTiming"]
 
 #: bin sizes the tuner may pick: each splits the default grid (30 m x 20 m) into whole bins
 VOTING_BIN_SIZES = (0.05, 0.08, 0.1, 0.125, 0.2, 0.25)
@@ -101,44 +102,156 @@ def context_rows(row: int, stride: int, context: int) -> list[int]:
     return [r for r in range(row - (context - 1) * stride, row + 1, stride) if r >= 0]
 
 
-def predict_recording(detector, rec, stride: int = 1, context: int = 1) -> RecordingPredictions:
-    """Run ``detector`` over a :class:`detector.drow.Recording`; predictions for its annotated scans.
+class AnnotatedRecording(Protocol):
+    """What the streaming loops read of a recording (:class:`detector.drow.Recording` and the bench's
+    ``BenchSequence`` have it): ``name``, ``seqs (S,)``, ``scans (S, N)``, ``persons`` (one ``(k, 2)``
+    array of ``(r, phi)`` per annotated scan) and ``annotation_index() -> (A,)`` rows of the annotated scans."""
 
-    ``detector`` needs ``reset()``, ``observe(scan)``, ``predict(scan)`` and ``check_scan(scan)``
-    (:class:`detector.Detector` has them). See the module docstring for ``stride`` and ``context``.
+    name: str
+    seqs: np.ndarray
+    scans: np.ndarray
+    persons: Sequence[Any]
+
+    def annotation_index(self) -> np.ndarray:
+        """Rows of the annotated scans, ascending."""
+
+
+class PredictingDetector(Protocol):
+    """A detector whose raw per-point predictions can be cached and grouped later (``--tune-postprocess``):
+    :class:`detector.Detector` has it. Any :class:`detector.protocol.PersonDetector` is scored through
+    :func:`detect_recordings` instead."""
+
+    def reset(self) -> None:
+        """Forget the sequence."""
+
+    def observe(self, scan: Any) -> None:
+        """Advance the sequence by an unscored scan."""
+
+    def predict(self, scan: Any) -> tuple[np.ndarray, np.ndarray]:
+        """Advance the sequence and return ``(pred_cls (N',), pred_reg (N', 2))``."""
+
+    def check_scan(self, scan: Any) -> np.ndarray:
+        """The scan as the network sees it, float32 ``(N,)``."""
+
+    def postprocess_predictions(self, scan: np.ndarray, pred_cls: np.ndarray, pred_reg: np.ndarray,
+                                config: PostprocessConfig | None = None) -> tuple:
+        """``(dets_xy (K, 2), dets_cls (K,), instance_mask)`` of cached predictions."""
+
+
+def stream_plan(rec: AnnotatedRecording, stride: int = 1, context: int = 1) -> list[list[tuple[int, int]]]:
+    """The fresh streams a recording is fed as: each a list of ``(row, a)``, oldest first, where ``a`` is the
+    annotated scan scored at that row (its index in ``rec.annotation_index()``) or -1 for a scan that is only
+    observed. See the module docstring for ``stride`` and ``context``; every annotated scan is scored once.
     """
     if stride < 1 or context < 0:
-        raise ValueError(f"predict_recording: stride {stride} must be >= 1 and context {context} >= 0")
-    ann_rows = rec.annotation_index()
-    out: dict[int, ScanPrediction] = {}
-
-    def record(a: int, row: int, pred) -> None:
-        out[a] = ScanPrediction(row=row, seq=int(rec.seqs[row]), scan=detector.check_scan(rec.scans[row]),
-                                pred_cls=pred[0], pred_reg=pred[1], persons=np.array(rec.persons[a]))
-
+        raise ValueError(f"stream_plan: stride {stride} must be >= 1 and context {context} >= 0")
+    ann_rows = rec.annotation_index().tolist()
     if context > 0:
-        for a, row in enumerate(ann_rows.tolist()):
-            detector.reset()
-            rows = context_rows(row, stride, context)
-            for r in rows[:-1]:
-                detector.observe(rec.scans[r])
-            record(a, row, detector.predict(rec.scans[row]))
-    else:
-        wanted = {}
-        for a, row in enumerate(ann_rows.tolist()):
-            wanted[row] = a
-        for phase in range(stride):
-            rows = [r for r in wanted if r % stride == phase]
-            if not rows:
+        return [[(r, -1) for r in context_rows(row, stride, context)[:-1]] + [(row, a)]
+                for a, row in enumerate(ann_rows)]
+    wanted = {row: a for a, row in enumerate(ann_rows)}
+    streams = []
+    for phase in range(stride):
+        rows = [r for r in wanted if r % stride == phase]
+        if rows:
+            streams.append([(r, wanted.get(r, -1)) for r in range(phase, max(rows) + 1, stride)])
+    return streams
+
+
+def predict_recording(detector: PredictingDetector, rec: AnnotatedRecording, stride: int = 1,
+                      context: int = 1) -> RecordingPredictions:
+    """Run ``detector`` over a recording; its raw predictions for the annotated scans (:func:`stream_plan`)."""
+    out: dict[int, ScanPrediction] = {}
+    for stream in stream_plan(rec, stride, context):
+        detector.reset()
+        for row, a in stream:
+            if a < 0:
+                detector.observe(rec.scans[row])
                 continue
+            pred = detector.predict(rec.scans[row])
+            out[a] = ScanPrediction(row=row, seq=int(rec.seqs[row]), scan=detector.check_scan(rec.scans[row]),
+                                    pred_cls=pred[0], pred_reg=pred[1], persons=np.array(rec.persons[a]))
+    return RecordingPredictions(rec.name, tuple(out[a] for a in range(len(rec.annotation_index()))))
+
+
+@dataclass
+class StreamTiming:
+    """Detector time of the scored scans: ``calls`` scored scans in ``seconds``; context scans are not timed
+    (with batched streams: the batches that score at least one scan)."""
+
+    calls: int = 0
+    seconds: float = 0.0
+
+
+def detect_recordings(detector, recs: Sequence[AnnotatedRecording], stride: int = 1, context: int = 1, *,
+                      timing: StreamTiming | None = None, tick: Callable[[int], None] | None = None,
+                      max_slots: int = 64) -> list[list[tuple[np.ndarray, np.ndarray]]]:
+    """Detections ``(xy (K, 2), scores (K,))`` of any :class:`detector.protocol.PersonDetector` on the annotated
+    scans of each recording, fed as :func:`stream_plan`'s streams.
+
+    One stream at a time (``reset``, ``observe``, ``__call__``), or, when the detector has the batched
+    ``detect_streams`` (:class:`detector.protocol.StreamBatcher`), up to ``max_slots`` streams in lockstep,
+    one scan of each per call. Outputs are taken as the detector gives them: wrap a plug-in in
+    :class:`detector.protocol.CheckedDetector` first. ``tick(n)``: called with the scans fed.
+    """
+    timing = StreamTiming() if timing is None else timing
+    tick = tick or (lambda n: None)
+    plans = [(i, stream) for i, rec in enumerate(recs) for stream in stream_plan(rec, stride, context)]
+    out: list[list] = [[None] * len(rec.annotation_index()) for rec in recs]
+    clock = time.perf_counter
+    if callable(getattr(detector, "detect_streams", None)) and getattr(detector, "batched", True):
+        _detect_batched(detector, recs, plans, out, timing, tick, max(1, int(max_slots)))
+    else:
+        for i, stream in plans:
             detector.reset()
-            last = max(rows)
-            for r in range(phase, last + 1, stride):
-                if r in wanted:
-                    record(wanted[r], r, detector.predict(rec.scans[r]))
+            scans = recs[i].scans
+            for row, a in stream:
+                if a < 0:
+                    detector.observe(scans[row])
                 else:
-                    detector.observe(rec.scans[r])
-    return RecordingPredictions(rec.name, tuple(out[a] for a in range(len(ann_rows))))
+                    t0 = clock()
+                    res = detector(scans[row])
+                    timing.seconds += clock() - t0
+                    timing.calls += 1
+                    out[i][a] = (res[0], res[1])
+                tick(1)
+    return out
+
+
+def _detect_batched(detector, recs, plans, out, timing: StreamTiming, tick, max_slots: int) -> None:
+    """Lockstep streams: each slot runs one stream; a finished stream's slot takes the next one (``new``)."""
+    detector.reset()
+    queue = list(reversed(plans))
+    active: dict[int, tuple[int, list, int]] = {}        # slot -> (recording, stream, next position)
+    fresh: set[int] = set()
+    for slot in range(min(max_slots, len(queue))):
+        i, stream = queue.pop()
+        active[slot] = (i, stream, 0)
+        fresh.add(slot)
+    while active:
+        slots = np.array(sorted(active), np.int64)
+        ranges = np.stack([recs[active[s][0]].scans[active[s][1][active[s][2]][0]] for s in slots])
+        ann = np.array([active[s][1][active[s][2]][1] for s in slots], np.int64)
+        new = np.array([s in fresh for s in slots], bool)
+        t0 = time.perf_counter()
+        res = detector.detect_streams(ranges, slots, new, ann >= 0)
+        if (ann >= 0).any():
+            timing.seconds += time.perf_counter() - t0
+            timing.calls += int((ann >= 0).sum())
+        fresh.clear()
+        for s, a, r in zip(slots.tolist(), ann.tolist(), res):
+            i, stream, pos = active[s]
+            if a >= 0:
+                out[i][a] = (r[0], r[1])
+            if pos + 1 < len(stream):
+                active[s] = (i, stream, pos + 1)
+            elif queue:
+                j, nxt = queue.pop()
+                active[s] = (j, nxt, 0)
+                fresh.add(s)
+            else:
+                del active[s]
+        tick(len(slots))
 
 
 def predict_split(detector, root: str | Path, split: str, stride: int = 1, context: int = 1,
@@ -274,7 +387,12 @@ def build_parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("data_dir", help="DROW-format dataset root")
     p.add_argument("--split", default="test")
-    p.add_argument("--ckpt", required=True, help="checkpoint ({'model_state': ...}: published or ours)")
+    p.add_argument("--ckpt", default=None, help="checkpoint ({'model_state': ...}: published or ours)")
+    p.add_argument("--detector", default=None, metavar="[NAME=]TARGET",
+                   help="instead of --ckpt, any detector (detector.protocol): package.module:factory, an installed "
+                        "'crowdsim.detectors' entry point or a built-in name (DR-SPAAM, DROW3, DROW, legs)")
+    p.add_argument("--detector-arg", action="append", default=[], metavar="NAME:key=value",
+                   help="keyword argument of the --detector factory (value: a JSON literal, else a string)")
     p.add_argument("--model", default="DR-SPAAM", help="DR-SPAAM, DROW3 or DROW")
     p.add_argument("--num-scans", type=int, default=None, help="DROW: scans fused (default: checkpoint's, else 5)")
     p.add_argument("--window-size", type=int, default=None, help="DR-SPAAM window (default: checkpoint's, else 17)")
@@ -294,13 +412,27 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _scan_period(rec) -> float:
+    """Seconds between scans of a DROW-format recording (the median step of its times; DROW's 0.08 s without)."""
+    t = np.asarray(rec.times, np.float64) if getattr(rec, "times", None) is not None else np.zeros(0)
+    step = np.diff(t)
+    step = step[np.isfinite(step) & (step > 0)]
+    return float(np.median(step)) if step.size else 0.08
+
+
 def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
     """``crowdsim-eval`` as a function; returns the JSON dict it writes."""
     from detector.detector import Detector, canonical_model_name
     from detector.drow import laser_phi, list_recordings, read_recording
 
     a = build_parser().parse_args(argv)
-    model = canonical_model_name(a.model)
+    if (a.ckpt is None) == (a.detector is None):
+        raise ValueError("crowdsim-eval: give exactly one of --ckpt CKPT and --detector [NAME=]TARGET")
+    if a.detector is None and a.detector_arg:
+        raise ValueError("crowdsim-eval: --detector-arg needs --detector")
+    if a.detector is not None and a.tune_postprocess:
+        raise ValueError("crowdsim-eval: --tune-postprocess re-groups a network's cached raw predictions: "
+                         "it needs --ckpt, not --detector")
     if a.stride < 1:
         raise ValueError(f"crowdsim-eval: --stride {a.stride} must be >= 1")
     if a.trials < 1:
@@ -309,6 +441,9 @@ def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
     paths = list_recordings(root / a.split) if (root / a.split).is_dir() else []
     if not paths:
         raise ValueError(f"crowdsim-eval: no recordings in {root / a.split}")
+    if a.detector is not None:
+        return _run_protocol(a, root, out, paths)
+    model = canonical_model_name(a.model)
     num_beams = read_recording(paths[0]).num_beams
     det = Detector(a.ckpt, model=model, num_scans=a.num_scans, window_size=a.window_size, device=a.device,
                    beam_angles=laser_phi(num_beams), precision=a.precision)
@@ -336,7 +471,6 @@ def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
     print(f"{model} on {root / a.split}: stride {a.stride}, context {context}, {config.method}")
     print(table)
 
-    out.mkdir(parents=True, exist_ok=True)
     result = {
         "model": model, "ckpt": str(a.ckpt), "data_dir": str(root), "split": a.split, "stride": a.stride,
         "context": context, "num_scans": det.num_scans, "window_size": det.window_size,
@@ -347,6 +481,63 @@ def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "recordings": {n: {"num_annotated_scans": counts[n], **r.to_dict()} for n, r in per_rec.items()},
         "seconds": time.perf_counter() - t0,
     }
+    _write_outputs(out, result, overall, model)
+    return result
+
+
+class _DetectorFailed(Exception):
+    """The --detector could not be built or failed on a scan (exit status 1, not a usage error)."""
+
+
+def _run_protocol(a, root: Path, out: Path, paths: list) -> dict[str, Any]:
+    """``crowdsim-eval --detector``: any :mod:`detector.protocol` detector, its detections scored directly."""
+    from detector.drow import laser_phi, read_recording
+    from detector.protocol import DetectorError, DetectorSpec, parse_detector_arg, parse_detector_option, resolve
+
+    name, target = parse_detector_option(a.detector)
+    resolve(target)
+    kwargs: dict[str, Any] = {}
+    for text in a.detector_arg:
+        n, key, value = parse_detector_arg(text)
+        if n != name:
+            raise ValueError(f"crowdsim-eval: --detector-arg {text!r}: the detector is named {name!r}")
+        kwargs[key] = value
+    recs = [read_recording(p) for p in paths]
+    spec = DetectorSpec(name, target, kwargs)
+    network = target in ("DR-SPAAM", "DROW3", "DROW") or target.startswith("ckpt:")
+    extra = {"precision": a.precision, "device": a.device} if network else {}
+    if a.context is not None and a.context < 0:
+        raise ValueError(f"crowdsim-eval: --context {a.context} must be >= 0")
+    t0 = time.perf_counter()
+    timing = StreamTiming()
+    try:
+        det = spec.build(laser_phi(recs[0].num_beams), _scan_period(recs[0]), **extra)
+        # default context: DROW's own T, else the paper's 10 scans (enough for any temporal detector)
+        context = a.context if a.context is not None else DEFAULT_CONTEXT.get(target, getattr(det.det, "num_scans", 10))
+        dets = detect_recordings(det, recs, a.stride, context, timing=timing)
+    except DetectorError as e:
+        raise _DetectorFailed(str(e)) from e
+    per_rec = {rec.name: evaluate_frames([(xy, sc, rec.persons[i]) for i, (xy, sc) in enumerate(d)])
+               for rec, d in zip(recs, dets)}
+    overall = evaluate_frames([(xy, sc, rec.persons[i]) for rec, d in zip(recs, dets) for i, (xy, sc) in enumerate(d)])
+    counts = {rec.name: len(d) for rec, d in zip(recs, dets)}
+    print(f"{name} ({resolve(target)}) on {root / a.split}: stride {a.stride}, context {context}")
+    print(format_table(overall, per_rec, counts))
+    result = {
+        "model": name, "detector": resolve(target), "detector_args": kwargs, "ckpt": None, "data_dir": str(root),
+        "split": a.split, "stride": a.stride, "context": context,
+        "num_recordings": len(recs), "num_annotated_scans": sum(counts.values()),
+        "fps": timing.calls / timing.seconds if timing.seconds > 0 else None,
+        "overall": overall.to_dict(),
+        "recordings": {n: {"num_annotated_scans": counts[n], **r.to_dict()} for n, r in per_rec.items()},
+        "seconds": time.perf_counter() - t0,
+    }
+    _write_outputs(out, result, overall, name)
+    return result
+
+
+def _write_outputs(out: Path, result: dict[str, Any], overall: EvalResult, label: str) -> None:
+    out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "results.json", result)
     curves = {}
     for r in overall.results:
@@ -354,14 +545,16 @@ def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
         curves.update({f"{tag}_precisions": r.curve.precisions, f"{tag}_recalls": r.curve.recalls,
                        f"{tag}_thresholds": r.curve.thresholds})
     np.savez_compressed(out / "curves.npz", **curves)
-    plot_pr(overall, out / "pr_curve.png", model)
+    plot_pr(overall, out / "pr_curve.png", label)
     print(f"wrote {out / 'results.json'}, {out / 'curves.npz'}, {out / 'pr_curve.png'}")
-    return result
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     try:
         run(argv)
+    except _DetectorFailed as e:
+        print(f"crowdsim-eval: {e}", file=sys.stderr)
+        return 1
     except ValueError as e:
         print(f"crowdsim-eval: error: {e}", file=sys.stderr)
         return 2
