@@ -1,0 +1,156 @@
+"""Argument and output-path checks shared by the console scripts of both packages (stdlib and numpy only).
+
+Every console script validates its options and every output path *before* its work starts, so that a
+typo never costs a finished run (STYLE.md sections 5 and 6). The checks raise :class:`UsageError`
+(a ``ValueError``), whose message names the option and the value in the project's form
+``<option> = <value>: <why>``; :func:`detector._cli.run_main` prints it as one line, exit status 2.
+
+Nothing here imports torch, pymunk or crowdsim: ``crowdsim`` and ``benchmarks`` may use it too.
+"""
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["UsageError", "check_int", "check_number", "parse_int_list", "check_output_dir", "check_output_file",
+           "check_input_file"]
+
+
+class UsageError(ValueError):
+    """A bad command-line option or value (exit status 2); the message names the option and the value."""
+
+
+def _bad(name: str, value: Any, why: str) -> UsageError:
+    return UsageError(f"{name} = {value!r}: {why}")
+
+
+def check_int(name: str, value: Any, lo: int | None = None, hi: int | None = None) -> int:
+    """``value`` as an ``int`` within ``[lo, hi]`` (either bound may be None); bools are refused.
+
+    Raises:
+        UsageError: not an integer, or out of range; the message names ``name`` and the value.
+    """
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise _bad(name, value, "must be an integer")
+    v = int(value)
+    if lo is not None and v < lo:
+        raise _bad(name, v, f"must be >= {lo}")
+    if hi is not None and v > hi:
+        raise _bad(name, v, f"must be <= {hi}")
+    return v
+
+
+def check_number(name: str, value: Any, lo: float | None = None, hi: float | None = None, *,
+                 lo_open: bool = False) -> float:
+    """``value`` as a finite ``float`` within ``[lo, hi]`` (``(lo, hi]`` with ``lo_open``).
+
+    Raises:
+        UsageError: not a number, NaN or infinite, or out of range.
+    """
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise _bad(name, value, "must be a number")
+    v = float(value)
+    if not math.isfinite(v):
+        raise _bad(name, v, "must be a finite number")
+    if lo is not None and (v <= lo if lo_open else v < lo):
+        raise _bad(name, v, f"must be {'>' if lo_open else '>='} {lo:g}")
+    if hi is not None and v > hi:
+        raise _bad(name, v, f"must be <= {hi:g}")
+    return v
+
+
+def parse_int_list(name: str, text: str, lo: int | None = None) -> list[int]:
+    """``"1,2,3"`` -> ``[1, 2, 3]``: every comma-separated item an integer ``>= lo``; no empty items.
+
+    Raises:
+        UsageError: an empty list, an empty item (``"1,,3"``), a non-integer or a value below ``lo``.
+    """
+    items = str(text).split(",")
+    if not str(text).strip() or any(not s.strip() for s in items):
+        raise _bad(name, text, "expected comma-separated integers such as 1,2,3 (no empty items)")
+    out = []
+    for s in items:
+        try:
+            v = int(s.strip())
+        except ValueError:
+            raise _bad(name, text, f"{s.strip()!r} is not an integer") from None
+        if lo is not None and v < lo:
+            raise _bad(name, text, f"every value must be >= {lo}, got {v}")
+        out.append(v)
+    return out
+
+
+def _nearest_existing(path: Path) -> Path:
+    p = path
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
+
+
+def _check_creatable(name: str, path: Path) -> None:
+    """The folders missing above ``path`` can be made: the nearest existing ancestor is a writable folder."""
+    anc = _nearest_existing(path.parent if path.parent != path else path)
+    if not anc.is_dir():
+        raise _bad(name, str(path), f"{anc} is a file, not a folder")
+    if not os.access(anc, os.W_OK | os.X_OK):
+        raise _bad(name, str(path), f"folder {anc} is not writable")
+
+
+def check_output_dir(name: str, path: str | os.PathLike) -> Path:
+    """An output folder: an existing writable folder, or one that can be created (nothing is created).
+
+    Raises:
+        UsageError: the path is a file, lies below a file, or its folder is not writable.
+    """
+    p = Path(path)
+    if p.exists():
+        if not p.is_dir():
+            raise _bad(name, str(p), "exists and is not a folder")
+        if not os.access(p, os.W_OK | os.X_OK):
+            raise _bad(name, str(p), "folder is not writable")
+        return p
+    _check_creatable(name, p)
+    return p
+
+
+def check_output_file(name: str, path: str | os.PathLike, suffix: str | None = None) -> Path:
+    """An output file: not a folder, below a folder that exists or can be created, writable if it exists.
+
+    ``suffix`` (e.g. ``".rrd"``): the file name must end with it.
+
+    Raises:
+        UsageError: the path is a folder, lies below a file, cannot be written, or has the wrong suffix.
+    """
+    p = Path(path)
+    if str(path).endswith(os.sep) or p.is_dir():
+        raise _bad(name, str(p), "is a folder; give a file name" + (f" ending in {suffix}" if suffix else ""))
+    if suffix is not None and not p.name.endswith(suffix):
+        raise _bad(name, str(p), f"must be a file name ending in {suffix}")
+    if p.exists():
+        if not p.is_file():
+            raise _bad(name, str(p), "exists and is not a regular file")
+        if not os.access(p, os.W_OK):
+            raise _bad(name, str(p), "exists and is not writable")
+        return p
+    _check_creatable(name, p)
+    return p
+
+
+def check_input_file(name: str, path: str | os.PathLike) -> Path:
+    """An input file that exists and is a regular, readable file.
+
+    Raises:
+        UsageError: missing, a folder, or unreadable.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise _bad(name, str(p), "no such file")
+    if not p.is_file():
+        raise _bad(name, str(p), "is not a regular file")
+    if not os.access(p, os.R_OK):
+        raise _bad(name, str(p), "is not readable")
+    return p
