@@ -24,6 +24,8 @@ from __future__ import annotations
 
 import os
 import tempfile
+import warnings
+import zipfile
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -128,6 +130,69 @@ def _file_mode() -> int:
     return 0o666 & ~mask
 
 
+def _unreadable(path: Path, why: str) -> CheckpointError:
+    return CheckpointError(f"checkpoint {path}: {why}")
+
+
+def _diagnose(path: Path) -> None:
+    """Refuse, with a reason, a file that is not a readable torch checkpoint (before ``torch.load`` sees it).
+
+    ``torch.save`` writes a zip archive (``PK\\x03\\x04``) whose entries carry CRC-32 checksums, so a
+    truncated or damaged file is found here without unpickling anything; the legacy (torch < 1.6) format is
+    a pickle and is left to ``torch.load``.
+    """
+    size = path.stat().st_size
+    if size == 0:
+        raise _unreadable(path, "the file is empty (0 bytes): an interrupted copy or write?")
+    with open(path, "rb") as f:
+        head = f.read(512)
+    if head.startswith(b"PK\x03\x04"):
+        try:
+            with zipfile.ZipFile(path) as z:
+                bad = z.testzip()
+        except (zipfile.BadZipFile, EOFError, OSError) as e:
+            raise _unreadable(path, f"the file is truncated or damaged ({size} bytes; its zip archive is "
+                                    f"incomplete: {e})") from None
+        if bad is not None:
+            raise _unreadable(path, f"the file is damaged: entry {bad!r} fails its CRC check")
+        return
+    if head.startswith(b"\x80"):   # a pickle: the legacy torch format
+        return
+    try:
+        head.decode("utf-8")
+        kind = "a text file"
+    except UnicodeDecodeError:
+        kind = f"unrecognised bytes (starting {head[:8]!r})"
+    raise _unreadable(path, f"not a torch checkpoint: {kind}")
+
+
+def _torch_reason(e: Exception) -> str:
+    """The one line of torch's (often many-line) ``torch.load`` error that says what is wrong."""
+    text = str(e)
+    if "WeightsUnpickler error:" in text:
+        reason = text.split("WeightsUnpickler error:", 1)[1].split("Check the documentation")[0]
+        reason = " ".join(reason.split()).split(" was not an allowed global")[0]
+        return f"it holds objects the safe weights_only loader refuses ({reason})"
+    first = text.strip().splitlines()[0] if text.strip() else ""
+    return f"{type(e).__name__}: {first[:200]}" if first else type(e).__name__
+
+
+def _first_non_finite(obj: Any, where: str) -> str | None:
+    """The first ``key: count`` of a floating tensor with NaN/inf inside nested containers, or None."""
+    if isinstance(obj, torch.Tensor):
+        if obj.is_floating_point() or obj.is_complex():
+            bad = int((~torch.isfinite(obj)).sum())
+            if bad:
+                return f"{where} ({bad} of {obj.numel()} values)"
+        return None
+    items = obj.items() if isinstance(obj, Mapping) else enumerate(obj) if isinstance(obj, (list, tuple)) else ()
+    for k, v in items:
+        hit = _first_non_finite(v, f"{where}[{k!r}]" if where else str(k))
+        if hit is not None:
+            return hit
+    return None
+
+
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, Any]:
     """Read a checkpoint with the safe ``weights_only`` unpickler.
 
@@ -136,18 +201,33 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     converted back to float32.
 
     Raises:
-        CheckpointError: the file is missing, unreadable, or has no ``model_state`` dict.
+        CheckpointError: the file is missing, empty, truncated or damaged, not a torch checkpoint, holds
+        objects the safe loader refuses, has no ``model_state`` dict of tensors, or has a NaN or infinite
+        value in its weights or optimizer state (a diverged run is never loaded silently). The message
+        names the file and, for non-finite values, the first such tensor.
     """
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path}: no such file")
+    _diagnose(path)
     try:
-        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+        with warnings.catch_warnings():   # a plain pickle's protocol note: the error below says more
+            warnings.filterwarnings("ignore", message="Detected pickle protocol")
+            ckpt = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as e:  # noqa: BLE001 - re-raised with the file name
-        raise CheckpointError(f"checkpoint {path}: cannot be read with torch.load(weights_only=True): {e}") from e
+        raise _unreadable(path, f"cannot be read with torch.load(weights_only=True): {_torch_reason(e)}") from None
     if not isinstance(ckpt, dict) or not isinstance(ckpt.get("model_state"), Mapping):
-        keys = sorted(ckpt)[:10] if isinstance(ckpt, dict) else type(ckpt).__name__
+        keys = sorted(map(str, ckpt))[:10] if isinstance(ckpt, dict) else type(ckpt).__name__
         raise CheckpointError(f"checkpoint {path}: expected a dict with a 'model_state' state dict, got {keys}")
+    not_tensors = [str(k) for k, v in ckpt["model_state"].items() if not isinstance(v, torch.Tensor)]
+    if not_tensors:
+        raise CheckpointError(f"checkpoint {path}: model_state[{not_tensors[0]!r}] is not a tensor "
+                              f"({len(not_tensors)} such entries)")
+    for key in ("model_state", "optimizer_state"):
+        bad = _first_non_finite(ckpt.get(key) or {}, "")
+        if bad is not None:
+            raise CheckpointError(f"checkpoint {path}: non-finite values in {key} {bad}: a diverged or damaged "
+                                  "run; use an earlier checkpoint")
     out = dict(ckpt)
     for k in _META_KEYS + ("format", "half"):
         out.setdefault(k, None)
@@ -211,25 +291,30 @@ def export_model(src: str | os.PathLike, dst: str | os.PathLike, *, half: bool =
                            extra=extra or None)
 
 
+PROG = "python -m detector.checkpoint"
+
+
 def main(argv: list[str] | None = None) -> int:
     """``python -m detector.checkpoint export SRC DST [--full]``: write a model-only (float16) copy."""
-    import argparse
-    import sys
+    from detector._cli import ArgumentParser, run_main
 
-    p = argparse.ArgumentParser(prog="python -m detector.checkpoint", description=main.__doc__)
-    sub = p.add_subparsers(dest="cmd", required=True)
-    e = sub.add_parser("export", help="model-only copy of a checkpoint (float16 unless --full)")
-    e.add_argument("src")
-    e.add_argument("dst")
-    e.add_argument("--full", action="store_true", help="keep float32 weights")
-    a = p.parse_args(argv)
-    try:
+    def body(argv) -> int:
+        from detector._checks import check_input_file, check_output_file
+
+        p = ArgumentParser(prog=PROG, description=main.__doc__)
+        sub = p.add_subparsers(dest="cmd", required=True)
+        e = sub.add_parser("export", help="model-only copy of a checkpoint (float16 unless --full)")
+        e.add_argument("src", help="the checkpoint to copy")
+        e.add_argument("dst", help="the model-only copy to write")
+        e.add_argument("--full", action="store_true", help="keep float32 weights")
+        a = p.parse_args(argv)
+        check_input_file("SRC", a.src)
+        check_output_file("DST", a.dst)
         out = export_model(a.src, a.dst, half=not a.full)
-    except (CheckpointError, OSError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB)")
-    return 0
+        print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB)")
+        return 0
+
+    return run_main(PROG, body, argv)
 
 
 if __name__ == "__main__":
