@@ -43,7 +43,7 @@ from detector.targets import flip_targets, regression_targets
 __all__ = [
     "PointLists", "Recording", "DrowSample", "DrowSamples", "ANNOTATION_SUFFIXES", "RESERVED_SUFFIXES",
     "laser_phi", "write_recording", "read_recording", "list_recordings", "read_split", "read_sidecar",
-    "npz_bytes", "recording_prefix", "flip_sample",
+    "npz_bytes", "recording_prefix", "flip_sample", "DrowFormatError",
 ]
 
 #: annotation class -> file suffix, in the order of the SPEC
@@ -71,6 +71,11 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     v = a.view()
     v.setflags(write=False)
     return v
+
+
+class DrowFormatError(ValueError):
+    """A malformed, truncated or inconsistent DROW file; the message names the file, the 1-based line and
+    the offending value."""
 
 
 # ----------------------------------------------------------------------------------------------
@@ -485,8 +490,17 @@ def write_recording(
 # ----------------------------------------------------------------------------------------------
 # reading
 # ----------------------------------------------------------------------------------------------
-def _err(path: Path, line: int, what: str, value) -> ValueError:
-    return ValueError(f"{path}: line {line}: {what}: {value!r}")
+def _err(path: Path, line: int, what: str, value) -> "DrowFormatError":
+    return DrowFormatError(f"{path}: line {line}: {what}: {value!r}")
+
+
+def _check_line_end(path: Path, data: bytes) -> None:
+    """Every line of a DROW file ends with a line end: a last line without one is a cut-off file, whose
+    last number may be a prefix of the written one (``29.96`` cut to ``29.9``), so it is refused."""
+    if data and not data.endswith(b"\n"):
+        last = data[data.rfind(b"\n") + 1:]
+        raise _err(path, _count_lines(data), "the last line has no line end: the file is truncated (an interrupted "
+                                             "copy or write?)", last[:80].decode("ascii", "replace"))
 
 
 def _split_lines(path: Path, data: bytes) -> list[str]:
@@ -505,7 +519,7 @@ def _count_lines(data: bytes) -> int:
     return data.count(b"\n") + (1 if data and not data.endswith(b"\n") else 0)
 
 
-def _diagnose_table(path: Path, data: bytes, ncols: int | None, what: str) -> ValueError:
+def _diagnose_table(path: Path, data: bytes, ncols: int | None, what: str) -> DrowFormatError:
     """The first malformed line of a numeric table (slow; only runs once the fast parse failed)."""
     for i, ln in enumerate(_split_lines(path, data), start=1):
         parts = ln.split(",")
@@ -518,7 +532,7 @@ def _diagnose_table(path: Path, data: bytes, ncols: int | None, what: str) -> Va
                 float(p)
             except ValueError:
                 return _err(path, i, "not a number", p)
-    return ValueError(f"{path}: could not be parsed as a table of numbers")
+    return DrowFormatError(f"{path}: could not be parsed as a table of numbers")
 
 
 def _parse_table(path: Path, min_cols: int, what: str, exact_cols: int | None = None) -> np.ndarray:
@@ -526,8 +540,9 @@ def _parse_table(path: Path, min_cols: int, what: str, exact_cols: int | None = 
     try:
         data = path.read_bytes()
     except OSError as e:
-        raise ValueError(f"{path}: cannot read: {e}") from None
+        raise DrowFormatError(f"{path}: cannot read: {e}") from None
     nlines = _count_lines(data)
+    _check_line_end(path, data)
     if nlines == 0:
         return np.zeros((0, exact_cols or min_cols))
     try:
@@ -538,7 +553,7 @@ def _parse_table(path: Path, min_cols: int, what: str, exact_cols: int | None = 
         for i, ln in enumerate(_split_lines(path, data), start=1):
             if not ln.strip():
                 raise _err(path, i, "empty line", ln)
-        raise ValueError(f"{path}: {table.shape[0]} rows parsed from {nlines} lines")
+        raise DrowFormatError(f"{path}: {table.shape[0]} rows parsed from {nlines} lines")
     ncols = table.shape[1]
     if (exact_cols is not None and ncols != exact_cols) or ncols < min_cols:
         raise _err(path, 1, f"expected {exact_cols or f'at least {min_cols}'} fields ({what}), got {ncols}",
@@ -567,7 +582,7 @@ def _check_seqs(path: Path, col: np.ndarray, ascending: bool) -> np.ndarray:
 def _read_csv(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     table = _parse_table(path, 3, "seq,time,r_0,...,r_{N-1}")
     if table.shape[0] == 0:
-        raise ValueError(f"{path}: no scans")
+        raise DrowFormatError(f"{path}: no scans")
     bad = ~np.isfinite(table[:, 1:])
     if bad.any():
         i, j = _first_bad(bad)
@@ -584,7 +599,8 @@ def _read_annotation_file(path: Path) -> tuple[np.ndarray, PointLists]:
     try:
         data = path.read_bytes()
     except OSError as e:
-        raise ValueError(f"{path}: cannot read: {e}") from None
+        raise DrowFormatError(f"{path}: cannot read: {e}") from None
+    _check_line_end(path, data)
     seqs: list[int] = []
     arrays: list[np.ndarray] = []
     for i, ln in enumerate(_split_lines(path, data), start=1):
@@ -622,7 +638,7 @@ def _read_annotations(prefix: Path, csv_path: Path, scan_seqs: np.ndarray):
         return np.zeros(0, dtype=np.int64), {cls: PointLists.empty(0) for cls in paths}
     if not all(exist.values()):
         missing = [str(p) for cls, p in paths.items() if not exist[cls]]
-        raise ValueError(f"{prefix}: annotation file(s) missing: {missing}")
+        raise DrowFormatError(f"{prefix}: annotation file(s) missing: {missing}")
     parsed = {cls: _read_annotation_file(p) for cls, p in paths.items()}
     ref_cls = "persons"
     ref_seqs = parsed[ref_cls][0]
@@ -660,13 +676,13 @@ def _read_odometry(path: Path) -> np.ndarray | None:
 def read_recording(path: str | Path) -> Recording:
     """Read one recording from its prefix ``<dir>/<name>.bag`` (or its ``.csv`` path).
 
-    Raises ValueError naming the file, the 1-based line and the offending value for a malformed
+    Raises DrowFormatError (a ValueError) naming the file, the 1-based line and the offending value for a malformed
     line, a non-ascending seq, annotation files that disagree, or an annotated seq that is not a scan.
     """
     prefix = recording_prefix(path)
     csv_path = Path(f"{prefix}.csv")
     if not csv_path.exists():
-        raise ValueError(f"{csv_path}: no such recording (a recording is complete once its .csv exists)")
+        raise DrowFormatError(f"{csv_path}: no such recording (a recording is complete once its .csv exists)")
     seqs, times, scans = _read_csv(csv_path)
     ann_seqs, ann = _read_annotations(prefix, csv_path, seqs)
     odo = _read_odometry(Path(f"{prefix}.odom2"))
@@ -680,7 +696,7 @@ def list_recordings(split_dir: str | Path) -> list[Path]:
     """The ``.csv`` paths of the complete recordings in a split folder, sorted by name."""
     d = Path(split_dir)
     if not d.is_dir():
-        raise ValueError(f"{d}: not a directory")
+        raise DrowFormatError(f"{d}: not a directory")
     return sorted(p for p in d.glob("*.bag.csv") if not p.name.startswith(".") and p.is_file())
 
 
@@ -696,14 +712,14 @@ def read_sidecar(prefix: str | Path, suffix: str, *, raw: bool = False):
     try:
         data = p.read_bytes()
     except OSError as e:
-        raise ValueError(f"{p}: cannot read sidecar: {e}") from None
+        raise DrowFormatError(f"{p}: cannot read sidecar: {e}") from None
     if raw or not s.endswith(".npz") and s != "npz":
         return data
     try:
         with np.load(io.BytesIO(data), allow_pickle=False) as z:
             return {k: z[k] for k in z.files}
     except Exception as e:  # noqa: BLE001 - any decoding failure is a bad file
-        raise ValueError(f"{p}: not a valid .npz: {e}") from None
+        raise DrowFormatError(f"{p}: not a valid .npz: {e}") from None
 
 
 # ----------------------------------------------------------------------------------------------
@@ -830,6 +846,15 @@ class DrowSamples:
     def recording(self, r: int) -> Recording:
         return self._load(r)[0]
 
+    def read_all(self, keep: bool = True) -> None:
+        """Parse every recording now, so that a malformed file fails before any sample is used (naming its
+        file and line); ``keep=False`` drops them from the cache afterwards (e.g. when worker processes
+        each read their own)."""
+        for r in range(len(self.paths)):
+            self._load(r)
+            if not keep:
+                self._cache.clear()
+
     def _load(self, r: int) -> tuple[Recording, np.ndarray, np.ndarray]:
         hit = self._cache.get(r)
         if hit is not None:
@@ -839,7 +864,7 @@ class DrowSamples:
         n_expected = int(self._counts[r])
         n_found = rec.num_scans if self.all_scans else rec.num_annotated
         if n_found != n_expected:
-            raise ValueError(f"{self.paths[r]}: {n_found} samples, but {n_expected} when the split was indexed "
+            raise DrowFormatError(f"{self.paths[r]}: {n_found} samples, but {n_expected} when the split was indexed "
                              f"(files changed?)")
         ann_idx = rec.annotation_index()
         if self._phi is not None:
