@@ -31,7 +31,7 @@ cutout and can become a detection (``instance_mask`` then has ``ceil(N / stride)
 temporal sub-sampling, feed every n-th scan.
 
 Input checking: a scan of the wrong length, or with a NaN, infinite or negative range raises
-ValueError naming the first offending beam and its value; ranges above 29.99 m are clipped to
+:class:`ScanError` (a ValueError) naming the first offending beam and its value; ranges above 29.99 m are clipped to
 29.99 m (the DROW "no return" padding value). A range of 0 is accepted.
 
 Precision: ``"float32"`` (default) or ``"bfloat16"``: the network runs under
@@ -61,14 +61,18 @@ from detector.cutout import CutoutConfig, scans_to_cutout
 from detector.drow import laser_phi
 from detector.postprocess import PostprocessConfig, postprocess
 
-__all__ = ["Detector", "MODEL_NAMES", "canonical_model_name", "build_model", "DROW_FOV_DEG", "DROW_NUM_BEAMS",
-           "MAX_RANGE"]
+__all__ = ["Detector", "MODEL_NAMES", "canonical_model_name", "build_model", "parse_device", "ScanError",
+           "DROW_FOV_DEG", "DROW_NUM_BEAMS", "MAX_RANGE"]
 
 MODEL_NAMES = ("DR-SPAAM", "DROW3", "DROW")
 DROW_NUM_BEAMS = 450
 DROW_FOV_DEG = 224.5           # first to last beam of the 450 DROW keeps (0.5 deg steps)
 MAX_RANGE = 29.99              # larger ranges are clipped to the cutout padding value
 DEFAULT_NUM_SCANS = {"DR-SPAAM": 1, "DROW3": 1, "DROW": 5}
+
+
+class ScanError(ValueError):
+    """A scan a :class:`Detector` cannot take: wrong shape or type, or a NaN, infinite or negative range."""
 
 
 def canonical_model_name(name: str) -> str:
@@ -112,13 +116,26 @@ def cpu_has_bf16() -> bool:
         return True
 
 
-def _parse_device(device: str | torch.device) -> torch.device:
-    dev = torch.device(device)
+def parse_device(device: str | torch.device) -> torch.device:
+    """``"cpu"``, ``"cuda"`` or ``"cuda:1"`` as a ``torch.device`` that exists here.
+
+    Raises:
+        ValueError: an unknown device string, a device type other than cpu/cuda, or CUDA that is not available.
+    """
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError):
+        raise ValueError(f"device {str(device)!r}: not a torch device; use cpu or cuda (e.g. cuda:0)") from None
     if dev.type == "cuda" and not torch.cuda.is_available():
         raise ValueError(f"device {str(device)!r}: CUDA is not available in this torch build / machine")
     if dev.type not in ("cpu", "cuda"):
         raise ValueError(f"device must be 'cpu' or 'cuda', got {str(device)!r}")
+    if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
+        raise ValueError(f"device {str(device)!r}: this machine has {torch.cuda.device_count()} CUDA device(s)")
     return dev
+
+
+_parse_device = parse_device
 
 
 class Detector:
@@ -232,16 +249,19 @@ class Detector:
     # --- the stages (public so that benchmarks can time them) ------------------------------
     def check_scan(self, scan: Any) -> np.ndarray:
         """Validate one scan and return it as float32 ``(N,)`` with ranges clipped to 29.99 m."""
-        a = np.asarray(scan)
+        try:
+            a = np.asarray(scan)
+        except (TypeError, ValueError) as e:   # ragged nested lists
+            raise ScanError(f"Detector: scan is not an array of {self.num_beams} ranges ({e})") from None
         if a.ndim != 1 or a.shape[0] != self.num_beams:
-            raise ValueError(f"Detector: scan must have shape ({self.num_beams},), got {a.shape}")
-        if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
-            raise ValueError(f"Detector: scan must hold numbers, got dtype {a.dtype}")
+            raise ScanError(f"Detector: scan must have shape ({self.num_beams},), got {a.shape}")
+        if a.dtype == np.bool_ or not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+            raise ScanError(f"Detector: scan must hold numbers, got dtype {a.dtype}")
         bad = ~np.isfinite(a) | (a < 0)
         if bad.any():
             idx = np.flatnonzero(bad)
             i = int(idx[0])
-            raise ValueError(f"Detector: scan beam {i} has range {a[i]!r} (ranges must be finite and >= 0)"
+            raise ScanError(f"Detector: scan beam {i} has range {a[i]!r} (ranges must be finite and >= 0)"
                              + (f"; {idx.size} bad beams in all" if idx.size > 1 else ""))
         return np.minimum(a, MAX_RANGE).astype(np.float32)
 
