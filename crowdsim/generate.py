@@ -73,13 +73,14 @@ from crowdsim.gait import leg_radius_at
 from crowdsim.ground_truth import DROW_SUFFIX, AgentClass
 from crowdsim.robot import OdometryNoise
 from crowdsim.scanner import ScannerSpec, get_scanner
+from detector._checks import UsageError
 from detector.jsonio import write_json_atomic
+from detector.manifest import MANIFEST_FILE, PLAN_FILE, dataset_problems, recording_checksums, recording_files
 
 PROG = "crowdsim-generate"
 MANIFEST_FORMAT = "crowdsim-generate/1"
 SPLITS = ("train", "val", "test")
 SIDECAR_SUFFIX = "labels.npz"
-PLAN_FILE = ".crowdsim-generate.json"   # the configuration of a run in progress (removed when it completes)
 ANNOTATE_MODES = ("drow", "all")
 ROBOT_MODES = ("parked", "moving", "mixed")
 # DROW's sparse annotation (SPEC section 5): every 5th scan of a 100-scan batch, every 4th batch.
@@ -295,9 +296,11 @@ def _recording_name(index: int, scenario: str) -> str:
 
 def _scenario_source(scenario: str) -> str:
     # Workers (a Ray worker especially) may run in another folder: give them absolute file paths.
-    from crowdsim.scenario import SCENARIO_PRESETS
+    from crowdsim.scenario import SCENARIO_PRESETS, example_scenarios
 
-    return scenario if scenario in SCENARIO_PRESETS else str(Path(scenario).resolve())
+    if scenario in SCENARIO_PRESETS:
+        return scenario
+    return str(example_scenarios().get(scenario, Path(scenario)).resolve())
 
 
 def plan_recordings(config: GenerateConfig) -> list[RecordingPlan]:
@@ -373,8 +376,11 @@ def _apply_scenario_params(scn, plan: RecordingPlan):
     return dataclasses.replace(scn, **changes) if changes else scn
 
 
-def simulate_recording(plan: RecordingPlan) -> dict[str, Any]:
-    """Simulate one recording; returns the arrays for :func:`detector.drow.write_recording` and the sidecar."""
+def simulate_recording(plan: RecordingPlan, tick: Callable[[int], None] | None = None) -> dict[str, Any]:
+    """Simulate one recording; returns the arrays for :func:`detector.drow.write_recording` and the sidecar.
+
+    ``tick(1)`` is called after every simulated scan (progress).
+    """
     from crowdsim.world import World
 
     scenario, scenario_seed = build_scenario(plan)
@@ -396,6 +402,8 @@ def simulate_recording(plan: RecordingPlan) -> dict[str, Any]:
     agents: dict[str, list] = {k: [] for k in ("seq", "id", "cls", "rphi", "beams")}
     for k in range(s):
         scan, gt = world.step()
+        if tick is not None:
+            tick(1)
         ranges[k] = scan.ranges
         times[k] = scan.time
         beam_object[k] = gt.beam_object
@@ -433,17 +441,18 @@ class RecordingFailed(Exception):
     """A recording could not be simulated (not a write error): names the recording and the cause."""
 
 
-def run_recording(plan: RecordingPlan, out_dir: str) -> dict[str, Any]:
+def run_recording(plan: RecordingPlan, out_dir: str, tick: Callable[[int], None] | None = None) -> dict[str, Any]:
     """Simulate and write one recording (the unit of work of every backend). Returns its timings.
 
     Write errors propagate as OSError; anything else that goes wrong while simulating is re-raised as
     :class:`RecordingFailed` naming the recording (its message survives pickling to the parent).
+    ``tick(1)`` is called after every simulated scan.
     """
     from detector import drow
 
     t0 = time.perf_counter()
     try:
-        data = simulate_recording(plan)
+        data = simulate_recording(plan, tick)
     except Exception as e:  # noqa: BLE001 - reported in one line by the parent
         raise RecordingFailed(f"recording {plan.name} (scenario {plan.scenario!r}, scenario seed {plan.scenario_seed}, "
                               f"world seed {plan.world_seed}) failed: {type(e).__name__}: {e}") from None
@@ -459,7 +468,7 @@ def run_recording(plan: RecordingPlan, out_dir: str) -> dict[str, Any]:
 # ----------------------------------------------------------------------------------------------
 # the driver
 # ----------------------------------------------------------------------------------------------
-class GenerateError(Exception):
+class GenerateError(ValueError):
     """A problem to report in one line (exit status 2)."""
 
 
@@ -478,6 +487,17 @@ def _remove_stale_temporaries(out: Path, plan: RecordingPlan) -> None:
     if d.is_dir():
         for t in d.glob(f".{plan.name}.bag.*.tmp"):
             t.unlink(missing_ok=True)
+
+
+def _remove_altered(out: Path, say: Callable[[str], None]) -> None:
+    """Delete the files of every recording the manifest lists whose files are missing or not what was written,
+    so that this run simulates it again (a finished manifest is the only record of what was written)."""
+    if not (out / MANIFEST_FILE).exists():
+        return
+    for prob in dataset_problems(out):
+        say(f"recording {prob}; re-simulating it")
+        for f in recording_files(out / prob.split, prob.name).values():
+            f.unlink()
 
 
 def recording_counts(out: Path, plan: RecordingPlan) -> dict[str, int]:
@@ -555,7 +575,8 @@ def summary_table(manifest: dict[str, Any]) -> str:
 
 def generate(out_dir: str | Path, config: GenerateConfig = GenerateConfig(), *, workers: int = 1,
              backend: str = "local", ray_address: str | None = None, progress: bool = True,
-             on_done: Callable[[dict[str, Any]], None] | None = None) -> GenerateResult:
+             on_done: Callable[[dict[str, Any]], None] | None = None,
+             say: Callable[[str], None] | None = None) -> GenerateResult:
     """Generate (or resume) a data set in ``out_dir``; see the module docstring.
 
     Args:
@@ -567,8 +588,9 @@ def generate(out_dir: str | Path, config: GenerateConfig = GenerateConfig(), *, 
         backend: ``"local"`` (``concurrent.futures.ProcessPoolExecutor``, spawn) or ``"ray"`` (Ray tasks;
             needs ``pip install crowdsim[ray]``; on a multi-node cluster ``out_dir`` must be a shared folder).
         ray_address: an existing Ray cluster (``ray.init(address=...)``); ignored when Ray is already running.
-        progress: show a tqdm bar (scans per second, recordings done).
+        progress: show a tqdm bar, advanced after every simulated scan (scans per second, recordings done).
         on_done: called in this process with the timing record of each recording as it finishes.
+        say: where the lines about re-simulated recordings go (default: stderr, prefixed ``crowdsim-generate:``).
 
     Raises:
         GenerateError: a configuration clash with the folder, a write error (e.g. a full disk), a failed worker.
@@ -579,14 +601,20 @@ def generate(out_dir: str | Path, config: GenerateConfig = GenerateConfig(), *, 
     if backend not in ("local", "ray"):
         raise ValueError(f"backend = {backend!r}: must be 'local' or 'ray'")
     out = Path(out_dir)
+    if say is None:
+        def say(msg: str) -> None:
+            print(f"{PROG}: {msg}", file=sys.stderr)
     t_start = time.time()
     record = _config_record(config)   # resolves the scanner (ValueError on a bad scanner file)
     plans = plan_recordings(config)
     try:
         out.mkdir(parents=True, exist_ok=True)
         _check_existing(out, record)
-        if not (out / "manifest.json").exists() and not (out / PLAN_FILE).exists():
-            write_json_atomic(out / PLAN_FILE, record, indent=1)
+        if not (out / MANIFEST_FILE).exists() and not (out / PLAN_FILE).exists():
+            # the planned recordings' names let readers say what an interrupted run has not written yet
+            write_json_atomic(out / PLAN_FILE, {**record, "recordings": [{"name": p.name, "split": p.split}
+                                                                         for p in plans]}, indent=1)
+        _remove_altered(out, say)
         todo = [p for p in plans if not _is_complete(out, p)]
         done_before = len(plans) - len(todo)
         for p in todo:
@@ -602,29 +630,37 @@ def generate(out_dir: str | Path, config: GenerateConfig = GenerateConfig(), *, 
                        unit_scale=False, dynamic_ncols=True, desc=PROG, file=sys.stderr)
             bar.set_postfix_str(f"recordings {done_before}/{len(plans)}")
 
+        ticked: dict[str, int] = {}       # scans simulated so far, per unfinished recording
+
+        def tick(name: str, n: int) -> None:
+            if name in ticked and bar is not None:
+                ticked[name] += n
+                bar.update(n)
+
         def finished(t: dict[str, Any]) -> None:
             timings.append(t)
             if bar is not None:
-                bar.update(t["scans"])
+                bar.update(t["scans"] - ticked.pop(t["name"], 0))
                 bar.set_postfix_str(f"recordings {done_before + len(timings)}/{len(plans)}")
             if on_done is not None:
                 on_done(t)
 
+        ticked.update({p.name: 0 for p in todo})
         try:
             if todo:
                 if backend == "ray":
                     _run_ray(todo, work_dir, workers, ray_address, finished)
                 elif workers == 1:
                     for p in todo:
-                        finished(run_recording(p, str(work_dir)))
+                        finished(run_recording(p, str(work_dir), lambda n, name=p.name: tick(name, n)))
                 else:
-                    _run_local(todo, work_dir, workers, finished)
+                    _run_local(todo, work_dir, workers, finished, tick)
         finally:
             if bar is not None:
                 bar.close()
 
         manifest = _manifest(out, config, record, plans)
-        write_json_atomic(out / "manifest.json", manifest, indent=1)
+        write_json_atomic(out / MANIFEST_FILE, manifest, indent=1)
         if (out / PLAN_FILE).exists():
             (out / PLAN_FILE).unlink()
     except OSError as e:
@@ -658,7 +694,8 @@ def _manifest(out: Path, config: GenerateConfig, record: dict[str, Any], plans: 
                             "wheelchairs": 0} for s in SPLITS}
     for p in plans:
         c = recording_counts(out, p)
-        recs.append({**p.to_dict(), **c})
+        # every file's SHA-256: readers (crowdsim-bench's cache, crowdsim-train, crowdsim-eval) refuse an altered one
+        recs.append({**p.to_dict(), **c, "files": recording_checksums(out / p.split, p.name)})
         sp = splits[p.split]
         sp["recordings"] += 1
         for k in sp:
@@ -672,26 +709,89 @@ def _manifest(out: Path, config: GenerateConfig, record: dict[str, Any], plans: 
             "splits": splits, "recordings": recs}
 
 
-def _run_local(todo: list[RecordingPlan], out: Path, workers: int, finished: Callable) -> None:
+# Progress from local worker processes: each puts (recording name, scans simulated) on a queue, at most
+# every _TICK_EVERY_S seconds; the parent advances the bar while it waits for results.
+_PROGRESS_QUEUE: Any = None
+_TICK_EVERY_S = 0.1
+
+
+def _init_worker(queue: Any) -> None:
+    """A local worker process: progress goes to ``queue``; Ctrl-C is left to the parent, which stops the workers."""
+    global _PROGRESS_QUEUE
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _PROGRESS_QUEUE = queue
+
+
+def _run_in_worker(plan: RecordingPlan, out: str) -> dict[str, Any]:
+    pending, last = [0], [time.monotonic()]
+
+    def tick(n: int) -> None:
+        pending[0] += n
+        now = time.monotonic()
+        if _PROGRESS_QUEUE is not None and now - last[0] >= _TICK_EVERY_S:
+            _PROGRESS_QUEUE.put((plan.name, pending[0]))
+            pending[0], last[0] = 0, now
+
+    return run_recording(plan, out, tick)
+
+
+def _drain(queue: Any, tick: Callable[[str, int], None]) -> None:
+    import queue as queue_mod
+
+    while True:
+        try:
+            name, n = queue.get_nowait()
+        except queue_mod.Empty:
+            return
+        tick(name, n)
+
+
+def _stop_workers(ex: ProcessPoolExecutor) -> None:
+    """Terminate the worker processes now (Ctrl-C): their unfinished recordings leave no .csv, so a rerun redoes them."""
+    stop = getattr(ex, "terminate_workers", None)     # Python >= 3.14
+    if stop is not None:
+        stop()
+        return
+    for proc in list((getattr(ex, "_processes", None) or {}).values()):
+        proc.terminate()
+
+
+def _run_local(todo: list[RecordingPlan], out: Path, workers: int, finished: Callable,
+               tick: Callable[[str, int], None]) -> None:
     import multiprocessing
 
     # spawn: no fork of a parent holding threads (tqdm, BLAS); workers import crowdsim afresh.
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx) as ex:
-        pending = {ex.submit(run_recording, p, str(out)) for p in todo}
-        try:
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for f in done:
-                    try:
-                        finished(f.result())
-                    except BrokenProcessPool as e:
-                        raise GenerateError(f"a worker process died ({e}); out of memory? Finished recordings "
-                                            "are kept: run the same command again (perhaps with fewer --workers)") from None
-        except BaseException:
-            for f in pending:
-                f.cancel()
-            raise
+    queue = ctx.Queue()
+    ex = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx, initializer=_init_worker,
+                             initargs=(queue,))
+    pending = {ex.submit(_run_in_worker, p, str(out)) for p in todo}
+    try:
+        while pending:
+            done, pending = wait(pending, timeout=_TICK_EVERY_S, return_when=FIRST_COMPLETED)
+            _drain(queue, tick)
+            for f in done:
+                try:
+                    finished(f.result())
+                except BrokenProcessPool as e:
+                    raise GenerateError(f"a worker process died ({e}); out of memory? Finished recordings "
+                                        "are kept: run the same command again (perhaps with fewer --workers)") from None
+    except KeyboardInterrupt:
+        # stop at once: waiting for the recordings in flight would take their whole simulation time
+        for f in pending:
+            f.cancel()
+        _stop_workers(ex)
+        raise
+    except BaseException:
+        for f in pending:
+            f.cancel()
+        raise
+    finally:
+        ex.shutdown(wait=True, cancel_futures=True)
+        queue.close()
+        queue.join_thread()
 
 
 def _run_ray(todo: list[RecordingPlan], out: Path, workers: int, ray_address: str | None, finished: Callable) -> None:
@@ -759,9 +859,10 @@ def _floats(text: str) -> tuple[float, ...]:
 
 
 def _parser() -> argparse.ArgumentParser:
+    from detector._cli import ArgumentParser
+
     d, r = GenerateConfig(), Randomisation()
-    p = argparse.ArgumentParser(prog=PROG, description="Generate a synthetic DROW-format data set with exact per-beam labels.",
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = ArgumentParser(prog=PROG, description="Generate a synthetic DROW-format data set with exact per-beam labels.")
     p.add_argument("out", type=Path, help="output folder ({train,val,test}/, manifest.json)")
     p.add_argument("--recordings", type=int, default=d.recordings, help="number of recordings")
     p.add_argument("--scans", type=int, default=d.scans, help="scans per recording")
@@ -801,11 +902,6 @@ def config_from_args(args: argparse.Namespace) -> GenerateConfig:
                           annotate_range=args.annotate_range, randomisation=rnd)
 
 
-def _fail(msg: str) -> int:
-    print(f"{PROG}: error: {msg}", file=sys.stderr)
-    return 2
-
-
 def _check_scenarios(config: GenerateConfig) -> None:
     """Fail early (in the parent) on an unknown scenario name or unreadable file."""
     from crowdsim.env import resolve_scenario
@@ -816,36 +912,72 @@ def _check_scenarios(config: GenerateConfig) -> None:
             resolve_scenario(s, seed=0)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """The ``crowdsim-generate`` command; returns the exit status (0 done, 2 bad option or write error, 130 interrupted)."""
-    try:
-        args = _parser().parse_args(argv)
-    except SystemExit as e:  # argparse already printed the usage and the problem
-        return int(e.code) if isinstance(e.code, int) else 2
+def _as_option(msg: str) -> str:
+    """``GenerateConfig: field 'min_beams' = -1: ...`` -> ``--min-beams = -1: ...``: name the option the user typed."""
+    import re
+
+    return re.sub(r"(?:GenerateConfig|Randomisation): field '(\w+)'", lambda m: "--" + m.group(1).replace("_", "-"),
+                  msg)
+
+
+def parse_args(argv: Sequence[str] | None = None) -> tuple[argparse.Namespace, GenerateConfig]:
+    """Parse and check every option and the output folder, without generating anything.
+
+    Raises:
+        UsageError / ValueError: naming the option (or file and field) and the value.
+    """
+    from detector._checks import check_int, check_output_dir
+
+    args = _parser().parse_args(argv)
     try:
         config = config_from_args(args)
-        config.scanner_spec()
-        _check_scenarios(config)
-        if args.workers < 1:
-            raise ValueError(f"--workers {args.workers!r} must be at least 1")
-        if args.ray_address and args.backend != "ray":
-            raise ValueError("--ray-address needs --backend ray")
-    except (ValueError, KeyError) as e:
-        return _fail(str(e.args[0] if isinstance(e, KeyError) and e.args else e))
-    try:
+    except ValueError as e:
+        raise UsageError(_as_option(str(e))) from None
+    config.scanner_spec()
+    _check_scenarios(config)
+    check_int("--workers", args.workers, lo=1)
+    if args.ray_address and args.backend != "ray":
+        raise UsageError(f"--ray-address = {args.ray_address!r}: needs --backend ray")
+    check_output_dir("OUT", args.out)
+    return args, config
+
+
+def _header(args: argparse.Namespace, config: GenerateConfig) -> str:
+    counts = dict(zip(SPLITS, split_counts(config.recordings, config.split)))
+    w = args.workers
+    return (f"{PROG}: {config.recordings} recordings x {config.scans} scans ("
+            + ", ".join(f"{s} {counts[s]}" for s in SPLITS) + f"), scanner {config.scanner}, annotate {config.annotate}, "
+            f"seed {config.seed}; {w} {args.backend} worker{'s' if w != 1 else ''} -> {args.out}")
+
+
+def empty_split_warnings(config: GenerateConfig) -> list[str]:
+    """A warning for every split that gets a fraction of the recordings but, rounded, none of them."""
+    counts = split_counts(config.recordings, config.split)
+    return [f"--split {','.join(f'{x:g}' for x in config.split)} of {config.recordings} recordings gives the {s} split "
+            f"no recording (its share is {config.recordings * f:.2g}); use more --recordings or another --split"
+            for s, f, n in zip(SPLITS, config.split, counts) if f > 0 and n == 0]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """The ``crowdsim-generate`` command; returns the exit status (0 done, 2 bad option or write error, 130 interrupted)."""
+    from detector._cli import run_main
+
+    def body(argv) -> int:
+        args, config = parse_args(argv)
+        print(_header(args, config), file=sys.stderr)
+        for w in empty_split_warnings(config):
+            print(f"{PROG}: warning: {w}", file=sys.stderr)
         result = generate(args.out, config, workers=args.workers, backend=args.backend, ray_address=args.ray_address,
                           progress=not args.no_progress)
-    except GenerateError as e:
-        return _fail(str(e))
-    except KeyboardInterrupt:
-        print(f"{PROG}: interrupted; finished recordings are kept, run the same command again to resume", file=sys.stderr)
-        return 130
-    log = result.run_log
-    print(result.summary_table())
-    rate = f", {log['scans_per_s']:.0f} scans/s" if log["scans_per_s"] else ""
-    print(f"{args.out}: {log['recordings_simulated']} recordings simulated, {log['recordings_skipped']} already there, "
-          f"{log['wall_s']:.1f} s{rate} ({log['workers']} {log['backend']} worker{'s' if log['workers'] != 1 else ''})")
-    return 0
+        log = result.run_log
+        print(result.summary_table())
+        rate = f", {log['scans_per_s']:.0f} scans/s" if log["scans_per_s"] else ""
+        print(f"{args.out}: {log['recordings_simulated']} recordings simulated, {log['recordings_skipped']} already "
+              f"there, {log['wall_s']:.1f} s{rate} ({log['workers']} {log['backend']} "
+              f"worker{'s' if log['workers'] != 1 else ''})")
+        return 0
+
+    return run_main(PROG, body, argv, interrupted="finished recordings are kept, run the same command again to resume")
 
 
 if __name__ == "__main__":  # pragma: no cover
