@@ -104,18 +104,57 @@ def suite_dir(cache_dir: Path) -> Path:
     return cache_dir / f"suite-v{SUITE_VERSION}-{hashlib.sha256(key.encode()).hexdigest()[:10]}"
 
 
-def ensure_suite(cache_dir: Path, progress: bool = True) -> Path:
-    """Simulate the suite once (resumable, atomic per recording) and return its DROW-format folder."""
-    from crowdsim.generate import GenerateError, generate
+def _say(msg: str) -> None:
+    print(f"{PROG}: {msg}", file=sys.stderr)
+
+
+def _clear_suite(root: Path) -> None:
+    """Delete every file of a cached suite that cannot be verified (only the files crowdsim-generate writes)."""
+    from detector.manifest import MANIFEST_FILE, PLAN_FILE
+
+    for name in (MANIFEST_FILE, PLAN_FILE, "run_log.json"):
+        (root / name).unlink(missing_ok=True)
+    for split in drow.SPLITS:
+        if (root / split).is_dir():
+            for f in (root / split).glob("*.bag.*"):
+                f.unlink()
+
+
+def ensure_suite(cache_dir: Path, progress: bool = True, say: Callable[[str], None] = _say) -> Path:
+    """The suite's DROW-format folder, simulated once and verified against its manifest on every use.
+
+    The manifest holds the SHA-256 of every file (:mod:`detector.manifest`): a missing or altered file makes
+    that recording re-simulated (``crowdsim-generate`` resumes it, with a line saying so), never scored as it
+    is. A manifest that cannot be read, or one without checksums (written by an older crowdsim), makes the
+    whole suite re-simulated (about a second).
+
+    Raises:
+        ValueError: the suite cannot be simulated, or is still damaged afterwards (the message says what to delete).
+    """
+    from crowdsim.generate import generate
+    from detector.manifest import DatasetError, dataset_problems, read_metadata
 
     root = suite_dir(cache_dir)
-    if not (root / "manifest.json").exists():
-        if progress:
-            print(f"{PROG}: simulating the benchmark suite v{SUITE_VERSION} once into {root}", file=sys.stderr)
-        try:
-            generate(root, suite_config(), workers=1, progress=progress)
-        except GenerateError as e:
-            raise ValueError(str(e)) from None
+    try:
+        meta = read_metadata(root)
+    except DatasetError as e:
+        say(f"{e}; re-simulating the cached suite")
+        _clear_suite(root)
+        meta = None
+    if meta is not None and meta[0] == "manifest":
+        if not all(isinstance(r, dict) and "files" in r for r in meta[1].get("recordings") or [None]):
+            say(f"the cached suite in {root} has no checksums (an older crowdsim wrote it); re-simulating it")
+            _clear_suite(root)
+        elif not dataset_problems(root):
+            return root
+    elif meta is None:
+        say(f"simulating the benchmark suite v{SUITE_VERSION} once into {root}")
+    # generate() re-simulates what is missing or altered (it says which) and rewrites the manifest
+    generate(root, suite_config(), workers=1, progress=progress, say=lambda m: say(f"cached suite: {m}"))
+    left = dataset_problems(root)
+    if left:
+        raise DatasetError(f"{root}: the cached suite is still damaged after re-simulating it ({left[0]}); "
+                           f"delete {root} to rebuild it")
     return root
 
 
@@ -205,8 +244,9 @@ def default_methods(names: Sequence[str] | None = None) -> list[Method]:
     if names is not None:
         lookup = {**{k: k for k in keys}, **{v: k for k, v in SHIPPED_NAMES.items()}}
         unknown = [n for n in names if n not in lookup]
-        if unknown:
-            raise ValueError(f"--methods: unknown {unknown}; shipped models: {keys}")
+        if unknown or not names:
+            raise ValueError(f"--methods = {','.join(names)!r}: unknown {unknown or 'empty list'}; "
+                             f"shipped models: {','.join(keys)}")
         keys = [lookup[n] for n in names]
     out = []
     for key in keys:
@@ -401,42 +441,36 @@ def _plot(path: Path, stride: int, curves: dict[str, Any], data: str) -> None:
 # the command
 # ----------------------------------------------------------------------------------------------
 def _parse_strides(args) -> list[int]:
-    if args.strides:
-        try:
-            strides = sorted({int(x) for x in args.strides.split(",") if x.strip()})
-        except ValueError:
-            raise ValueError(f"--strides {args.strides!r}: expected integers such as 1,2,3,4,5") from None
+    from detector._checks import check_int, parse_int_list
+
+    if args.strides is not None:
+        strides = parse_int_list("--strides", args.strides, lo=1)
     else:
-        strides = sorted({1, args.stride})
-    if not strides or min(strides) < 1:
-        raise ValueError(f"strides must be integers >= 1, got {strides}")
-    return strides
-
-
-def _auto_precision() -> str:
-    """bfloat16 where the CPU computes it natively (AMX / AVX512-BF16), else float32."""
-    from detector.detector import cpu_has_bf16
-
-    return "bfloat16" if cpu_has_bf16() else "float32"
+        strides = [1, check_int("--stride", args.stride, lo=1)]
+    return sorted(set(strides))
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    from detector._cli import ArgumentParser
+
+    p = ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0].replace("``", ""))
     p.add_argument("--stride", type=int, default=3, help="temporal stride to test (stride 1 is always added)")
     p.add_argument("--strides", default=None, help="comma-separated strides, e.g. 1,2,3,4,5 (overrides --stride)")
     p.add_argument("--out", type=Path, default=Path("bench_out"), help="folder for results.json/.csv and plots")
-    p.add_argument("--cache", type=Path, default=None, help="where the simulated suite is cached")
+    p.add_argument("--cache", type=Path, default=None,
+                   help="where the simulated suite is cached (default: $CROWDSIM_CACHE, else ~/.cache/crowdsim)")
     p.add_argument("--min-beams", type=int, default=DEFAULT_MIN_BEAMS,
                    help="persons hit by fewer beams are don't-care (0: the plain DROW rule, everyone counts)")
-    p.add_argument("--drow-dir", type=Path, default=None, help="real DROW data set root (its test/ split is used)")
-    p.add_argument("--drow-split", default="test")
+    p.add_argument("--drow-dir", type=Path, default=None, help="real DROW data set root (its --drow-split is scored)")
+    p.add_argument("--drow-split", default="test", help="the split of --drow-dir to score")
     p.add_argument("--no-sim", action="store_true", help="skip the simulated suite (only with --drow-dir)")
     p.add_argument("--ckpt", action="append", default=[], metavar="NAME=PATH", help="add a checkpoint as a row")
     p.add_argument("--methods", default=None, help="comma-separated subset of the shipped models: DR-SPAAM,DROW3,DROW")
     p.add_argument("--no-shipped", action="store_true", help="run only the --ckpt checkpoints")
-    p.add_argument("--precision", choices=("auto", "float32", "bfloat16"), default="auto")
-    p.add_argument("--device", default="cpu")
+    p.add_argument("--precision", choices=("float32", "bfloat16"), default="float32",
+                   help="the networks' arithmetic; bfloat16 rows are marked [bf16] and differ from float32's by a "
+                        "few tenths of a point (fast only with bf16 units: AMX / AVX512-BF16, or a GPU)")
+    p.add_argument("--device", default="cpu", help="torch device: cpu or cuda")
     p.add_argument("--rerun", type=Path, default=None, metavar="FILE.rrd", help="record scans, truth and detections")
     p.add_argument("--burn-in", type=int, default=BURN_IN,
                    help="simulated suite: the first scans of each recording are streamed but not scored")
@@ -446,56 +480,108 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """Parse and check every option, checkpoint and output path, without simulating or scoring anything.
+
+    Adds ``strides`` (sorted list) and ``methods`` (:class:`Method` rows) to the namespace.
+
+    Raises:
+        ValueError (UsageError, CheckpointError, DatasetError): naming the option or file and the value.
+    """
+    from detector._checks import UsageError, check_int, check_output_dir, check_output_file
+    from detector.detector import parse_device
+
     args = _parser().parse_args(argv)
-    try:
-        return _run(args)
-    except (ValueError, OSError) as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
-        return 2
+    args.strides = _parse_strides(args)
+    check_int("--min-beams", args.min_beams, lo=0)
+    check_int("--burn-in", args.burn_in, lo=0)
+    if args.max_scans is not None:
+        check_int("--max-scans", args.max_scans, lo=1)
+        if not args.no_sim and args.burn_in >= args.max_scans:
+            raise UsageError(f"--burn-in = {args.burn_in} with --max-scans = {args.max_scans}: no scan would be "
+                             "scored (the first --burn-in scans of each recording are not)")
+    if args.no_sim and args.drow_dir is None:
+        raise UsageError("--no-sim needs --drow-dir (there would be nothing to score)")
+    if args.drow_dir is not None and not (args.drow_dir / args.drow_split).is_dir():
+        raise UsageError(f"--drow-dir = {str(args.drow_dir)!r}: no folder {args.drow_split!r} in it (--drow-split)")
+    parse_device(args.device)
+    check_output_dir("--out", args.out)
+    if args.cache is not None:
+        check_output_dir("--cache", args.cache)
+    if args.rerun is not None:
+        check_output_file("--rerun", args.rerun, suffix=".rrd")
+    if args.no_shipped:
+        methods = []
+    else:
+        methods = default_methods([m.strip() for m in args.methods.split(",") if m.strip()] if args.methods else None)
+    for spec in args.ckpt:
+        name, sep, path = spec.partition("=")
+        if not sep or not name or not path:
+            raise UsageError(f"--ckpt = {spec!r}: expected NAME=PATH")
+        methods.append(method_from_checkpoint(name, Path(path)))
+    if not methods:
+        raise UsageError("no detectors to run: --no-shipped and no --ckpt NAME=PATH")
+    names = [m.name for m in methods]
+    if len(set(names)) != len(names):
+        raise UsageError(f"--ckpt: the row names {names} are not unique")
+    args.methods = methods
+    return args
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from detector._cli import run_main
+
+    return run_main(PROG, lambda a: _run(parse_args(a)), argv,
+                    interrupted="nothing was written to --out; the simulated suite stays cached")
+
+
+def _header(args, precision: str, datasets) -> str:
+    """The opening line: what runs where, and on how much data (so a table is never read without it)."""
+    from detector._cli import torch_summary
+
+    parts = []
+    for data, seqs, simulated in datasets:
+        gt_ignore = ground_truth_arrays(seqs, args.min_beams if simulated else 0)[2]
+        size = (f"{len(seqs)} recordings, {sum(s.scans.shape[0] for s in seqs):,} scans, "
+                f"{sum(len(s.annotated_rows) for s in seqs):,} scored, {int((~gt_ignore).sum()):,} of "
+                f"{len(gt_ignore):,} persons counted")
+        parts.append(f"suite v{SUITE_VERSION} ({size}"
+                     + (f"; >= {args.min_beams} beams" if args.min_beams else "") + ")" if simulated
+                     else f"{data} ({size})")
+    return (f"{PROG}: {precision} on {torch_summary(args.device)}; " + "; ".join(parts)
+            + f"; strides {','.join(map(str, args.strides))}; {len(args.methods)} methods")
 
 
 def _run(args) -> int:
     from tqdm import tqdm
 
     from detector.eval_cli import context_rows
+    from detector.manifest import check_dataset
 
-    strides = _parse_strides(args)
-    precision = _auto_precision() if args.precision == "auto" else args.precision
-    if args.no_shipped:
-        methods = []
-    else:
-        methods = default_methods([m.strip() for m in args.methods.split(",") if m.strip()] if args.methods else None)
-    for spec in args.ckpt:
-        if "=" not in spec:
-            raise ValueError(f"--ckpt {spec!r}: expected NAME=PATH")
-        name, path = spec.split("=", 1)
-        methods.append(method_from_checkpoint(name, Path(path)))
-    if not methods:
-        raise ValueError("no detectors to run: the shipped models are missing and no --ckpt was given")
-    if args.min_beams < 0:
-        raise ValueError(f"--min-beams {args.min_beams}: must be >= 0")
-
-    if args.max_scans is not None and args.max_scans < 1:
-        raise ValueError(f"--max-scans {args.max_scans}: must be >= 1")
-    if args.burn_in < 0:
-        raise ValueError(f"--burn-in {args.burn_in}: must be >= 0")
+    strides, methods, precision = args.strides, args.methods, args.precision
     datasets: list[tuple[str, list[BenchSequence], bool]] = []
     if not args.no_sim:
         root = ensure_suite(args.cache or default_cache_dir(), progress=not args.quiet)
-        datasets.append(("sim", load_sequences(root / "test", with_beams=True, max_scans=args.max_scans,
-                                               burn_in=args.burn_in), True))
+        try:
+            seqs = load_sequences(root / "test", with_beams=True, max_scans=args.max_scans, burn_in=args.burn_in)
+        except ValueError as e:
+            raise ValueError(f"{e} (the cached suite is damaged: delete {root} to re-simulate it)") from None
+        datasets.append(("sim", seqs, True))
     if args.drow_dir is not None:
+        check_dataset(args.drow_dir, [args.drow_split])
         split_dir = args.drow_dir / args.drow_split
         datasets.append((f"DROW {args.drow_split}",
                          load_sequences(split_dir, with_beams=False, max_scans=args.max_scans), False))
+    for data, seqs, _ in datasets:
+        if not sum(len(s.annotated_rows) for s in seqs):
+            raise ValueError(f"{data}: no annotated scan to score (--burn-in = {args.burn_in}, "
+                             f"--max-scans = {args.max_scans}; its recordings have "
+                             f"{max(s.scans.shape[0] for s in seqs)} scans at most)")
     # Both the simulated suite and DROW use the S300 as DROW recorded it; the scanner spec is the one
     # source of its beam angles.
     beam_angles = get_scanner("drow").beam_angles()
-    if not datasets:
-        raise ValueError("--no-sim needs --drow-dir")
+    print(_header(args, precision, datasets), flush=True)
 
-    args.out.mkdir(parents=True, exist_ok=True)
     rows: list[dict] = []
     results: dict[tuple[str, int, str], Any] = {}
     all_dets: dict[tuple[str, int, str], Detections] = {}
@@ -503,6 +589,7 @@ def _run(args) -> int:
 
     # one detector per method; every stream starts with its reset()
     detectors = {m.name: m.build(precision, args.device, beam_angles) for m in methods}
+    label = "" if precision == "float32" else " [bf16]"
     for data, seqs, simulated in datasets:
         gt = ground_truth_arrays(seqs, args.min_beams if simulated else 0)
         for stride in strides:
@@ -518,13 +605,16 @@ def _run(args) -> int:
                 res = score(dets, *gt, num_frames=sum(len(x.annotated_rows) for x in seqs))
                 results[(data, stride, m.name)] = res
                 all_dets[(data, stride, m.name)] = dets
-                rows.append(_row(data, stride, m.name, res, dets, int(gt[2].sum())))
+                rows.append({**_row(data, stride, m.name + label, res, dets, int(gt[2].sum())),
+                             "precision": precision})
 
+    args.out.mkdir(parents=True, exist_ok=True)
     print(_fmt_table(rows))
     if len(datasets) > 1:
         print("\n" + _side_by_side(rows, [d for d, _, _ in datasets]))
     info = {"suite_version": SUITE_VERSION, "strides": strides, "min_beams": args.min_beams, "burn_in": args.burn_in,
-            "precision": precision, "methods": [{"name": m.name, "model": m.model, "ckpt": str(m.ckpt)} for m in methods],
+            "precision": precision, "device": args.device,
+            "methods": [{"name": m.name, "model": m.model, "ckpt": str(m.ckpt)} for m in methods],
             "datasets": {d: {"sequences": len(s), "scans": int(sum(x.scans.shape[0] for x in s)),
                              "scored_scans": int(sum(len(x.annotated_rows) for x in s)),
                              "persons": int(sum(sum(len(p) for p in x.persons) for x in s))}
@@ -535,13 +625,14 @@ def _run(args) -> int:
     with open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
-        w.writerows(rows)
+        w.writerows([{k: ("" if isinstance(v, float) and not np.isfinite(v) else v) for k, v in r.items()}
+                     for r in rows])
     os.replace(tmp, args.out / "results.csv")
     for data, _, _ in datasets:
         tag = "" if data == "sim" else "_" + data.replace(" ", "_").lower()
         for stride in strides:
             _plot(args.out / f"pr_stride{stride}{tag}.png", stride,
-                  {m.name: results[(data, stride, m.name)] for m in methods}, data)
+                  {m.name + label: results[(data, stride, m.name)] for m in methods}, data)
     if args.rerun is not None:
         _record(args.rerun, datasets, strides, methods, all_dets, args.min_beams)
     print(f"\nwrote {args.out / 'results.json'}, {args.out / 'results.csv'} and "
