@@ -42,7 +42,7 @@ from detector.jsonio import write_json_atomic
 from detector.postprocess import PostprocessConfig
 
 __all__ = ["evaluate_frames", "ScanPrediction", "RecordingPredictions", "predict_recording", "predict_split",
-           "score_predictions", "context_rows", "tune_voting", "main", "VOTING_BIN_SIZES"]
+           "score_predictions", "context_rows", "scans_fed", "tune_voting", "parse_args", "main", "VOTING_BIN_SIZES"]
 
 #: bin sizes the tuner may pick: each splits the default grid (30 m x 20 m) into whole bins
 VOTING_BIN_SIZES = (0.05, 0.08, 0.1, 0.125, 0.2, 0.25)
@@ -141,19 +141,59 @@ def predict_recording(detector, rec, stride: int = 1, context: int = 1) -> Recor
     return RecordingPredictions(rec.name, tuple(out[a] for a in range(len(ann_rows))))
 
 
+class _Ticking:
+    """A detector seen through :func:`predict_recording` that advances a progress bar on every scan it is fed."""
+
+    def __init__(self, det, tick) -> None:
+        self.det, self.tick = det, tick
+
+    def reset(self) -> None:
+        self.det.reset()
+
+    def check_scan(self, scan):
+        return self.det.check_scan(scan)
+
+    def observe(self, scan) -> None:
+        self.det.observe(scan)
+        self.tick(1)
+
+    def predict(self, scan):
+        out = self.det.predict(scan)
+        self.tick(1)
+        return out
+
+
+def scans_fed(rec, stride: int, context: int) -> int:
+    """How many scans :func:`predict_recording` feeds the detector for ``rec`` (the progress bar's total)."""
+    rows = rec.annotation_index()
+    if context > 0:
+        return int(sum(len(context_rows(int(r), stride, context)) for r in rows))
+    last = {}
+    for r in rows.tolist():
+        last[r % stride] = max(last.get(r % stride, -1), r)
+    return int(sum(len(range(phase, end + 1, stride)) for phase, end in last.items()))
+
+
 def predict_split(detector, root: str | Path, split: str, stride: int = 1, context: int = 1,
                   progress: bool = True) -> list[RecordingPredictions]:
-    """:func:`predict_recording` over every recording of ``ROOT/<split>``."""
+    """:func:`predict_recording` over every recording of ``ROOT/<split>``.
+
+    Every recording is read (and so checked) before the detector runs; the progress bar counts scans.
+    """
     from tqdm import tqdm
 
     from detector.drow import list_recordings, read_recording
 
     paths = list_recordings(Path(root) / split)
     if not paths:
-        raise ValueError(f"crowdsim-eval: no recordings in {Path(root) / split}")
+        raise ValueError(f"no recordings (*.bag.csv) in {Path(root) / split}")
+    recs = [read_recording(p) for p in paths]
     preds = []
-    for p in tqdm(paths, desc=f"{split}", disable=not progress, leave=False):
-        preds.append(predict_recording(detector, read_recording(p), stride=stride, context=context))
+    with tqdm(total=sum(scans_fed(r, stride, context) for r in recs), desc=split, unit="scan",
+              disable=not progress, leave=False, file=sys.stderr) as bar:
+        det = _Ticking(detector, bar.update)
+        for rec in recs:
+            preds.append(predict_recording(det, rec, stride=stride, context=context))
     return preds
 
 
@@ -269,11 +309,15 @@ def plot_pr(overall: EvalResult, path: Path, label: str) -> None:
 # the command
 
 
+PROG = "crowdsim-eval"
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="crowdsim-eval", description=__doc__.split("\n\n")[0].replace("``", ""),
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    from detector._cli import ArgumentParser
+
+    p = ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0].replace("``", ""))
     p.add_argument("data_dir", help="DROW-format dataset root")
-    p.add_argument("--split", default="test")
+    p.add_argument("--split", default="test", help="the split to score")
     p.add_argument("--ckpt", required=True, help="checkpoint ({'model_state': ...}: published or ours)")
     p.add_argument("--model", default="DR-SPAAM", help="DR-SPAAM, DROW3 or DROW")
     p.add_argument("--num-scans", type=int, default=None, help="DROW: scans fused (default: checkpoint's, else 5)")
@@ -285,44 +329,78 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder (results.json, curves.npz, pr_curve.png)")
     p.add_argument("--postprocess", choices=["nms", "voting"], default="nms", help="grouping (when not tuned)")
     p.add_argument("--tune-postprocess", action="store_true", help="tune the voting on --tune-split with Optuna")
-    p.add_argument("--tune-split", default="val")
-    p.add_argument("--trials", type=int, default=50)
+    p.add_argument("--tune-split", default="val", help="the split the voting is tuned on")
+    p.add_argument("--trials", type=int, default=50, help="tuning trials")
     p.add_argument("--seed", type=int, default=0, help="seed of the tuner")
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--precision", choices=["float32", "bfloat16", "fp32", "bf16"], default="float32")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--device", default="cpu", help="torch device: cpu or cuda")
+    p.add_argument("--precision", choices=["float32", "bfloat16", "fp32", "bf16"], default="float32",
+                   help="the network's arithmetic (bfloat16: autocast; fast only with bf16 units or a GPU)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """Parse and check every option, the data set and the output folder, without loading a network.
+
+    Raises:
+        ValueError (UsageError, DatasetError): naming the option or the file and the value.
+    """
+    from detector._checks import UsageError, check_input_file, check_int, check_output_dir
+    from detector.detector import canonical_model_name, parse_device
+    from detector.drow import list_recordings
+    from detector.manifest import check_dataset
+
+    a = build_parser().parse_args(argv)
+    try:
+        a.model = canonical_model_name(a.model)
+    except ValueError as e:
+        raise UsageError(f"--model = {a.model!r}: {e}") from None
+    check_int("--stride", a.stride, lo=1)
+    check_int("--trials", a.trials, lo=1)
+    check_int("--seed", a.seed, lo=0)
+    for opt, v in (("--num-scans", a.num_scans), ("--window-size", a.window_size)):
+        if v is not None:
+            check_int(opt, v, lo=1)
+    if a.context is not None:
+        check_int("--context", a.context, lo=0)
+    parse_device(a.device)
+    check_input_file("--ckpt", a.ckpt)
+    root = Path(a.data_dir)
+    if not root.is_dir():
+        raise UsageError(f"DATA_DIR = {a.data_dir!r}: no such folder")
+    splits = [a.split] + ([a.tune_split] if a.tune_postprocess else [])
+    for opt, split in zip(("--split", "--tune-split"), splits):
+        if not (root / split).is_dir() or not list_recordings(root / split):
+            raise UsageError(f"{opt} = {split!r}: no recordings (*.bag.csv) in {root / split}")
+    check_dataset(root, splits)
+    check_output_dir("--out", a.out)
+    return a
 
 
 def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
     """``crowdsim-eval`` as a function; returns the JSON dict it writes."""
-    from detector.detector import Detector, canonical_model_name
+    from detector._cli import torch_summary
+    from detector.detector import Detector
     from detector.drow import laser_phi, list_recordings, read_recording
 
-    a = build_parser().parse_args(argv)
-    model = canonical_model_name(a.model)
-    if a.stride < 1:
-        raise ValueError(f"crowdsim-eval: --stride {a.stride} must be >= 1")
-    if a.trials < 1:
-        raise ValueError(f"crowdsim-eval: --trials {a.trials} must be >= 1")
+    a = parse_args(argv)
+    model = a.model
     root, out = Path(a.data_dir), Path(a.out)
-    paths = list_recordings(root / a.split) if (root / a.split).is_dir() else []
-    if not paths:
-        raise ValueError(f"crowdsim-eval: no recordings in {root / a.split}")
+    paths = list_recordings(root / a.split)
     num_beams = read_recording(paths[0]).num_beams
     det = Detector(a.ckpt, model=model, num_scans=a.num_scans, window_size=a.window_size, device=a.device,
                    beam_angles=laser_phi(num_beams), precision=a.precision)
     context = a.context if a.context is not None else DEFAULT_CONTEXT.get(model, det.num_scans)
-    if context < 0:
-        raise ValueError(f"crowdsim-eval: --context {context} must be >= 0")
     progress = not a.no_progress
     t0 = time.perf_counter()
+    precision = str(det.dtype).replace("torch.", "")
+    print(f"{PROG}: {model} ({Path(a.ckpt).name}) in {precision} on {torch_summary(det.device)}; "
+          f"{root / a.split}: {len(paths)} recordings; stride {a.stride}, context {context}, "
+          f"{'voting tuned on ' + a.tune_split if a.tune_postprocess else a.postprocess}", flush=True)
 
     config = PostprocessConfig(method=a.postprocess)
     tuning = None
     if a.tune_postprocess:
-        if not (root / a.tune_split).is_dir() or not list_recordings(root / a.tune_split):
-            raise ValueError(f"crowdsim-eval --tune-postprocess: no recordings in {root / a.tune_split}")
         val_preds = predict_split(det, root, a.tune_split, a.stride, context, progress)
         config, tuning = tune_voting(val_preds, det, a.trials, seed=a.seed)
         tuning["split"] = a.tune_split
@@ -340,7 +418,7 @@ def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
     result = {
         "model": model, "ckpt": str(a.ckpt), "data_dir": str(root), "split": a.split, "stride": a.stride,
         "context": context, "num_scans": det.num_scans, "window_size": det.window_size,
-        "precision": str(det.dtype).replace("torch.", ""), "device": str(det.device),
+        "precision": precision, "device": str(det.device),
         "postprocess": dataclasses.asdict(config), "tuning": tuning,
         "num_recordings": len(preds), "num_annotated_scans": sum(counts.values()),
         "overall": overall.to_dict(),
@@ -360,12 +438,9 @@ def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    try:
-        run(argv)
-    except ValueError as e:
-        print(f"crowdsim-eval: error: {e}", file=sys.stderr)
-        return 2
-    return 0
+    from detector._cli import run_main
+
+    return run_main(PROG, lambda a: (run(a), 0)[1], argv, interrupted="nothing was written to --out")
 
 
 if __name__ == "__main__":  # pragma: no cover
