@@ -51,7 +51,8 @@ from detector.detector import build_model, canonical_model_name
 from detector.drow import DrowSamples, list_recordings
 from detector.torch_data import DrowTorchDataset, collate_samples
 
-__all__ = ["TrainArgs", "parse_args", "train", "main", "lr_at", "DEFAULT_NUM_SCANS"]
+__all__ = ["TrainArgs", "build_parser", "parse_args", "check_args", "check_paths", "output_paths", "train", "main",
+           "lr_at", "DEFAULT_NUM_SCANS"]
 
 DEFAULT_NUM_SCANS = {"DR-SPAAM": 10, "DROW3": 1, "DROW": 5}
 # arguments that change the trajectory: a resumed run must use the same ones
@@ -59,102 +60,166 @@ _RESUME_FIXED = ("model", "num_scans", "scan_stride", "epochs", "batch_size", "c
                  "seed", "lr_start", "lr_end", "window_size", "flip_prob", "train_split", "init_from")
 
 
+PROG = "crowdsim-train"
+
+
+def _opt(default: Any, help: str, **meta: Any) -> Any:
+    """A :class:`TrainArgs` field: its default and the help of its command-line option (``--<name>``)."""
+    return dataclasses.field(default=default, metadata={"help": help, **meta})
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainArgs:
-    data_dir: str
-    model: str = "DR-SPAAM"
-    num_scans: int = 10
-    scan_stride: int = 1
-    out: str = "checkpoints/model.pt"
-    epochs: int = 40
-    batch_size: int = 8
-    crop_points: int = 64
-    precision: str = "fp32"
-    device: str = "cpu"
-    seed: int = 0
-    resume: bool = False
-    workers: int = 0
-    max_steps: int | None = None
-    checkpoint_every: int = 500
-    lr_start: float = 1e-3
-    lr_end: float = 1e-6
-    window_size: int = 11
-    flip_prob: float = 0.5
-    train_split: str = "train"
-    val_split: str = "val"
-    val_max_samples: int | None = None
-    half: bool = False
-    progress: bool = True
-    init_from: str | None = None
+    """One training run, as ``crowdsim-train`` takes it: one command-line option per field (``--num-scans`` for
+    ``num_scans``), its help and default written once, here (:func:`build_parser` reads them).
+
+    Validated on construction: a bad value raises :class:`~detector._checks.UsageError` (a ValueError)
+    naming the option and the value. The file system (data, checkpoints, output paths) is checked by
+    :func:`check_paths`, which :func:`train` calls before it starts.
+    """
+
+    data_dir: str = _opt(None, "DROW-format dataset root (with train/ and optionally val/)", positional=True)
+    model: str = _opt("DR-SPAAM", "DR-SPAAM, DROW3 or DROW (T scans)")
+    num_scans: int | None = _opt(None, "T scans per sample, the newest annotated (default: 10 DR-SPAAM, 5 DROW, "
+                                       "1 DROW3)", type=int)
+    scan_stride: int = _opt(1, "temporal stride between the T scans")
+    out: str = _opt("checkpoints/model.pt", "checkpoint path (resume source); also <out>.best.pt and .final.pt")
+    epochs: int = _opt(40, "epochs of the learning-rate schedule")
+    batch_size: int = _opt(8, "annotated scans per optimizer step")
+    crop_points: int = _opt(64, "contiguous cutouts per sample; 0: whole scans")
+    precision: str = _opt("fp32", "fp32, or bf16 autocast (fast only with bf16 units or a GPU)",
+                          choices=("fp32", "bf16"))
+    device: str = _opt("cpu", "torch device: cpu or cuda")
+    seed: int = _opt(0, "seed of the data order, augmentation, initialisation and dropout")
+    resume: bool = _opt(False, "continue from --out if it exists")
+    workers: int = _opt(0, "DataLoader worker processes")
+    max_steps: int | None = _opt(None, "stop (with a checkpoint) after this many steps", type=int)
+    checkpoint_every: int = _opt(500, "steps between checkpoints")
+    lr_start: float = _opt(1e-3, "learning rate at the first step")
+    lr_end: float = _opt(1e-6, "learning rate at the last step (exponential decay)")
+    window_size: int = _opt(11, "DR-SPAAM attention window (paper: 11)")
+    flip_prob: float = _opt(0.5, "left-right flip augmentation probability")
+    train_split: str = _opt("train", "the split trained on")
+    val_split: str = _opt("val", "validated each epoch when DATA_DIR/<split> exists")
+    val_max_samples: int | None = _opt(None, "validate on the first N samples only (0: no validation; "
+                                             "default: all)", type=int)
+    half: bool = _opt(False, "store the model-only .best/.final copies in float16")
+    progress: bool = _opt(True, "no tqdm progress bar", option="--no-progress")
+    init_from: str | None = _opt(None, "start from these weights (a fresh optimizer and schedule: fine-tuning, "
+                                       "warm starts)", type=str, metavar="CKPT")
+
+    def __post_init__(self) -> None:
+        from detector._checks import UsageError
+
+        try:
+            model = canonical_model_name(self.model)
+        except ValueError:
+            raise UsageError(f"--model = {self.model!r}: must be one of DR-SPAAM, DROW3, DROW") from None
+        object.__setattr__(self, "model", model)
+        if self.num_scans is None:
+            object.__setattr__(self, "num_scans", DEFAULT_NUM_SCANS[model])
+        check_args(self)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of :class:`TrainArgs`: one option per field, with the field's default and help."""
+    from detector._cli import ArgumentParser
+
+    p = ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0].replace("``", ""))
+    for f in dataclasses.fields(TrainArgs):
+        m = f.metadata
+        if m.get("positional"):
+            p.add_argument(f.name, help=m["help"])
+        elif isinstance(f.default, bool):
+            p.add_argument(m.get("option", "--" + f.name.replace("_", "-")), dest=f.name, help=m["help"],
+                           action="store_false" if f.default else "store_true")
+        else:
+            p.add_argument(m.get("option", "--" + f.name.replace("_", "-")), dest=f.name, default=f.default,
+                           type=m.get("type", type(f.default)), choices=m.get("choices"), metavar=m.get("metavar"),
+                           help=m["help"])
+    return p
 
 
 def parse_args(argv: Sequence[str] | None = None) -> TrainArgs:
-    p = argparse.ArgumentParser(prog="crowdsim-train", description=__doc__.split("\n\n")[0].replace("``", ""),
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("data_dir", help="DROW-format dataset root (with train/ and optionally val/)")
-    p.add_argument("--model", default="DR-SPAAM", help="DR-SPAAM, DROW3 or DROW (T scans)")
-    p.add_argument("--num-scans", type=int, default=None,
-                   help="T scans per sample, the newest annotated (default: 10 DR-SPAAM, 5 DROW, 1 DROW3)")
-    p.add_argument("--scan-stride", type=int, default=1, help="temporal stride between the T scans")
-    p.add_argument("--out", default="checkpoints/model.pt", help="checkpoint path (resume source)")
-    p.add_argument("--epochs", type=int, default=40)
-    p.add_argument("--batch-size", type=int, default=8)
-    p.add_argument("--crop-points", type=int, default=64, help="contiguous cutouts per sample; 0: whole scans")
-    p.add_argument("--precision", choices=["fp32", "bf16"], default="fp32", help="bf16: autocast")
-    p.add_argument("--device", default="cpu", help="cpu or cuda")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--resume", action="store_true", help="continue from --out if it exists")
-    p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
-    p.add_argument("--max-steps", type=int, default=None, help="stop (with a checkpoint) after this many steps")
-    p.add_argument("--checkpoint-every", type=int, default=500, help="steps between checkpoints")
-    p.add_argument("--lr-start", type=float, default=1e-3)
-    p.add_argument("--lr-end", type=float, default=1e-6)
-    p.add_argument("--window-size", type=int, default=11, help="DR-SPAAM attention window (paper: 11)")
-    p.add_argument("--flip-prob", type=float, default=0.5, help="left-right flip augmentation probability")
-    p.add_argument("--train-split", default="train")
-    p.add_argument("--val-split", default="val", help="validated each epoch when DATA_DIR/<split> exists")
-    p.add_argument("--val-max-samples", type=int, default=None,
-                   help="validate on the first N samples only (0: no validation)")
-    p.add_argument("--half", action="store_true", help="store the model-only .best/.final copies in float16")
-    p.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
-    p.add_argument("--init-from", default=None, metavar="CKPT",
-                   help="start from these weights (a fresh optimizer and schedule: fine-tuning, warm starts)")
-    a = p.parse_args(argv)
-    model = canonical_model_name(a.model)
-    num_scans = DEFAULT_NUM_SCANS[model] if a.num_scans is None else a.num_scans
-    args = TrainArgs(data_dir=a.data_dir, model=model, num_scans=num_scans, scan_stride=a.scan_stride, out=a.out,
-                     epochs=a.epochs, batch_size=a.batch_size, crop_points=a.crop_points, precision=a.precision,
-                     device=a.device, seed=a.seed, resume=a.resume, workers=a.workers, max_steps=a.max_steps,
-                     checkpoint_every=a.checkpoint_every, lr_start=a.lr_start, lr_end=a.lr_end,
-                     window_size=a.window_size, flip_prob=a.flip_prob, train_split=a.train_split,
-                     val_split=a.val_split, val_max_samples=a.val_max_samples, half=a.half,
-                     progress=not a.no_progress, init_from=a.init_from)
-    check_args(args)
-    return args
+    """The command line as a validated :class:`TrainArgs` (the file system is :func:`check_paths`'s).
+
+    Raises:
+        UsageError: a bad option or value, naming it.
+    """
+    return TrainArgs(**vars(build_parser().parse_args(argv)))
 
 
 def check_args(a: TrainArgs) -> None:
-    def bad(name: str, why: str) -> None:
-        raise ValueError(f"crowdsim-train: --{name.replace('_', '-')} = {getattr(a, name)!r}: {why}")
+    """Every value of ``a`` in range (see :class:`TrainArgs`); raises UsageError naming the option."""
+    from detector._checks import UsageError, check_int, check_number
+    from detector.detector import parse_device
+
+    def opt(name: str) -> str:
+        return "--" + name.replace("_", "-")
 
     for name, low in (("num_scans", 1), ("scan_stride", 1), ("epochs", 1), ("batch_size", 1), ("crop_points", 0),
-                      ("workers", 0), ("checkpoint_every", 1), ("window_size", 1)):
-        if getattr(a, name) < low:
-            bad(name, f"must be >= {low}")
+                      ("workers", 0), ("checkpoint_every", 1), ("window_size", 1), ("seed", 0)):
+        check_int(opt(name), getattr(a, name), lo=low)
     if a.model == "DROW3" and a.num_scans != 1:
-        bad("num_scans", "DROW3 is the single-scan model; use --model DROW for T > 1")
-    if a.val_max_samples is not None and a.val_max_samples < 0:
-        bad("val_max_samples", "must be >= 0")
-    if a.max_steps is not None and a.max_steps < 1:
-        bad("max_steps", "must be >= 1")
-    if not (0 < a.lr_end <= a.lr_start):
-        bad("lr_end", f"must lie in (0, lr_start = {a.lr_start}]")
-    if not 0.0 <= a.flip_prob <= 1.0:
-        bad("flip_prob", "must lie in [0, 1]")
+        raise UsageError(f"--num-scans = {a.num_scans}: DROW3 is the single-scan model; use --model DROW for T > 1")
+    if a.val_max_samples is not None:
+        check_int("--val-max-samples", a.val_max_samples, lo=0)
+    if a.max_steps is not None:
+        check_int("--max-steps", a.max_steps, lo=1)
+    lr_start = check_number("--lr-start", a.lr_start, lo=0.0, lo_open=True)
+    check_number("--lr-end", a.lr_end, lo=0.0, hi=lr_start, lo_open=True)
+    check_number("--flip-prob", a.flip_prob, lo=0.0, hi=1.0)
     if a.precision not in ("fp32", "bf16"):
-        bad("precision", "must be fp32 or bf16")
-    if torch.device(a.device).type == "cuda" and not torch.cuda.is_available():
-        bad("device", "CUDA is not available")
+        raise UsageError(f"--precision = {a.precision!r}: must be fp32 or bf16")
+    try:
+        parse_device(a.device)
+    except ValueError as e:
+        raise UsageError(f"--device = {a.device!r}: {e}") from None
+    for name in ("data_dir", "out", "train_split", "val_split"):
+        if not isinstance(getattr(a, name), str) or not getattr(a, name):
+            raise UsageError(f"{opt(name) if name != 'data_dir' else 'DATA_DIR'} = {getattr(a, name)!r}: "
+                             "must be a non-empty path or name")
+
+
+def output_paths(a: TrainArgs) -> tuple[Path, Path, Path]:
+    """``--out``, its best-validation copy ``<stem>.best.pt`` and its final copy ``<stem>.final.pt``."""
+    out = Path(a.out)
+    return out, out.with_name(out.stem + ".best.pt"), out.with_name(out.stem + ".final.pt")
+
+
+def check_paths(a: TrainArgs) -> None:
+    """The file system before training starts: the data set, the checkpoint to start from, every output path.
+
+    An existing ``--out`` is only ever continued (``--resume``), never overwritten: a checkpoint there
+    without ``--resume``, or a file that is not a checkpoint, is refused.
+
+    Raises:
+        UsageError: naming the option and the path. DatasetError: an unfinished or damaged generated data set.
+    """
+    from detector._checks import UsageError, check_input_file, check_output_file
+    from detector.checkpoint import CheckpointError
+    from detector.manifest import check_dataset
+
+    root = Path(a.data_dir)
+    if not root.is_dir():
+        raise UsageError(f"DATA_DIR = {a.data_dir!r}: no such folder")
+    if not (root / a.train_split).is_dir() or not list_recordings(root / a.train_split):
+        raise UsageError(f"--train-split = {a.train_split!r}: no recordings (*.bag.csv) in {root / a.train_split}")
+    validate = a.val_max_samples != 0 and (root / a.val_split).is_dir()
+    check_dataset(root, [a.train_split] + ([a.val_split] if validate else []))
+    if a.init_from is not None:
+        check_input_file("--init-from", a.init_from)
+    out, best, final = output_paths(a)
+    for what, path in (("--out", out), ("--out's best copy", best), ("--out's final copy", final)):
+        check_output_file(what, path)
+    if out.exists() and not a.resume:
+        try:
+            load_checkpoint(out)
+            what = "holds a checkpoint"
+        except CheckpointError as e:
+            what = f"exists and is not a readable checkpoint ({str(e).split(': ', 1)[-1]})"
+        raise UsageError(f"--out = {str(out)!r}: {what}; it is not overwritten: --resume continues a checkpoint, "
+                         "or choose another --out")
 
 
 def lr_at(step: int, total_steps: int, lr_start: float, lr_end: float) -> float:
@@ -241,15 +306,22 @@ def validate(net: torch.nn.Module, data: DrowTorchDataset, device: torch.device,
 
 
 def train(args: TrainArgs, step_callback: Callable[[int, float], None] | None = None) -> dict[str, Any]:
-    """Run (or resume) a training run; returns ``{"losses": [...this invocation's steps...], ...}``."""
+    """Run (or resume) a training run; returns ``{"losses": [...this invocation's steps...], ...}``.
+
+    Raises:
+        ValueError: bad paths or data (:func:`check_paths`, a malformed recording: every one is read before
+            the first step), an unreadable, non-finite or unfitting checkpoint, a ``--resume`` with other
+            settings, or a non-finite loss (before its optimizer step; the last checkpoint is kept).
+    """
+    from detector._cli import torch_summary
+
     check_args(args)
+    check_paths(args)
     device = torch.device(args.device)
     if device.type == "cuda":
         torch.backends.cudnn.deterministic = True
         torch.backends.cudnn.benchmark = False
-    out = Path(args.out)
-    best_path = out.with_name(out.stem + ".best.pt")
-    final_path = out.with_name(out.stem + ".final.pt")
+    out, best_path, final_path = output_paths(args)
     torch.manual_seed(args.seed)
     if args.precision == "bf16" and device.type == "cpu":
         from detector.detector import cpu_has_bf16
@@ -260,16 +332,17 @@ def train(args: TrainArgs, step_callback: Callable[[int, float], None] | None = 
 
     # --- data -------------------------------------------------------------------------------
     root = Path(args.data_dir)
-    if not (root / args.train_split).is_dir():
-        raise ValueError(f"crowdsim-train: {root / args.train_split} is not a directory")
     cutout = CutoutConfig(fixed=args.model != "DROW")
     train_samples = DrowSamples(root, args.train_split, num_scans=args.num_scans, stride=args.scan_stride)
     if len(train_samples) == 0:
-        raise ValueError(f"crowdsim-train: no annotated scans in {root / args.train_split}")
+        raise ValueError(f"no annotated scans in {root / args.train_split}")
+    # read every recording now: a malformed line fails here, naming its file, not an hour into an epoch
+    train_samples.read_all(keep=args.workers == 0)
     train_data = TrainItems(DrowTorchDataset(train_samples, cutout), args.seed, args.crop_points, args.flip_prob)
     val_data = None
     if args.val_max_samples != 0 and (root / args.val_split).is_dir() and list_recordings(root / args.val_split):
         val_samples = DrowSamples(root, args.val_split, num_scans=args.num_scans, stride=args.scan_stride)
+        val_samples.read_all()
         val_data = DrowTorchDataset(val_samples, cutout) if len(val_samples) else None
     steps_per_epoch = math.ceil(len(train_samples) / args.batch_size)
     total_steps = args.epochs * steps_per_epoch
@@ -294,23 +367,34 @@ def train(args: TrainArgs, step_callback: Callable[[int, float], None] | None = 
         train_set["init_from"] = Path(args.init_from).name
         if fresh:
             train_set["init_fresh"] = sorted({k.split(".")[0] for k in fresh})
+        print(f"{PROG}: initialised from {args.init_from} ({src.get('model') or 'published'} weights"
+              + (f", step {src['global_step']}" if src.get("global_step") is not None else "")
+              + (f"; kept fresh: {', '.join(train_set['init_fresh'])}" if fresh else "") + ")", file=sys.stderr)
     if args.resume and out.is_file():
         ck = load_checkpoint(out)
         old = ck.get("args") or {}
         diff = {k: (old.get(k), getattr(args, k)) for k in _RESUME_FIXED if old.get(k) != getattr(args, k)}
         if diff:
-            raise ValueError(f"crowdsim-train --resume: {out} was trained with other settings "
-                             f"(checkpoint vs now): {diff}")
+            raise ValueError(f"--resume: {out} was trained with other settings (checkpoint vs now): {diff}")
         if ck.get("optimizer_state") is None or ck.get("rng_state") is None:
-            raise ValueError(f"crowdsim-train --resume: {out} has no optimizer / RNG state (a model-only file?)")
+            raise ValueError(f"--resume: {out} has no optimizer / RNG state (a model-only file?)")
         load_model_state(net, ck["model_state"], out)
         opt.load_state_dict(ck["optimizer_state"])
         set_rng_state(ck["rng_state"], device)
         epoch, epoch_step, global_step = ck["epoch"], ck["epoch_step"], ck["global_step"]
         best_ap, history = ck["best_val_ap"], list(ck.get("history") or [])
-        print(f"crowdsim-train: resumed {out} at epoch {epoch}, step {global_step}/{total_steps}", file=sys.stderr)
+        print(f"{PROG}: resumed {out} at epoch {epoch}, step {global_step}/{total_steps}", file=sys.stderr)
+    print(f"{PROG}: {args.model} (T={args.num_scans}) in {args.precision} on {torch_summary(device)}; "
+          f"{root / args.train_split}: {len(train_samples.paths)} recordings, {len(train_samples)} samples"
+          + (f"; validating on {root / args.val_split}" if val_data is not None else "; no validation")
+          + f"; {steps_per_epoch} steps/epoch x {args.epochs} epochs -> {out}", file=sys.stderr)
 
     def save(path: Path = out, model_only: bool = False, half: bool = False) -> None:
+        bad = next((k for k, v in net.state_dict().items() if v.is_floating_point() and not torch.isfinite(v).all()),
+                   None)
+        if bad is not None:   # never write a checkpoint that a later run would refuse to load
+            raise ValueError(f"step {global_step}: the weights are no longer finite ({bad}); not saved to {path}; "
+                             "lower --lr-start or check the data")
         save_checkpoint(
             path, net.state_dict(), model=args.model, model_config=model_config, epoch=epoch,
             global_step=global_step, optimizer_state=None if model_only else opt.state_dict(),
@@ -333,7 +417,7 @@ def train(args: TrainArgs, step_callback: Callable[[int, float], None] | None = 
         if stop["requested"]:                 # a second Ctrl-C: give up at once (last checkpoint stays)
             raise KeyboardInterrupt
         stop["requested"] = True
-        print("\ncrowdsim-train: stopping after this step (again to abort)", file=sys.stderr)
+        print(f"\n{PROG}: stopping after this step (again to abort)", file=sys.stderr)
 
     handlers = {}
     if hasattr(signal, "SIGTERM") and _in_main_thread():
@@ -363,6 +447,10 @@ def train(args: TrainArgs, step_callback: Callable[[int, float], None] | None = 
                 with autocast(device, args.precision):
                     logits, reg = forward(net, x)
                 loss, cls_loss, reg_loss = detection_loss(logits.float(), reg.float(), target_cls, target_reg)
+                if not bool(torch.isfinite(loss)):   # refused before it reaches the weights (STYLE.md section 6)
+                    raise ValueError(f"step {global_step + 1}: the loss is {float(loss)} (classification "
+                                     f"{float(cls_loss)}, offsets {float(reg_loss)}); stopped before the optimizer "
+                                     f"step: the last checkpoint in {out} is kept; lower --lr-start or check the data")
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()
@@ -432,18 +520,19 @@ def detection_loss(logits, reg, target_cls, target_reg):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    try:
+    from detector._cli import run_main
+
+    def body(argv) -> int:
         args = parse_args(argv)
-    except ValueError as e:
-        print(e, file=sys.stderr)
-        return 2
-    t0 = time.perf_counter()
-    res = train(args)
-    print(f"crowdsim-train: {res['status']} at step {res['global_step']}/{res['total_steps']} "
-          f"(epoch {res['epoch']}/{args.epochs}) in {time.perf_counter() - t0:.1f} s; checkpoint {res['checkpoint']}"
-          + (f"; best val AP0.5 {res['best_val_ap']:.4f} in {res['best_checkpoint']}" if res["best_val_ap"] is not None
-             else ""), file=sys.stderr)
-    return 130 if res["status"] == "interrupted" else 0
+        t0 = time.perf_counter()
+        res = train(args)
+        print(f"{PROG}: {res['status']} at step {res['global_step']}/{res['total_steps']} "
+              f"(epoch {res['epoch']}/{args.epochs}) in {time.perf_counter() - t0:.1f} s; checkpoint "
+              f"{res['checkpoint']}" + (f"; best val AP0.5 {res['best_val_ap']:.4f} in {res['best_checkpoint']}"
+                                        if res["best_val_ap"] is not None else ""), file=sys.stderr)
+        return 130 if res["status"] == "interrupted" else 0
+
+    return run_main(PROG, body, argv, interrupted="the last checkpoint in --out is kept (--resume continues it)")
 
 
 if __name__ == "__main__":  # pragma: no cover
