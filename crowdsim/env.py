@@ -18,9 +18,10 @@ def resolve_scenario(scenario: Any, seed: int = 0, num_pedestrians: int | None =
     """A Scenario from a preset name, a scenario ``.toml`` file or a Scenario object.
 
     A preset is built with ``make_scenario(name, seed, num_pedestrians)`` (its layout varies with the seed);
-    a file or object keeps its own crowd unless ``num_pedestrians`` is given (``Scenario.with_pedestrians``:
-    the first ``n``, or extra random walkers drawn from ``seed``). Unknown names raise ValueError naming the
-    presets; bad files raise ValueError naming the file and field.
+    a shipped example (``lobby``, ``care_aisle``: :func:`crowdsim.scenario.example_scenarios`), a file or an
+    object keeps its own crowd unless ``num_pedestrians`` is given (``Scenario.with_pedestrians``: the first
+    ``n``, or extra random walkers drawn from ``seed``). Unknown names raise ScenarioError naming the
+    presets and examples; bad files raise ScenarioError naming the file and field.
     """
     from crowdsim import scenario as mod  # the world modules import pymunk: keep `import crowdsim` light
 
@@ -30,10 +31,11 @@ def resolve_scenario(scenario: Any, seed: int = 0, num_pedestrians: int | None =
         key = str(scenario)
         if key in mod.SCENARIO_PRESETS:
             return mod.make_scenario(key, seed=seed, num_pedestrians=num_pedestrians)
-        p = Path(key)
+        examples = mod.example_scenarios()
+        p = examples.get(key, Path(key))
         if p.suffix not in (".toml", ".json") and not p.exists():
-            raise ValueError(f"unknown scenario {key!r}: use a preset {sorted(mod.SCENARIO_PRESETS)} "
-                             "or a scenario .toml/.json file")
+            raise mod.ScenarioError(f"unknown scenario {key!r}: use a preset {sorted(mod.SCENARIO_PRESETS)}, a "
+                                    f"shipped example {sorted(examples)} or a scenario .toml/.json file")
         scn = mod.load_scenario(p)
     if num_pedestrians is not None:
         scn = scn.with_pedestrians(num_pedestrians, seed=seed)

@@ -19,6 +19,7 @@ import numpy as np
 
 from detector.drow import laser_phi
 
+from crowdsim.errors import ScannerError
 from crowdsim.ground_truth import NO_OBJECT, Part, fields_equal
 from crowdsim.raycast import _cast_c, _subrays
 
@@ -147,20 +148,26 @@ class ScannerSpec:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], source: str = "<dict>") -> "ScannerSpec":
-        """Build a spec from a mapping; ``base = "<preset>"`` starts from a preset. Unknown keys are rejected."""
+        """Build a spec from a mapping; ``base = "<preset>"`` starts from a preset. Unknown keys are rejected.
+
+        Raises:
+            ScannerError: naming ``source`` and the field.
+        """
+        if not isinstance(data, Mapping):
+            raise ScannerError(f"{source}: expected a table of scanner fields, got {type(data).__name__}")
         data = dict(data)
         base = data.pop("base", None)
         known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
+        unknown = sorted(map(str, set(data) - known))
         if unknown:
-            raise ValueError(f"{source}: unknown scanner field(s) {unknown}; known fields: {sorted(known)}")
-        if base is not None and base not in PRESETS:
-            raise ValueError(f"{source}: unknown base preset {base!r}; presets: {sorted(PRESETS)}")
+            raise ScannerError(f"{source}: unknown scanner field(s) {unknown}; known fields: {sorted(known)}")
+        if base is not None and (not isinstance(base, str) or base not in PRESETS):
+            raise ScannerError(f"{source}: unknown base preset {base!r}; presets: {sorted(PRESETS)}")
         start = PRESETS[base] if base is not None else cls()
         try:
             return dataclasses.replace(start, **data)
         except (TypeError, ValueError) as e:
-            raise ValueError(f"{source}: {e}") from None
+            raise ScannerError(f"{source}: {e}") from None
 
     @classmethod
     def from_file(cls, path: str | Path) -> "ScannerSpec":
@@ -168,13 +175,14 @@ class ScannerSpec:
         path = Path(path)
         try:
             text = path.read_text()
-        except OSError as e:
-            raise ValueError(f"{path}: cannot read scanner file: {e}") from None
+        except (OSError, UnicodeDecodeError) as e:
+            raise ScannerError(f"{path}: cannot read scanner file: {e}") from None
         try:
             data = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
         except (ValueError, tomllib.TOMLDecodeError) as e:
-            raise ValueError(f"{path}: not a valid scanner file: {e}") from None
-        data = data.get("scanner", data)
+            raise ScannerError(f"{path}: not a valid scanner file: {e}") from None
+        if isinstance(data, Mapping):
+            data = data.get("scanner", data)
         return cls.from_dict(data, source=str(path))
 
 
@@ -187,17 +195,34 @@ PRESETS: dict[str, ScannerSpec] = {
 }
 
 
+EXAMPLES_DIR = Path(__file__).parent / "scanners"
+
+
+def example_scanners() -> dict[str, Path]:
+    """The scanner files shipped with crowdsim (``crowdsim/scanners/*.toml``), by name (their file stem)."""
+    return {p.stem: p for p in sorted(EXAMPLES_DIR.glob("*.toml"))}
+
+
 def get_scanner(name_or_path: str | Path | ScannerSpec) -> ScannerSpec:
-    """A preset by name (``drow``, ``s300_full``, ``jrdb_like``) or a user's scanner file (TOML/JSON)."""
+    """A preset by name (``drow``, ``s300_full``, ``jrdb_like``), a shipped example file by name
+    (:func:`example_scanners`) or a user's scanner file (TOML/JSON).
+
+    Raises:
+        ScannerError: an unknown name, or a file that cannot be read or holds a bad field.
+    """
     if isinstance(name_or_path, ScannerSpec):
         return name_or_path
     key = str(name_or_path)
     if key in PRESETS:
         return PRESETS[key]
+    examples = example_scanners()
+    if key in examples:
+        return ScannerSpec.from_file(examples[key])
     p = Path(key)
     if p.suffix in (".toml", ".json"):
         return ScannerSpec.from_file(p)
-    raise ValueError(f"unknown scanner {key!r}: use a preset {sorted(PRESETS)} or a .toml/.json scanner file")
+    raise ScannerError(f"unknown scanner {key!r}: use a preset {sorted(PRESETS)}, a shipped example "
+                       f"{sorted(examples)} or a .toml/.json scanner file")
 
 
 # =====================================================================================================

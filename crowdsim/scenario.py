@@ -39,8 +39,12 @@ use this: a new random goal whenever one is reached). Goals behind walls are rea
 
 Validation (on construction, so also for files): unknown keys, wrong types, NaN/inf, negative or zero sizes,
 a pedestrian or the robot spawning inside a wall (closer to one than its radius) or overlapping another,
-waypoints inside obstacles and unknown region names raise ValueError naming the file and the field, e.g.
-``scenes/lobby.toml: pedestrians[3].start = (1.0, 2.0): ...``.
+waypoints inside obstacles and unknown region names raise :class:`~crowdsim.errors.ScenarioError` (a
+ValueError) naming the file and the field, e.g. ``scenes/lobby.toml: pedestrians[3].start = (1.0, 2.0): ...``.
+
+A file without a ``[robot]`` table, or whose robot has no ``start``, gets a parked robot at the free point
+nearest the middle of the map (:func:`free_robot_start`). The files shipped in ``crowdsim/scenarios/``
+(:func:`example_scenarios`: ``lobby``, ``care_aisle``) can be used by name wherever a preset can.
 """
 from __future__ import annotations
 
@@ -54,6 +58,7 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from crowdsim.crowd import SocialForceParams
+from crowdsim.errors import ScenarioError
 from crowdsim.ground_truth import AgentClass
 from crowdsim.maps import Map, box, rectangle
 
@@ -69,7 +74,7 @@ CONTROLLERS = ("parked", "waypoints")
 Point = tuple[float, float]
 
 
-class _Bad(ValueError):
+class _Bad(ScenarioError):
     """A validation error with its field path, before the source is prefixed."""
 
 
@@ -304,7 +309,7 @@ class Scenario:
         try:
             self._validate()
         except _Bad as e:
-            raise ValueError(f"{self.source}: {e}") from None
+            raise ScenarioError(f"{self.source}: {e}") from None
 
     # --- validation ---------------------------------------------------------------------------
     def _validate(self) -> None:
@@ -387,7 +392,7 @@ class Scenario:
         """The same scenario with ``n`` pedestrians: the first ``n``, or all of them plus random walkers
         (free spawn points, goals from the scenario's regions or random free points), drawn from ``seed``."""
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
-            raise ValueError(f"{self.source}: num_pedestrians = {n!r}: must be a non-negative integer")
+            raise ScenarioError(f"{self.source}: num_pedestrians = {n!r}: must be a non-negative integer")
         n = int(n)
         if n <= len(self.pedestrians):
             return self.replace(pedestrians=self.pedestrians[:n])
@@ -514,7 +519,12 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Scena
                     _fail(f"pedestrians[{i}].class", c, f"must be one of {sorted(CLASS_NAMES)}")
                 p["agent_class"] = CLASS_NAMES[c]
             peds.append(PedestrianSpec(**p))
-        robot = RobotSpec(**_table("robot", d.get("robot", {}), _ROBOT_KEYS))
+        robot_kw = _table("robot", d.get("robot", {}), _ROBOT_KEYS)
+        if "start" not in robot_kw:   # no robot given: park one where it fits, rather than at (0, 0) in a wall
+            r = robot_kw.get("radius", RobotSpec.radius)
+            ok = isinstance(r, (int, float)) and not isinstance(r, bool) and math.isfinite(r) and 0 < r <= 2.0
+            robot_kw["start"] = free_robot_start(map_spec, peds, float(r) if ok else RobotSpec.radius)
+        robot = RobotSpec(**robot_kw)
         social_kw = _table("social", d.get("social", {}), _SOCIAL_KEYS)
         try:
             social = SocialForceParams(**social_kw)
@@ -525,9 +535,47 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Scena
         if not isinstance(desc, str):
             _fail("description", desc, "must be a string")
     except _Bad as e:
-        raise ValueError(f"{source}: {e}") from None
+        raise ScenarioError(f"{source}: {e}") from None
     return Scenario(name=name, map=map_spec, pedestrians=tuple(peds), robot=robot, regions=tuple(regions),
                     social=social, description=desc, source=source)
+
+
+EXAMPLES_DIR = Path(__file__).parent / "scenarios"
+
+
+def example_scenarios() -> dict[str, Path]:
+    """The scenario files shipped with crowdsim, by name (their file stem): ``{"lobby": .../lobby.toml, ...}``."""
+    return {p.stem: p for p in sorted(EXAMPLES_DIR.glob("*.toml"))}
+
+
+def free_robot_start(map_spec: MapSpec, pedestrians=(), radius: float = 0.3,
+                     step: float = 0.25) -> tuple[float, float, float]:
+    """A start pose ``(x, y, 0)`` for a robot a scenario file leaves out: the free point nearest the middle of
+    the map's bounds, on a ``step`` grid, at least ``radius + 0.2`` m from every wall and clear of every
+    pedestrian's start by 0.3 m. Deterministic. Where nothing fits (or the map is invalid), ``(0, 0, 0)``,
+    which the scenario's validation then rejects with its usual message.
+    """
+    try:
+        m = map_spec.build()
+        xmin, ymin, xmax, ymax = (float(v) for v in m.bounds)
+        peds = [(np.array(p.start, np.float64), p.collider_radius) for p in pedestrians]
+        if not all(math.isfinite(v) for v in (xmin, ymin, xmax, ymax, radius)) or radius <= 0:
+            return (0.0, 0.0, 0.0)
+        gx, gy = np.meshgrid(np.arange(xmin, xmax + 1e-9, step), np.arange(ymin, ymax + 1e-9, step))
+        pts = np.stack([gx.ravel(), gy.ravel()], 1)
+        if len(pts) > 400_000:
+            return (0.0, 0.0, 0.0)
+        ok = m.contains_point(pts, clearance=radius + 0.2)
+        for c, r in peds:
+            ok &= np.hypot(*(pts - c).T) >= radius + r + 0.3
+    except (ScenarioError, ValueError, TypeError, KeyError, IndexError):
+        return (0.0, 0.0, 0.0)
+    if not ok.any():
+        return (0.0, 0.0, 0.0)
+    free = pts[ok]
+    centre = np.array([(xmin + xmax) / 2, (ymin + ymax) / 2])
+    x, y = free[int(np.argmin(np.hypot(*(free - centre).T)))]
+    return (round(float(x), 6), round(float(y), 6), 0.0)
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -536,11 +584,11 @@ def load_scenario(path: str | Path) -> Scenario:
     try:
         text = path.read_text()
     except OSError as e:
-        raise ValueError(f"{path}: cannot read scenario file: {e}") from None
+        raise ScenarioError(f"{path}: cannot read scenario file: {e}") from None
     try:
         data = json.loads(text) if path.suffix.lower() == ".json" else tomllib.loads(text)
     except (ValueError, tomllib.TOMLDecodeError) as e:
-        raise ValueError(f"{path}: not a valid scenario file: {e}") from None
+        raise ScenarioError(f"{path}: not a valid scenario file: {e}") from None
     return scenario_from_dict(data, source=str(path))
 
 
@@ -604,7 +652,7 @@ class _Spawner:
             p = np.array([self.rng.uniform(b[0], b[2]), self.rng.uniform(b[1], b[3])])
             if self.m.contains_point(p, clearance=clearance)[0]:
                 return (float(p[0]), float(p[1]))
-        raise ValueError(f"no free point with clearance {clearance} m in box {tuple(b)}")
+        raise ScenarioError(f"no free point with clearance {clearance} m in box {tuple(b)}")
 
     def place_any(self, boxes, r: float, tries: int = 300) -> Point | None:
         """Place in the first of ``boxes`` (in a random order) that has room, or None."""
@@ -627,7 +675,7 @@ class _Spawner:
             if all(np.hypot(*(q - p)) >= rq + r + gap for q, rq in self.taken):
                 self.taken.append((p, r))
                 return (float(p[0]), float(p[1]))
-        raise ValueError(f"cannot place another agent of radius {r} m in box {tuple(b)}: the preset is full "
+        raise ScenarioError(f"cannot place another agent of radius {r} m in box {tuple(b)}: the preset is full "
                          "(ask for fewer pedestrians)")
 
 
@@ -837,11 +885,11 @@ SCENARIO_PRESETS: tuple[str, ...] = tuple(_PRESETS)
 def make_scenario(name: str, seed: int = 0, num_pedestrians: int | None = None) -> Scenario:
     """A preset scenario, randomised from ``seed`` (layout sizes, pillars, spawns, speeds, classes)."""
     if name not in _PRESETS:
-        raise ValueError(f"unknown scenario preset {name!r}; presets: {list(SCENARIO_PRESETS)}")
+        raise ScenarioError(f"unknown scenario preset {name!r}; presets: {list(SCENARIO_PRESETS)}")
     fn, default_n = _PRESETS[name]
     n = default_n if num_pedestrians is None else num_pedestrians
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
-        raise ValueError(f"num_pedestrians = {num_pedestrians!r}: must be a non-negative integer")
+        raise ScenarioError(f"num_pedestrians = {num_pedestrians!r}: must be a non-negative integer")
     rng = np.random.default_rng([int(seed), sum(map(ord, name))])
     desc, mp, regions, peds, robot = fn(rng, int(n))
     return Scenario(name=name, map=mp, pedestrians=tuple(peds), robot=robot, regions=tuple(regions),
