@@ -10,7 +10,6 @@ and exits with status 2, without a traceback.
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 from pathlib import Path
@@ -22,9 +21,11 @@ PROG = "crowdsim-sim"
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--scenario", default="hall", help="scenario preset name or a scenario .toml file")
+    from detector._cli import ArgumentParser
+
+    p = ArgumentParser(prog=PROG, description=__doc__.split("\n")[0].replace("``", ""))
+    p.add_argument("--scenario", default="hall",
+                   help="scenario preset, a shipped example (lobby, care_aisle) or a scenario .toml/.json file")
     p.add_argument("--seconds", type=float, default=30.0, help="simulated seconds to run")
     p.add_argument("--scanner", default="drow", help="scanner preset (drow, s300_full, jrdb_like) or a .toml/.json file")
     p.add_argument("--pedestrians", type=int, default=None, help="override the scenario's number of pedestrians")
@@ -35,9 +36,24 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _fail(msg: str) -> int:
-    print(f"{PROG}: error: {msg}", file=sys.stderr)
-    return 2
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """Parse and check every option and output path, without building a world.
+
+    Raises:
+        UsageError: naming the option and the value.
+    """
+    from detector._checks import check_int, check_number, check_output_file
+
+    args = _parser().parse_args(argv)
+    check_number("--seconds", args.seconds, lo=0.0, lo_open=True)
+    if args.pedestrians is not None:
+        check_int("--pedestrians", args.pedestrians, lo=0)
+    check_int("--seed", args.seed, lo=0)
+    if args.rerun is not None:
+        check_output_file("--rerun", args.rerun, suffix=".rrd")
+    if args.png is not None:
+        check_output_file("--png", args.png, suffix=".png")
+    return args
 
 
 def _summary_table(rows: list[tuple[str, np.ndarray]]) -> str:
@@ -51,14 +67,13 @@ def _summary_table(rows: list[tuple[str, np.ndarray]]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
-    if not (math.isfinite(args.seconds) and args.seconds > 0):
-        return _fail(f"--seconds {args.seconds!r} must be a positive number")
-    if args.pedestrians is not None and args.pedestrians < 0:
-        return _fail(f"--pedestrians {args.pedestrians!r} must not be negative")
-    for opt, path in (("--rerun", args.rerun), ("--png", args.png)):
-        if path is not None and not path.resolve().parent.is_dir():
-            return _fail(f"{opt} {str(path)!r}: folder {str(path.resolve().parent)!r} does not exist")
+    from detector._cli import run_main
+
+    return run_main(PROG, _run, argv, interrupted="the rerun recording so far is closed and readable")
+
+
+def _run(argv: Sequence[str] | None) -> int:
+    args = parse_args(argv)
 
     from tqdm import tqdm
 
@@ -66,15 +81,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     from crowdsim.ground_truth import NO_OBJECT, AgentClass
     from crowdsim.scanner import get_scanner
 
-    try:
-        scanner = get_scanner(args.scanner)
-        world = make_world(args.scenario, scanner, seed=args.seed, num_pedestrians=args.pedestrians)
-        scenario = world.scenario
-    except (ValueError, KeyError, OSError) as e:
-        msg = e.args[0] if isinstance(e, KeyError) and e.args else e
-        return _fail(str(msg))
+    scanner = get_scanner(args.scanner)
+    world = make_world(args.scenario, scanner, seed=args.seed, num_pedestrians=args.pedestrians)
+    scenario = world.scenario
 
     steps = max(1, int(round(args.seconds / scanner.scan_period)))
+    print(f"{PROG}: {getattr(scenario, 'name', args.scenario)} (seed {args.seed}, {len(scenario.pedestrians)} "
+          f"pedestrians), scanner {scanner.name}, {steps} scans ({steps * scanner.scan_period:.2f} s)", flush=True)
     recorder = None
     if args.rerun is not None:
         from crowdsim.recording import SimRecorder
@@ -122,10 +135,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.png is not None:
         from crowdsim.render import render_scene
 
-        try:
-            render_scene(world, scan, gt, path=args.png)
-        except ValueError as e:
-            return _fail(str(e))
+        render_scene(world, scan, gt, path=args.png, annotate_image=True)
         print(f"image of the last scan: {args.png}")
     return 0
 

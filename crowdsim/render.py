@@ -326,13 +326,102 @@ def scene_arrays(source: Any, scan: Any = None, gt: GroundTruth | None = None) -
     return out
 
 
+# --- annotation for stand-alone images: scale bar, time, legend ----------------------------------------
+SCALE_BAR_COLOR = (0, 0, 0)
+TEXT_COLOR = (20, 20, 20)
+SCALE_BAR_LENGTHS = (0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0)   # metres: the longest that fits a quarter of the width
+_ROW = 18                       # legend row height, pixels
+
+
+def _torso_swatch(cls: AgentClass) -> tuple[int, int, int]:
+    """The colour a torso of ``cls`` has on the background (drawn with :data:`TORSO_ALPHA`)."""
+    c = np.array(CLASS_COLORS[int(cls)], float) * TORSO_ALPHA + np.array(BACKGROUND, float) * (1 - TORSO_ALPHA)
+    return tuple(int(v) for v in np.round(c))
+
+
+LEGEND = (   # (label, colour, kind): kind "disk", "dot" (a scan point) or "line"
+    ("walls, pillars", WALL_COLOR, "disk"), ("person", _torso_swatch(AgentClass.PERSON), "disk"),
+    ("walker user", _torso_swatch(AgentClass.WALKER), "disk"),
+    ("wheelchair user", _torso_swatch(AgentClass.WHEELCHAIR), "disk"), ("legs", LEG_COLOR, "disk"),
+    ("walker, wheelchair", AID_COLOR, "disk"), ("robot", ROBOT_COLOR, "disk"), ("heading", HEADING_COLOR, "line"),
+    ("goal", GOAL_COLOR, "disk"), ("beam hit: wall", PART_COLORS[int(Part.WALL)], "dot"),
+    ("left leg", PART_COLORS[int(Part.LEFT_LEG)], "dot"), ("right leg", PART_COLORS[int(Part.RIGHT_LEG)], "dot"),
+    ("aid", PART_COLORS[int(Part.AID)], "dot"),
+)
+
+
+def scale_bar_length(width_px: int, px_per_m: float) -> float:
+    """The scale bar's length in metres: the longest of :data:`SCALE_BAR_LENGTHS` within a quarter of the width."""
+    fits = [m for m in SCALE_BAR_LENGTHS if m * px_per_m <= width_px / 4]
+    return fits[-1] if fits else SCALE_BAR_LENGTHS[0]
+
+
+def _font(size: int):
+    from PIL import ImageFont
+
+    try:
+        return ImageFont.load_default(size=size)
+    except TypeError:  # Pillow < 10.1: the fixed bitmap font
+        return ImageFont.load_default()
+
+
+def annotate(img: np.ndarray, renderer: TopDownRenderer, *, time_s: float | None = None) -> np.ndarray:
+    """A stand-alone copy of a rendered frame with a strip below it: scale bar, time, legend.
+
+    The strip opens with a scale bar of ``L`` metres (:func:`scale_bar_length`) at the frame's scale, drawn
+    exactly ``round(L * px_per_m)`` pixels long, 3 px thick, starting at column 8 of the strip's first row
+    (rows ``H + 13 .. H + 15``); then the scan's time and one entry per colour of the picture. Returns
+    ``(H + h, W, 3)`` uint8 whose first ``H`` rows are ``img`` unchanged.
+    """
+    from PIL import Image, ImageDraw
+
+    h, w = img.shape[:2]
+    font = _font(12)
+    measure = ImageDraw.Draw(Image.new("RGB", (1, 1)))
+    metres = scale_bar_length(w, renderer.scale)
+    length = int(round(metres * renderer.scale))
+    items: list[tuple[str, Any, str, int]] = [(f"{metres:g} m", None, "bar", length + 6)]
+    if time_s is not None:
+        items.append((f"t = {time_s:.2f} s", None, "text", 0))
+    items += [(label, color, kind, 14) for label, color, kind in LEGEND]
+    placed, x, y = [], 8, 8                       # lay the entries out in rows, then size the strip
+    for label, color, kind, lead in items:
+        width = lead + int(measure.textlength(label, font=font))
+        if x + width > w - 4 and x > 8:
+            x, y = 8, y + _ROW
+        placed.append((x, y, label, color, kind, lead))
+        x += width + 14
+    out = np.empty((h + y + _ROW + 4, w, 3), np.uint8)
+    out[:h] = img
+    out[h:] = BACKGROUND
+    out[h] = (180, 180, 180)                      # a rule between the map and the strip
+    bar_row = h + 14
+    out[bar_row - 1:bar_row + 2, 8:8 + length] = SCALE_BAR_COLOR       # the bar, 3 px thick
+    out[bar_row - 4:bar_row + 2, 8] = SCALE_BAR_COLOR                   # end ticks
+    out[bar_row - 4:bar_row + 2, 8 + length - 1] = SCALE_BAR_COLOR
+    pil = Image.fromarray(out)
+    draw = ImageDraw.Draw(pil)
+    for x, y, label, color, kind, lead in placed:
+        top = h + y
+        if kind == "disk":
+            draw.ellipse((x, top + 1, x + 9, top + 10), fill=color,
+                         outline=ROBOT_OUTLINE if color == ROBOT_COLOR else None)
+        elif kind == "dot":
+            draw.rectangle((x + 3, top + 4, x + 6, top + 7), fill=color)
+        elif kind == "line":
+            draw.line((x, top + 6, x + 10, top + 6), fill=color, width=2)
+        draw.text((x + lead, top), label, fill=TEXT_COLOR, font=font)
+    return np.asarray(pil)
+
+
 def render_scene(source: Any, scan: Any = None, gt: GroundTruth | None = None, *, path: str | Path | None = None,
                  px_per_m: float | None = None, max_size: int = 640,
-                 renderer: TopDownRenderer | None = None) -> np.ndarray:
+                 renderer: TopDownRenderer | None = None, annotate_image: bool = False) -> np.ndarray:
     """Render a World (optionally with its last ``scan``/``gt``) or a ``(geometry, scan, gt)`` tuple.
 
     Returns the ``(H, W, 3)`` uint8 image; with ``path``, also writes it as a PNG. Pass a ``renderer``
-    built for the same map to reuse its pre-drawn background.
+    built for the same map to reuse its pre-drawn background. ``annotate_image``: add a strip with a scale
+    bar, the scan's time and a legend below the map (:func:`annotate`), for pictures looked at on their own.
     """
     scene = scene_arrays(source, scan, gt)
     if renderer is None or not renderer.same_map(scene["segments"], scene["pillars"]):
@@ -342,6 +431,9 @@ def render_scene(source: Any, scan: Any = None, gt: GroundTruth | None = None, *
                           torso_classes=scene["torso_classes"], robot_pose=scene["robot_pose"],
                           robot_radius=scene["robot_radius"], goal=scene["goal"],
                           scan_xy=scene["scan_xy"], scan_parts=scene["scan_parts"])
+    if annotate_image:
+        time_s = getattr(gt, "time", None) if gt is not None else getattr(scan, "time", None)
+        img = annotate(img, renderer, time_s=None if time_s is None else float(time_s))
     if path is not None:
         save_png(path, img)
     return img

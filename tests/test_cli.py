@@ -71,7 +71,7 @@ def test_bad_files_name_the_file(tmp_path, capsys):
     assert "scene.toml" in err and "robot.start" in err
 
 
-def test_argparse_errors_exit_2():
-    with pytest.raises(SystemExit) as e:
-        main(["--seconds", "abc"])
-    assert e.value.code == 2
+def test_argparse_errors_exit_2(capsys):
+    assert main(["--seconds", "abc"]) == 2
+    err = capsys.readouterr().err
+    assert err == "crowdsim-sim: error: argument --seconds: invalid float value: 'abc' (see crowdsim-sim --help)\n"
