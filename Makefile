@@ -2,6 +2,11 @@
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
+# torch's CPU build comes from PyTorch's own index where that is reachable (PyPI's Linux torch is the multi-GB
+# CUDA build); elsewhere it falls back to pip's default index. Override: make TORCH_INDEX=<url>, or TORCH_INDEX=
+# (empty) to go straight to the default index.
+TORCH_INDEX ?= https://download.pytorch.org/whl/cpu
+TORCH_SPEC  ?= torch==2.13.0
 
 .PHONY: bench demo test models clean
 
@@ -9,7 +14,7 @@ $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	# the CPU build of torch first: left to itself pip may pull a multi-GB CUDA build
-	$(PY) -m pip install -q torch==2.13.0
+	$(PY) tools/install_torch.py --python $(PY) --index "$(TORCH_INDEX)" --spec "$(TORCH_SPEC)"
 	$(PY) -m pip install -q -e ".[test]"
 	touch $(STAMP)
 
