@@ -244,9 +244,8 @@ def default_methods(names: Sequence[str] | None = None) -> list[Method]:
     if names is not None:
         lookup = {**{k: k for k in keys}, **{v: k for k, v in SHIPPED_NAMES.items()}}
         unknown = [n for n in names if n not in lookup]
-        if unknown or not names:
-            raise ValueError(f"--methods = {','.join(names)!r}: unknown {unknown or 'empty list'}; "
-                             f"shipped models: {','.join(keys)}")
+        if unknown:
+            raise ValueError(f"--methods = {','.join(names)!r}: unknown {unknown}; shipped models: {','.join(keys)}")
         keys = [lookup[n] for n in names]
     out = []
     for key in keys:
@@ -511,9 +510,14 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     if args.rerun is not None:
         check_output_file("--rerun", args.rerun, suffix=".rrd")
     if args.no_shipped:
+        if args.methods is not None:
+            raise UsageError(f"--methods = {args.methods!r}: chooses shipped models, but --no-shipped leaves them out")
         methods = []
     else:
-        methods = default_methods([m.strip() for m in args.methods.split(",") if m.strip()] if args.methods else None)
+        names = None if args.methods is None else [m.strip() for m in args.methods.split(",") if m.strip()]
+        if names == []:
+            raise UsageError(f"--methods = {args.methods!r}: names no model; shipped models: DR-SPAAM,DROW3,DROW")
+        methods = default_methods(names)
     for spec in args.ckpt:
         name, sep, path = spec.partition("=")
         if not sep or not name or not path:

@@ -369,10 +369,10 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     if not root.is_dir():
         raise UsageError(f"DATA_DIR = {a.data_dir!r}: no such folder")
     splits = [a.split] + ([a.tune_split] if a.tune_postprocess else [])
+    check_dataset(root, splits)    # first: an unfinished or damaged generated data set says what is missing
     for opt, split in zip(("--split", "--tune-split"), splits):
         if not (root / split).is_dir() or not list_recordings(root / split):
             raise UsageError(f"{opt} = {split!r}: no recordings (*.bag.csv) in {root / split}")
-    check_dataset(root, splits)
     check_output_dir("--out", a.out)
     return a
 

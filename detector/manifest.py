@@ -148,7 +148,7 @@ def dataset_problems(root: str | os.PathLike, splits: Iterable[str] | None = Non
 
 def _unfinished(root: Path, plan: dict[str, Any], splits: Iterable[str] | None) -> DatasetError:
     keep = None if splits is None else set(splits)
-    where = "" if keep is None else f" of the {'/'.join(sorted(keep))} split"
+    where = "" if keep is None else f" of the {' and '.join(sorted(keep))} split{'s' if len(keep) > 1 else ''}"
     try:
         planned = [e for e in _entries(plan, root / PLAN_FILE) if keep is None or e["split"] in keep]
     except DatasetError:

@@ -203,10 +203,10 @@ def check_paths(a: TrainArgs) -> None:
     root = Path(a.data_dir)
     if not root.is_dir():
         raise UsageError(f"DATA_DIR = {a.data_dir!r}: no such folder")
+    # first: an unfinished or damaged generated data set says what is missing
+    check_dataset(root, [a.train_split] + ([a.val_split] if a.val_max_samples != 0 else []))
     if not (root / a.train_split).is_dir() or not list_recordings(root / a.train_split):
         raise UsageError(f"--train-split = {a.train_split!r}: no recordings (*.bag.csv) in {root / a.train_split}")
-    validate = a.val_max_samples != 0 and (root / a.val_split).is_dir()
-    check_dataset(root, [a.train_split] + ([a.val_split] if validate else []))
     if a.init_from is not None:
         check_input_file("--init-from", a.init_from)
     out, best, final = output_paths(a)
@@ -448,9 +448,10 @@ def train(args: TrainArgs, step_callback: Callable[[int, float], None] | None = 
                     logits, reg = forward(net, x)
                 loss, cls_loss, reg_loss = detection_loss(logits.float(), reg.float(), target_cls, target_reg)
                 if not bool(torch.isfinite(loss)):   # refused before it reaches the weights (STYLE.md section 6)
-                    raise ValueError(f"step {global_step + 1}: the loss is {float(loss)} (classification "
-                                     f"{float(cls_loss)}, offsets {float(reg_loss)}); stopped before the optimizer "
-                                     f"step: the last checkpoint in {out} is kept; lower --lr-start or check the data")
+                    raise ValueError(f"step {global_step + 1}: the loss is {float(loss.detach())} (classification "
+                                     f"{float(cls_loss.detach())}, offsets {float(reg_loss.detach())}); stopped "
+                                     f"before the optimizer step: the last checkpoint in {out} is kept; lower "
+                                     "--lr-start or check the data")
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()

@@ -13,3 +13,17 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+# --- hypothesis profiles -----------------------------------------------------------------------------------
+# "default" keeps `make test` within its budget (tests/README.md records the counts and times); "long" is for
+# an occasional deeper search: HYPOTHESIS_PROFILE=long python -m pytest tests/test_properties.py. Both are
+# derandomized (the same examples on every run and machine) and keep no example database between runs.
+import os  # noqa: E402
+
+from hypothesis import HealthCheck, settings  # noqa: E402
+
+_COMMON = dict(deadline=None, derandomize=True, database=None, suppress_health_check=[HealthCheck.too_slow])
+settings.register_profile("default", max_examples=25, **_COMMON)
+settings.register_profile("long", max_examples=1000, **_COMMON)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
