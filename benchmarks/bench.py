@@ -245,7 +245,9 @@ def default_methods(names: Sequence[str] | None = None) -> list[Method]:
         lookup = {**{k: k for k in keys}, **{v: k for k, v in SHIPPED_NAMES.items()}}
         unknown = [n for n in names if n not in lookup]
         if unknown:
-            raise ValueError(f"--methods = {','.join(names)!r}: unknown {unknown}; shipped models: {','.join(keys)}")
+            from detector._checks import UsageError
+
+            raise UsageError(f"--methods = {','.join(names)!r}: unknown {unknown}; shipped models: {','.join(keys)}")
         keys = [lookup[n] for n in names]
     out = []
     for key in keys:
@@ -256,8 +258,7 @@ def default_methods(names: Sequence[str] | None = None) -> list[Method]:
 
 def method_from_checkpoint(name: str, path: Path) -> Method:
     """A user's checkpoint: the model comes from its metadata, or from its keys (DR-SPAAM has a gate)."""
-    from detector.checkpoint import load_checkpoint
-
+    from detector.checkpoint import CheckpointError, load_checkpoint
     from detector.detector import canonical_model_name
 
     ckpt = load_checkpoint(path)
@@ -265,7 +266,10 @@ def method_from_checkpoint(name: str, path: Path) -> Method:
     cfg = ckpt.get("model_config") or {}
     if model is None:
         model = "DR-SPAAM" if any(k.startswith("gate.") for k in ckpt["model_state"]) else "DROW3"
-    model = canonical_model_name(model)
+    try:
+        model = canonical_model_name(model)
+    except ValueError as e:
+        raise CheckpointError(f"checkpoint {path}: {e}") from None
     kwargs: dict[str, Any] = {}
     if model == "DROW":
         kwargs["num_scans"] = int(cfg.get("num_scans", 5))
@@ -503,7 +507,10 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         raise UsageError("--no-sim needs --drow-dir (there would be nothing to score)")
     if args.drow_dir is not None and not (args.drow_dir / args.drow_split).is_dir():
         raise UsageError(f"--drow-dir = {str(args.drow_dir)!r}: no folder {args.drow_split!r} in it (--drow-split)")
-    parse_device(args.device)
+    try:
+        parse_device(args.device)
+    except ValueError as e:
+        raise UsageError(f"--device = {args.device!r}: {e}") from None
     check_output_dir("--out", args.out)
     if args.cache is not None:
         check_output_dir("--cache", args.cache)

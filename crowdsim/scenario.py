@@ -231,7 +231,7 @@ class PedestrianSpec:
         for name in ("loop", "standing"):
             if not isinstance(getattr(self, name), bool):
                 _fail(f"{path}.{name}", getattr(self, name), "must be true or false")
-        if isinstance(self.regions, (str, bytes)) or not all(isinstance(r, str) for r in self.regions):
+        if not isinstance(self.regions, tuple) or not all(isinstance(r, str) for r in self.regions):
             _fail(f"{path}.regions", self.regions, "must be a list of region names")
         _num(f"{path}.speed", self.speed, positive=True, hi=3.0)
         if not isinstance(self.agent_class, AgentClass):

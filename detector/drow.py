@@ -31,6 +31,7 @@ import json
 import math
 import os
 import uuid
+import warnings
 from collections import OrderedDict
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -546,7 +547,9 @@ def _parse_table(path: Path, min_cols: int, what: str, exact_cols: int | None = 
     if nlines == 0:
         return np.zeros((0, exact_cols or min_cols))
     try:
-        table = np.loadtxt(path, delimiter=",", comments=None, ndmin=2, dtype=np.float64, encoding="ascii")
+        with warnings.catch_warnings():   # "input contained no data": a blank file, reported below by line
+            warnings.simplefilter("ignore", UserWarning)
+            table = np.loadtxt(path, delimiter=",", comments=None, ndmin=2, dtype=np.float64, encoding="ascii")
     except (ValueError, UnicodeDecodeError):
         raise _diagnose_table(path, data, exact_cols, what) from None
     if table.shape[0] != nlines:  # loadtxt skipped blank lines: find the first

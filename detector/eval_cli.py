@@ -363,7 +363,10 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
             check_int(opt, v, lo=1)
     if a.context is not None:
         check_int("--context", a.context, lo=0)
-    parse_device(a.device)
+    try:
+        parse_device(a.device)
+    except ValueError as e:
+        raise UsageError(f"--device = {a.device!r}: {e}") from None
     check_input_file("--ckpt", a.ckpt)
     root = Path(a.data_dir)
     if not root.is_dir():
