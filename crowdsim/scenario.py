@@ -515,7 +515,7 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Scena
                 _fail(f"pedestrians[{i}].start", None, "is required")
             if "class" in p:
                 c = p.pop("class")
-                if c not in CLASS_NAMES:
+                if not isinstance(c, str) or c not in CLASS_NAMES:
                     _fail(f"pedestrians[{i}].class", c, f"must be one of {sorted(CLASS_NAMES)}")
                 p["agent_class"] = CLASS_NAMES[c]
             peds.append(PedestrianSpec(**p))

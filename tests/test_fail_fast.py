@@ -410,9 +410,11 @@ def test_bench_ctrl_c_is_one_line_and_130(suite, tmp_path):
     assert not (tmp_path / "o").exists() and (root / "manifest.json").read_bytes() == before
 
 
-def test_generate_ctrl_c_with_two_workers_stops_at_once(tmp_path):
-    """Ctrl-C at the terminal (SIGINT to the whole process group) while two workers simulate long recordings:
-    the command exits 130 without waiting for them (they would need minutes), and no worker is left."""
+@pytest.mark.parametrize("to", ["group", "parent"])
+def test_generate_ctrl_c_with_two_workers_stops_at_once(tmp_path, to):
+    """SIGINT while two workers simulate long recordings, to the whole process group (Ctrl-C at a terminal) or
+    to the command alone (``kill -INT``: before the fix it then waited for the recordings in flight, 45 s in a
+    measured run): the command exits 130 without waiting for them, and no worker is left."""
     out = tmp_path / "g"
     p = subprocess.Popen([sys.executable, "-m", "crowdsim.generate", str(out), "--recordings", "2", "--scans",
                           "100000", "--workers", "2", "--split", "1,0,0", "--scenarios", "corridor"], cwd=REPO,
@@ -422,13 +424,16 @@ def test_generate_ctrl_c_with_two_workers_stops_at_once(tmp_path):
         seen += p.stderr.read(1)
         assert p.poll() is None, seen
     t0 = time.monotonic()
-    os.killpg(p.pid, signal.SIGINT)
+    if to == "group":
+        os.killpg(p.pid, signal.SIGINT)
+    else:
+        p.send_signal(signal.SIGINT)
     err = p.communicate(timeout=60)[1]
     waited = time.monotonic() - t0
     assert p.returncode == 130 and "Traceback" not in err
     assert err.rstrip().endswith("crowdsim-generate: interrupted; finished recordings are kept, run the same "
                                  "command again to resume")
-    assert waited < 10, waited                         # measured: 0.1 s; before the fix it waited for the recordings
+    assert waited < 10, waited                         # measured: 0.1-0.2 s; the recordings need minutes
     ps = subprocess.run(["ps", "-o", "stat=,cmd=", "-g", str(p.pid)], capture_output=True, text=True).stdout
     alive = [ln for ln in ps.splitlines() if ln.strip() and not ln.strip().startswith("Z")]   # zombies are dead
     assert alive == []
