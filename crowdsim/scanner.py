@@ -9,6 +9,7 @@ the rightmost one and is measured first: the mirror turns right to left.
 from __future__ import annotations
 
 import dataclasses
+import importlib.resources
 import json
 import math
 from dataclasses import dataclass
@@ -195,7 +196,8 @@ PRESETS: dict[str, ScannerSpec] = {
 }
 
 
-EXAMPLES_DIR = Path(__file__).parent / "scanners"
+# by package, not __file__: benchmarks.perf_sim runs this module's source as a baseline, without a __file__
+EXAMPLES_DIR = Path(str(importlib.resources.files("crowdsim").joinpath("scanners")))
 
 
 def example_scanners() -> dict[str, Path]:

@@ -49,6 +49,7 @@ nearest the middle of the map (:func:`free_robot_start`). The files shipped in `
 from __future__ import annotations
 
 import dataclasses
+import importlib.resources
 import json
 import math
 from dataclasses import dataclass, field
@@ -540,7 +541,8 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Scena
                     social=social, description=desc, source=source)
 
 
-EXAMPLES_DIR = Path(__file__).parent / "scenarios"
+# by package, not __file__: benchmarks.perf_sim runs this module's source as a baseline, without a __file__
+EXAMPLES_DIR = Path(str(importlib.resources.files("crowdsim").joinpath("scenarios")))
 
 
 def example_scenarios() -> dict[str, Path]:

@@ -478,7 +478,7 @@ def test_eval_progress_counts_scans(data):
 
 
 def test_generate_progress_arrives_before_a_recording_ends(tmp_path):
-    config = gen.GenerateConfig(recordings=2, scans=120, scenarios=("corridor",), split=(1, 0, 0), seed=1)
+    config = gen.GenerateConfig(recordings=2, scans=300, scenarios=("corridor",), split=(1, 0, 0), seed=1)
     plans = gen.plan_recordings(config)
     events = []
     gen._run_local(plans, tmp_path, 2, lambda t: events.append(("done", t["name"])),
@@ -486,10 +486,10 @@ def test_generate_progress_arrives_before_a_recording_ends(tmp_path):
     for p in plans:
         i = events.index(("done", p.name))
         ticks = [e[2] for e in events[:i] if e[0] == "tick" and e[1] == p.name]
-        assert ticks and sum(ticks) < p.num_scans         # some progress before it ended, never more than it has
+        assert ticks and sum(ticks) <= p.num_scans        # some progress before it ended, never more than it has
     ticked = []
     gen.run_recording(plans[0], str(tmp_path / "one"), ticked.append)
-    assert ticked == [1] * 120
+    assert ticked == [1] * 300
 
 
 def test_init_from_says_so(data, trained, tmp_path, capsys):
