@@ -749,7 +749,8 @@ def _drain(queue: Any, tick: Callable[[str, int], None]) -> None:
 
 
 def _stop_workers(ex: ProcessPoolExecutor) -> None:
-    """Terminate the worker processes now (Ctrl-C): their unfinished recordings leave no .csv, so a rerun redoes them."""
+    """Terminate the worker processes now (Ctrl-C): their unfinished recordings leave no .csv, so a rerun
+    redoes them."""
     stop = getattr(ex, "terminate_workers", None)     # Python >= 3.14
     if stop is not None:
         stop()
@@ -946,8 +947,9 @@ def _header(args: argparse.Namespace, config: GenerateConfig) -> str:
     counts = dict(zip(SPLITS, split_counts(config.recordings, config.split)))
     w = args.workers
     return (f"{PROG}: {config.recordings} recordings x {config.scans} scans ("
-            + ", ".join(f"{s} {counts[s]}" for s in SPLITS) + f"), scanner {config.scanner}, annotate {config.annotate}, "
-            f"seed {config.seed}; {w} {args.backend} worker{'s' if w != 1 else ''} -> {args.out}")
+            + ", ".join(f"{s} {counts[s]}" for s in SPLITS) + f"), scanner {config.scanner}, "
+            f"annotate {config.annotate}, seed {config.seed}; {w} {args.backend} worker{'s' if w != 1 else ''} "
+            f"-> {args.out}")
 
 
 def empty_split_warnings(config: GenerateConfig) -> list[str]:

@@ -11,7 +11,6 @@ profiles of ``tests/conftest.py`` (tests/README.md).
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -121,7 +120,8 @@ def _is_prefix_of(rec, full) -> bool:
     """A valid read of a cut file: every scan and annotation it has is the original's, in order."""
     n, a = rec.num_scans, rec.num_annotated
     same = (np.array_equal(rec.seqs, full.seqs[:n]) and np.array_equal(rec.scans, full.scans[:n])
-            and np.array_equal(rec.times, full.times[:n]) and np.array_equal(rec.annotated_seqs, full.annotated_seqs[:a])
+            and np.array_equal(rec.times, full.times[:n])
+            and np.array_equal(rec.annotated_seqs, full.annotated_seqs[:a])
             and all(np.array_equal(getattr(rec, k)[i], getattr(full, k)[i])
                     for k in ("persons", "walkers", "wheelchairs") for i in range(a)))
     odo_ok = (rec.odometry is None) == (full.odometry is None) and (
@@ -229,11 +229,14 @@ def test_scenario_and_scanner_files_of_random_text(tmp_path, text, suffix):
     from crowdsim.scanner import ScannerSpec
     from crowdsim.scenario import load_scenario
 
+    from crowdsim.scenario import Scenario
+
     p = tmp_path / f"f{suffix}"
     p.write_text(text, encoding="utf-8", errors="surrogatepass")
-    ok, _ = outcome(load_scenario, p)
-    assert not ok or text.strip() == "" or True
-    outcome(ScannerSpec.from_file, p)
+    ok, s = outcome(load_scenario, p)
+    assert isinstance(s, Scenario) if ok else str(s).startswith(str(p))
+    ok, spec = outcome(ScannerSpec.from_file, p)
+    assert isinstance(spec, ScannerSpec) if ok else str(spec).startswith(str(p))
 
 
 SCANNER_FIELDS = ["name", "num_beams", "angle_increment", "mirror_period", "rotations_per_scan", "max_range",
@@ -273,8 +276,8 @@ def test_truncated_or_damaged_checkpoints(golden_bytes, tmp_path, frac, flips):
     ok, ck = outcome(load_checkpoint, p)
     if len(data) < len(golden_bytes):
         assert not ok                                          # a truncated file never loads
-    if ok:
-        ok2, _ = outcome(Detector, p, model="DROW3")
+    if ok:                                                     # then it is whole: a detector builds from it
+        assert outcome(Detector, p, model="DROW3")[0]
 
 
 @given(st.binary(max_size=300))
@@ -334,7 +337,8 @@ def cli_world(tmp_path_factory):
 
 def _path_values(root: Path, data: Path) -> list[str]:
     return [str(p) for p in (root / "file.txt", root / "dir", root / "file.txt" / "x.rrd", root / "new" / "out.rrd",
-                             root / "new" / "x.pt", root / "missing.pt", root / "new.png", DROW3, data, root / "dir" / "o")]
+                             root / "new" / "x.pt", root / "missing.pt", root / "new.png", DROW3, data,
+                             root / "dir" / "o")]
 
 
 def _argv_strategy(parser, root: Path, data: Path, positional: list[str]):
