@@ -302,8 +302,13 @@ def methods_from_options(detectors: Sequence[str], detector_args: Sequence[str])
     from detector.pretrained import PRETRAINED
 
     builtin_model = {k: PRETRAINED[k][1] for k in PRETRAINED}
-    for _, t in named:
-        resolve(t)                  # an unknown name is bad input (exit 2); a broken plug-in fails its row
+    for n, t in named:
+        try:
+            resolve(t)              # an unknown name is bad input (exit 2); a broken plug-in fails its row
+        except DetectorError as e:
+            from detector._checks import UsageError
+
+            raise UsageError(f"--detector = {n + '=' + t!r}: {e}") from None
     return [Method(n, DetectorSpec(n, t, kwargs[n]), builtin_model.get(t)) for n, t in named]
 
 
@@ -419,7 +424,7 @@ def _side_by_side(rows: list[dict], datas: list[str]) -> str:
 
 OK, FAILED = "ok", "failed"
 #: a row's keys, in the CSV's column order
-ROW_KEYS = ("data", "stride", "method", "status", "fps", "calls", "scored_scans", "ap_0.3", "peak_f1_0.3", "eer_0.3",
+ROW_KEYS = ("data", "stride", "method", "status", "precision", "fps", "calls", "scored_scans", "ap_0.3", "peak_f1_0.3", "eer_0.3",
             "ap_0.5", "peak_f1_0.5", "eer_0.5", "num_gt", "num_ignored", "num_dropped_0.5", "error")
 
 
@@ -680,9 +685,10 @@ def _run(args) -> int:
                 res = score(dets, *gt, num_frames=sum(len(x.annotated_rows) for x in seqs))
                 results[(data, stride, m.name)] = res
                 all_dets[(data, stride, m.name)] = dets
-                rows.append({**_row(data, stride, m.name + label, res, dets, int(gt[2].sum())),
-                             "precision": precision})
+                rows.append(_row(data, stride, m.name + label, res, dets, int(gt[2].sum())))
 
+    for r in rows:
+        r["precision"] = precision                 # failed rows too: what the run used
     args.out.mkdir(parents=True, exist_ok=True)
     print(_fmt_table(rows))
     if len(datasets) > 1:

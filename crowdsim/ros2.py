@@ -654,8 +654,7 @@ class McapBagFile:
 
     def __init__(self, path: str | Path, world: Any, metadata: Mapping[str, str] | None = None) -> None:
         self.path = Path(path)
-        if not self.path.parent.is_dir():
-            raise ValueError(f"{self.path}: folder {str(self.path.parent)!r} does not exist")
+        self.path.parent.mkdir(parents=True, exist_ok=True)      # as for every output: a missing folder is made
         self._tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
         self._fh = open(self._tmp, "xb")
         self._state = "open"

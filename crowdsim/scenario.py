@@ -74,7 +74,7 @@ from crowdsim.care import CARE_PRESETS
 from crowdsim.crowd import SocialForceParams
 from crowdsim.errors import ScenarioError
 from crowdsim.ground_truth import AgentClass
-from crowdsim.maps import Map, box, rectangle
+from crowdsim.maps import Map, rectangle
 from crowdsim.materials import DEFAULT_WALL, MATERIALS, ROBOT_BODY, Material, material_from_dict
 
 try:  # Python >= 3.11

@@ -502,6 +502,17 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         raise UsageError(f"--device = {a.device!r}: {e}") from None
     if a.ckpt is not None:
         check_input_file("--ckpt", a.ckpt)
+    else:
+        from detector.protocol import DetectorError, parse_detector_arg, parse_detector_option, resolve
+
+        name, target = parse_detector_option(a.detector)
+        try:
+            resolve(target)         # an unknown name is bad input; a plug-in that fails to build is exit 1
+        except DetectorError as e:
+            raise UsageError(f"--detector = {a.detector!r}: {e}") from None
+        for text in a.detector_arg:
+            if parse_detector_arg(text)[0] != name:
+                raise UsageError(f"--detector-arg = {text!r}: the detector is named {name!r}")
     root = Path(a.data_dir)
     if not root.is_dir():
         raise UsageError(f"DATA_DIR = {a.data_dir!r}: no such folder")

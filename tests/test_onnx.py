@@ -140,7 +140,7 @@ def test_shipped_model_onnx_equals_pytorch(name, g, tmp_path):
 def test_export_command_checks_its_options(tmp_path, capsys):
     src = str(GOLDEN / "golden_drow3_state.pt")
     assert checkpoint.main(["export", "--onnx", src, str(tmp_path / "x.pt")]) == 2
-    assert "must end in .onnx" in capsys.readouterr().err
+    assert "must be a file name ending in .onnx" in capsys.readouterr().err
     assert checkpoint.main(["export", "--onnx", "--int8", src, str(tmp_path / "x.onnx")]) == 2
     assert "--int8 needs --onnx and --calib" in capsys.readouterr().err
     assert not (tmp_path / "x.onnx").exists()

@@ -26,11 +26,12 @@ from detector.checkpoint import CheckpointError, load_checkpoint
 from detector.detector import Detector, ScanError
 from detector.drow import DrowFormatError, read_recording, write_recording
 from detector.manifest import DatasetError
+from detector.protocol import DetectorError
 
 GOLDEN = Path(__file__).parent / "golden"
 DROW3 = GOLDEN / "golden_drow3_state.pt"
 OURS = (DrowFormatError, CheckpointError, DatasetError, UsageError, ScenarioError, ScannerError, ScanError,
-        GenerateError)
+        GenerateError, DetectorError)
 FUNC_SCOPED = [HealthCheck.function_scoped_fixture]
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")

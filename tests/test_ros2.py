@@ -285,9 +285,16 @@ def test_bag_file_is_atomic(tmp_path):
 
 
 def test_sim_mcap_bad_folder(tmp_path, capsys):
-    assert sim_main(["--seconds", "0.2", "--mcap", str(tmp_path / "missing" / "run.mcap"), "--no-progress"]) == 2
+    # a folder that does not exist yet is made; one below a file cannot be, and is refused before any work
+    assert sim_main(["--seconds", "0.2", "--mcap", str(tmp_path / "new" / "run.mcap"), "--no-progress"]) == 0
+    assert (tmp_path / "new" / "run.mcap").read_bytes()[:8] == b"\x89MCAP0\r\n"
+    capsys.readouterr()
+    (tmp_path / "file").write_text("x")
+    assert sim_main(["--seconds", "0.2", "--mcap", str(tmp_path / "file" / "run.mcap"), "--no-progress"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "--mcap" in err[0] and "does not exist" in err[0]
+    assert len(err) == 1 and "--mcap" in err[0]
+    assert sim_main(["--seconds", "0.2", "--mcap", str(tmp_path / "run.bag"), "--no-progress"]) == 2
+    assert "ending in .mcap" in capsys.readouterr().err
 
 
 def test_writer_rejects_wrong_input():
