@@ -68,7 +68,7 @@ DEFAULT_MIN_BEAMS = 3
 # ----------------------------------------------------------------------------------------------
 # the simulated suite
 # ----------------------------------------------------------------------------------------------
-SUITE_VERSION = 1
+SUITE_VERSION = 2          # 2: crowdsim 0.2's scans (the echo model, reflectivity, the shank at 37 cm)
 #: the first scans of every suite recording are streamed but never scored, at any stride, so that each
 #: scored scan has a full context (DROW's five scans, four earlier templates for DR-SPAAM) up to stride 5
 BURN_IN = 20

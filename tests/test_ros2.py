@@ -280,8 +280,11 @@ def test_bag_file_is_atomic(tmp_path):
         with ros2.McapBagFile(path, world):
             raise RuntimeError("stop")
     assert path.read_bytes() == b"old"                        # an existing file is untouched by a failed run
-    with pytest.raises(ValueError, match="does not exist"):
-        ros2.McapBagFile(tmp_path / "no" / "run.mcap", world)
+    with ros2.McapBagFile(tmp_path / "new" / "run.mcap", world) as bag:   # a missing folder is made
+        bag.write_world(world, *world.step())
+    assert (tmp_path / "new" / "run.mcap").is_file()
+    with pytest.raises(OSError):                                            # one below a file cannot be
+        ros2.McapBagFile(tmp_path / "run.mcap" / "x.mcap", world)
 
 
 def test_sim_mcap_bad_folder(tmp_path, capsys):
