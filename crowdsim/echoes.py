@@ -20,47 +20,21 @@ returns nothing. So a spot straddling a leg and the wall 3 m behind returns the 
 point in between; an edge with a small gap returns a range between the two surfaces; a dark or far surface,
 or one seen at a glancing angle, returns nothing near its range limit, by chance.
 
-An echo whose rays all lie on the surface the centre ray hits reports the centre ray's exact range (an
-oblique surface spreads the pulse symmetrically about it), so with one ray per spot, or a spot on one
-surface, the range is the geometric one to the last bit.
+A spot whose rays all lie on one surface reports its centre ray's exact range (an oblique surface spreads
+the pulse symmetrically about it; :func:`crowdsim.scanner.measure` takes that case before the echoes), so
+with one ray per spot, or a spot on one surface, the range is the geometric one to the last bit; the echoes
+of a spot across surfaces report their power-weighted ranges.
 """
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["detection_threshold", "incidence_cos", "centre_ray_power", "spot_power", "resolve_spots"]
+__all__ = ["detection_threshold", "spot_power", "resolve_spots", "ANY_LIGHT"]
 
 
 def detection_threshold(reference_reflectivity: float, reference_range: float) -> float:
     """The received power (in the units of :func:`spot_power`) detected with probability 1/2."""
     return reference_reflectivity / (reference_range * reference_range)
-
-
-def incidence_cos(o: np.ndarray, d: np.ndarray, dt: np.ndarray, hit: np.ndarray, S: int,
-                  seg_dir: np.ndarray, cc: np.ndarray, cv: np.ndarray, cr: np.ndarray) -> np.ndarray:
-    """``|cos|`` of the angle between each ray and the normal of the surface it hit, ``(n,)`` float64.
-
-    Flat inputs, one entry per ray: ``o`` (n,) complex origins, ``d`` (n,) complex unit directions, ``dt``
-    (n,) ray times, ``hit`` (n,) int64 primitive indices (``0..S-1`` segments, ``S..`` circles; every entry
-    must be a hit). ``seg_dir`` (S,) complex unit directions of the segments; ``cc``, ``cv`` (C,) complex
-    circle centres and velocities, ``cr`` (C,) radii. For a circle: ``sqrt(1 - (b / r)^2)`` with ``b`` the
-    ray's distance from the centre at the ray's time (its impact parameter).
-    """
-    out = np.empty(hit.shape[0])
-    seg = hit < S
-    if seg.any():
-        out[seg] = np.abs((np.conj(d[seg]) * seg_dir[hit[seg]]).imag)
-    circ = ~seg
-    if circ.any():
-        k = hit[circ] - S
-        b = ((cc[k] + cv[k] * dt[circ] - o[circ]) * np.conj(d[circ])).imag
-        out[circ] = np.sqrt(np.maximum(1.0 - (b / cr[k]) ** 2, 0.0))
-    return out
-
-
-def centre_ray_power(t: np.ndarray, reflectivity: np.ndarray, cos_inc: np.ndarray) -> np.ndarray:
-    """Power of a spot that lies wholly on one surface, from its centre ray: ``rho cos / t^2``, (n,)."""
-    return reflectivity * cos_inc / (t * t)
 
 
 def spot_power(t: np.ndarray, reflectivity: np.ndarray, cos_inc: np.ndarray) -> np.ndarray:
@@ -72,19 +46,17 @@ def spot_power(t: np.ndarray, reflectivity: np.ndarray, cos_inc: np.ndarray) -> 
     return p
 
 
-def resolve_spots(t: np.ndarray, hit: np.ndarray, power: np.ndarray, centre: int, separation: float,
-                  threshold: np.ndarray, t_centre: np.ndarray, hit_centre: np.ndarray
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def resolve_spots(t: np.ndarray, hit: np.ndarray, power: np.ndarray, separation: float,
+                  threshold: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The echo each of ``n`` spots reports: see the module docstring.
 
     Args:
         t: ``(n, K)`` float64 range of each ray (inf: nothing hit).
         hit: ``(n, K)`` int64 primitive each ray hit (-1: nothing).
         power: ``(n, K)`` float64 from :func:`spot_power` (0 where nothing was hit).
-        centre: index of the centre ray.
         separation: echoes closer in range than this overlap into one, m.
-        threshold: ``(n,)`` float64 power an echo needs to be detected (the threshold over the beam's ``F``).
-        t_centre, hit_centre: ``(n,)`` the centre ray's range and primitive.
+        threshold: ``(n,)`` float64 power an echo needs to be detected (the threshold over the beam's ``F``),
+            positive (:data:`ANY_LIGHT` detects every echo that returns any light).
 
     Returns:
         ``range (n,)`` of the reported echo (inf: none), ``label (n,)`` int64 the primitive that gave most of
@@ -108,8 +80,7 @@ def resolve_spots(t: np.ndarray, hit: np.ndarray, power: np.ndarray, centre: int
     spot = starts // K                                                  # the spot of every echo
     e_power = np.add.reduceat(ps, starts)
     e_moment = np.add.reduceat(ps * tf, starts)
-    found = e_power >= threshold[spot]
-    found &= e_power > 0.0
+    found = e_power >= threshold[spot]                                   # (threshold > 0: some light)
     # the nearest detected echo of each spot: echoes come in range order, so the first found per spot
     first = np.empty(n, dtype=np.int64)
     first.fill(-1)
@@ -117,27 +88,23 @@ def resolve_spots(t: np.ndarray, hit: np.ndarray, power: np.ndarray, centre: int
     first[spot[f]] = f                                                  # (repeated indices: the last write wins)
     detected = first >= 0
     e = first[detected]
-    # an echo wholly on the centre ray's surface reports the centre ray's range
-    e_other = np.add.reduceat(hs != hit_centre.repeat(K), starts)
-    whole = e_other[e] == 0
-    whole &= hit_centre[detected] >= 0
     rng = np.empty(n)
     rng.fill(np.inf)
-    rng[detected] = np.where(whole, t_centre[detected], e_moment[e] / e_power[e])
-    # the label: the ray of the echo with the most power (its nearest such ray when tied)
-    length = np.empty(starts.shape[0], dtype=np.int64)
-    length[:-1] = starts[1:] - starts[:-1]
-    length[-1] = nk - starts[-1]
-    top = (ps == np.maximum.reduceat(ps, starts).repeat(length)).nonzero()[0][::-1]
-    best = np.empty(starts.shape[0], dtype=np.int64)
-    best[np.arange(starts.shape[0]).repeat(length)[top]] = top
+    rng[detected] = e_moment[e] / e_power[e]
+    # the label: the ray of the echo with the most power (its nearest such ray when tied: the sort is
+    # stable and the rays of an echo come in range order), the first of its echo after sorting by
+    # (echo, -power)
+    echo_of_ray = np.cumsum(start)
+    by_power = np.lexsort((-ps, echo_of_ray))
     label = np.empty(n, dtype=np.int64)
     label.fill(-1)
-    label[detected] = hs[best[e]]
+    label[detected] = hs[by_power[starts[e]]]
     return rng, label, detected
 
 
 _FAR = 1e30       # stands for a miss's infinite range where ranges are subtracted
+#: the smallest positive power: as a threshold, every echo that returns any light is detected
+ANY_LIGHT = 5e-324
 _OFFSETS: dict[tuple[int, int], np.ndarray] = {}
 
 

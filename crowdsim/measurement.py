@@ -338,45 +338,56 @@ def measure(spec: ScannerSpec, geometry: SweepGeometry, time: float,
     sa, sb, cc, cv, cr = g._complex
     S = sa.shape[0]
     c = plan.centre
-    t, hit, cos = raycast_prepared(o, d, plan.sub, dt, world, sa, sb, cc, cv, cr, spec.max_range, True, hint,
-                                   incidence=True)                                        # (N, K) views
+    # incidence only where light is weighed: the reflectivity limit, or echoes across surfaces
+    if limit or plan.sub is not None:
+        t, hit, cos = raycast_prepared(o, d, plan.sub, dt, world, sa, sb, cc, cv, cr, spec.max_range, True, hint,
+                                       incidence=True)                                    # (N, K) views
+    else:
+        t, hit = raycast_prepared(o, d, plan.sub, dt, world, sa, sb, cc, cv, cr, spec.max_range, True, hint)
     t_c, hit_c = t[:, c], hit[:, c]
 
     # the random draws, in a fixed order
-    threshold = None
-    if limit:
-        threshold = np.exp(-spec.detection_sigma * rng.standard_normal(N)) if spec.detection_sigma > 0 \
-            else np.ones(N)
-        threshold *= spec.detection_threshold
-    noise = rng.normal(0.0, spec.noise_sigma, N) if spec.noise_sigma > 0 else None
+    # (one standard-normal call for the fluctuation and the noise: the same numbers as two calls, since the
+    # generator draws them in sequence and normal(0, s) is s times a standard normal)
+    threshold = noise = None
+    fluct = limit and spec.detection_sigma > 0
+    if fluct or spec.noise_sigma > 0:
+        z = rng.standard_normal(N * (fluct + (spec.noise_sigma > 0)))
+        if fluct:
+            threshold = np.exp(z[:N] * -spec.detection_sigma)
+            threshold *= spec.detection_threshold
+        if spec.noise_sigma > 0:
+            noise = z[N * fluct:] * spec.noise_sigma
+    if limit and threshold is None:
+        threshold = np.full(N, spec.detection_threshold)
     keep = rng.random(N) >= spec.dropout_prob if spec.dropout_prob > 0 else None
 
     # the power every ray returns (echoes.spot_power: (1/K) rho cos / t^2, 0 where it hit nothing)
-    reflectivity = np.concatenate((g.seg_reflectivity, g.circ_reflectivity, _ZERO))   # hit -1: nothing, 0
-    if plan.sub is None:
-        uniform, any_hit, cand = hit_c >= 0, hit_c >= 0, _EMPTY
-    else:
-        hk = hit.T                                          # (K, N) contiguous: reductions over a spot's rays
-        any_hit = hk.max(axis=0) >= 0
-        uniform = (hk == hit_c).all(axis=0)
-        uniform &= any_hit
-        cand = np.flatnonzero(any_hit ^ uniform)
-    echo = np.where(uniform, t_c, np.inf)
-    label = np.where(uniform, hit_c, -1)
+    if limit or plan.sub is not None:
+        reflectivity = np.concatenate((g.seg_reflectivity, g.circ_reflectivity, _ZERO))   # hit -1: nothing, 0
+    # spots whose rays all hit the same surface (or all nothing) and the others, the candidates for echoes
+    # (row by row: numpy's axis reductions cost more than K - 1 comparisons of N values)
+    hk = hit.T                                              # (K, N) contiguous
+    same = None
+    for k in range(1, hk.shape[0]):
+        e = hk[k] == hk[0]
+        same = e if same is None else (same & e)
+    cand = _EMPTY if same is None else (~same).nonzero()[0]
+    # every spot as if it lay on its centre ray's surface; the candidates are overwritten below
+    echo = t_c.copy()
+    label = hit_c.copy()
     if limit:
-        # a spot wholly on the centre ray's surface: its power from the centre ray (the spot fills it);
-        # rho cos < threshold t^2 (no division: t is inf where nothing was hit)
+        # a spot wholly on one surface: its power from the centre ray (the spot fills it): rho cos < threshold
+        # t^2 (no division: t is inf where nothing was hit, and then rho = cos = 0)
         weak = reflectivity[hit_c] * cos[:, c] < threshold * (t_c * t_c)
-        weak &= uniform
         echo[weak] = np.inf
         label[weak] = -1
     # spots across several surfaces (or partly on nothing): their echoes
     if cand.size:
         tc, hc = t[cand], hit[cand]                                    # (n, K)
         power = echoes.spot_power(tc, reflectivity[hc], cos[cand])
-        thr = threshold[cand] if limit else np.zeros(cand.size)
-        echo[cand], label[cand], _ = echoes.resolve_spots(tc, hc, power, c, spec.echo_separation, thr,
-                                                          t_c[cand], hit_c[cand])
+        thr = threshold[cand] if limit else np.full(cand.size, echoes.ANY_LIGHT)
+        echo[cand], label[cand], _ = echoes.resolve_spots(tc, hc, power, spec.echo_separation, thr)
 
     # the sensor's own errors
     r = echo + noise if noise is not None else echo.copy()
@@ -395,6 +406,7 @@ def measure(spec: ScannerSpec, geometry: SweepGeometry, time: float,
     # why each beam that reports nothing does so
     cause = np.zeros(N, dtype=np.int8)
     if not ok.all():
+        any_hit = hk.max(axis=0) >= 0
         found = np.isfinite(echo)
         cause[~found & any_hit] = ReturnCause.TOO_DARK
         empty = ~found & ~any_hit

@@ -246,7 +246,7 @@ def _narrow(o, cd, dt, beams, prims, sa, sb, cc, cv, cr, max_range, sub, N, movi
     the beam's frame). ``moving``: whether any circle moves and any ray time is not zero (computed when None).
 
     Incidence comes from what the narrow phase has anyway: for a segment ``|cross(d, b - a)| / |b - a|``,
-    for a circle ``sqrt(1 - (b / r)^2)`` with ``b`` the ray's distance from its centre."""
+    for a circle ``sqrt(r^2 - b^2) / r`` with ``b`` the ray's distance from its centre."""
     S = sa.shape[0]
     if sub is None:
         K = 1
@@ -274,7 +274,7 @@ def _narrow(o, cd, dt, beams, prims, sa, sb, cc, cv, cr, max_range, sub, N, movi
     cut = K * n_seg
     dist = np.empty(K * n)
     ok = np.empty(K * n, dtype=bool)
-    geo = np.empty(K * n) if incidence else None     # |cos| for segments, b / r for circles
+    geo = np.empty(K * n) if incidence else None     # |cos| of the incidence at every pair
     with np.errstate(divide="ignore", invalid="ignore"):
         if n_seg:
             jb, kp = beams[:n_seg], prims[:n_seg]
@@ -294,7 +294,7 @@ def _narrow(o, cd, dt, beams, prims, sa, sb, cc, cv, cr, max_range, sub, N, movi
             okb = np.less_equal(ca * (ca + den), 0.0, out=ok[:cut].reshape(K, n_seg))
             okb &= s >= 0.0                             # (the range limit is applied after the reduction)
             if incidence:                               # |cross(d, b - a)| / |b - a|
-                np.multiply(np.abs(den), (1.0 / np.abs(sb - sa))[kp], out=geo[:cut].reshape(K, n_seg))
+                np.divide(np.abs(den), np.abs(w), out=geo[:cut].reshape(K, n_seg))   # |w| = |b - a|
         if n_c:
             jb, kp = beams[n_seg:], prims[n_seg:] - S
             f = cc[kp] - o[jb]
@@ -307,11 +307,12 @@ def _narrow(o, cd, dt, beams, prims, sa, sb, cc, cv, cr, max_range, sub, N, movi
                 along, perp = zk.real, zk.imag
             else:
                 along, perp = z.real, z.imag
-            s = np.subtract(along, np.sqrt(rk * rk - perp * perp), out=dist[cut:].reshape(K, n_c))
+            half_chord = np.sqrt(rk * rk - perp * perp)
+            s = np.subtract(along, half_chord, out=dist[cut:].reshape(K, n_c))
             # s > 0: ahead and the origin outside; nan (the line misses the circle) fails
             np.greater(s, 0.0, out=ok[cut:].reshape(K, n_c))
-            if incidence:
-                np.divide(perp, rk, out=geo[cut:].reshape(K, n_c))
+            if incidence:                               # cos = sqrt(r^2 - b^2) / r
+                np.divide(half_chord, rk, out=geo[cut:].reshape(K, n_c))
 
     if K == 1:
         ray, prim = beams, prims
@@ -346,9 +347,6 @@ def _reduce(t_out, hit_out, ok, dist, ray, prim, max_range, geo=None, cos_out=No
     hit_out[rw] = prim[w]
     if cos_out is not None:
         cos_out[rw] = geo[w]                            # the same reversed order: each ray keeps its winner's
-        circ = hit_out >= S
-        b = cos_out[circ]
-        cos_out[circ] = np.sqrt(np.maximum(1.0 - b * b, 0.0))
     far = t_out > max_range                             # the nearest hit is out of range: none in range
     if far.any():
         t_out[far] = np.inf

@@ -36,7 +36,7 @@ def test_reduce_matches_a_loop_with_ties_misses_and_range(seed):
     assert (h == -1).sum() >= 1 and (h >= 0).sum() >= 10          # both outcomes occur
 
 
-def _reference_echoes(t, hit, power, centre, separation, threshold):
+def _reference_echoes(t, hit, power, separation, threshold):
     """The echo rule of crowdsim.echoes, spot by spot in plain Python: (range, label) per spot."""
     n, K = t.shape
     rng, label = np.full(n, np.inf), np.full(n, -1, dtype=np.int64)
@@ -61,9 +61,7 @@ def _reference_echoes(t, hit, power, centre, separation, threshold):
             if len(e) > 1:
                 p, m = p + rest_p, m + rest_m
             if p > 0 and p >= threshold[j]:
-                hc = hit[j, centre]
-                whole = hc >= 0 and all(hit[j, k] == hc for k in e)
-                rng[j] = t[j, centre] if whole else m / p
+                rng[j] = m / p
                 top = max(power[j, k] for k in e)
                 label[j] = hit[j, next(k for k in e if power[j, k] == top)]   # the nearest of the strongest
                 break
@@ -73,7 +71,7 @@ def _reference_echoes(t, hit, power, centre, separation, threshold):
 @pytest.mark.parametrize("K", [3, 5, 7])
 @pytest.mark.parametrize("misses", [False, True])
 def test_resolve_spots_matches_the_rule_spot_by_spot(K, misses):
-    from crowdsim.echoes import resolve_spots
+    from crowdsim.echoes import ANY_LIGHT, resolve_spots
     rng = np.random.default_rng(K + 100 * misses)
     n = 400
     # few primitives, ranges on a coarse grid (ties, gaps just above and below the separation)
@@ -82,13 +80,12 @@ def test_resolve_spots_matches_the_rule_spot_by_spot(K, misses):
         hit[rng.random((n, K)) < 0.25] = -1
     t = np.where(hit >= 0, 2.0 + rng.integers(0, 12, (n, K)) * 0.1, np.inf)
     power = np.where(hit >= 0, rng.choice([0.5, 1.0, 2.0], (n, K)) / t ** 2, 0.0)
-    threshold = rng.choice([0.0, 0.05, 0.2, 0.6], n)
-    c = K // 2
-    got_r, got_l, det = resolve_spots(t, hit, power, c, 0.3, threshold, t[:, c].copy(), hit[:, c].copy())
-    want_r, want_l = _reference_echoes(t, hit, power, c, 0.3, threshold)
+    threshold = rng.choice([ANY_LIGHT, 0.05, 0.2, 0.6], n)
+    got_r, got_l, det = resolve_spots(t, hit, power, 0.3, threshold)
+    want_r, want_l = _reference_echoes(t, hit, power, 0.3, threshold)
     assert got_r.tobytes() == want_r.tobytes()
     np.testing.assert_array_equal(got_l, want_l)
     np.testing.assert_array_equal(det, np.isfinite(want_r))
     assert 20 < det.sum() < n                                       # both outcomes occur
-    between = det & (got_r != t[:, c]) & ~np.isin(got_r, t)         # ranges between two rays' ranges
+    between = det & ~np.isin(got_r, t)       # ranges between two rays' ranges
     assert between.sum() >= 5
