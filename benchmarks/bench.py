@@ -44,6 +44,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import os
 import sys
 from dataclasses import dataclass, field
@@ -392,13 +393,97 @@ def score(dets: Detections, gt_xy, gt_frames, gt_ignore, num_frames: int):
 
 
 # ----------------------------------------------------------------------------------------------
+# uncertainty: bootstrap intervals over recordings (detector.intervals)
+# ----------------------------------------------------------------------------------------------
+def _intervals(rows: list[dict], results: dict, all_dets: dict, datasets, strides: list[int], methods, label: str,
+               args) -> list[dict]:
+    """Fill every row's ``*_lo`` / ``*_hi`` (95 % bootstrap over recordings) and return the paired differences
+    of AP0.5: each pair of methods at each stride, and each method's change from stride 1."""
+    from detector.intervals import bootstrap_scores, percentile_interval, resample_counts
+
+    samples: dict[tuple[str, int, str], dict[float, np.ndarray]] = {}
+    by_key = {(r["data"], r["stride"], r["method"]): r for r in rows}
+    out: list[dict] = []
+    for data, seqs, simulated in datasets:
+        frames = np.array([len(s.annotated_rows) for s in seqs])
+        rec_of_frame = np.repeat(np.arange(len(seqs)), frames)
+        _, gt_frames, ignore = ground_truth_arrays(seqs, args.min_beams if simulated else 0)
+        counted = np.bincount(rec_of_frame[gt_frames[~ignore]], minlength=len(seqs))
+        counts = resample_counts(len(seqs), args.bootstrap, args.seed)      # the same resamples for every row
+        for stride in strides:
+            for m in methods:
+                res = results.get((data, stride, m.name))
+                if res is None:
+                    continue
+                row = by_key[(data, stride, m.name + label)]
+                xy = all_dets[(data, stride, m.name)].xy           # per scored scan, in frame order (score())
+                det_frames = np.repeat(np.arange(len(xy)), [len(x) for x in xy]) if xy else np.zeros(0, np.int64)
+                group = rec_of_frame[det_frames]
+                per_r = {}
+                for r in RADII:
+                    b = bootstrap_scores(res[r].curve, group, counted, counts)
+                    per_r[r] = b
+                    est = res[r]
+                    for col, name in enumerate(("ap", "peak_f1", "eer")):
+                        key = f"{name}_{r}"
+                        if f"{key}_lo" in row:
+                            iv = percentile_interval(getattr(est, name), b[:, col])
+                            row[f"{key}_lo"], row[f"{key}_hi"] = _num(iv.lo), _num(iv.hi)
+                samples[(data, stride, m.name)] = per_r
+        for stride in strides:
+            names = [m.name for m in methods if (data, stride, m.name) in samples]
+            for i, a in enumerate(names):
+                for b in names[i + 1:]:
+                    out.append(_difference(data, f"{a} - {b}", stride, stride, a, b, results, samples))
+        if 1 in strides:
+            for m in methods:
+                for stride in strides:
+                    if stride != 1 and (data, stride, m.name) in samples and (data, 1, m.name) in samples:
+                        out.append(_difference(data, f"{m.name}: stride {stride} - stride 1", stride, 1, m.name,
+                                               m.name, results, samples))
+    return out
+
+
+def _difference(data: str, what: str, sa: int, sb: int, a: str, b: str, results, samples) -> dict:
+    from detector.intervals import paired_interval
+
+    ra, rb = results[(data, sa, a)][0.5], results[(data, sb, b)][0.5]
+    iv = paired_interval(ra.ap, rb.ap, samples[(data, sa, a)][0.5][:, 0], samples[(data, sb, b)][0.5][:, 0])
+    return {"data": data, "stride": sa, "difference": what, "metric": "ap_0.5", "estimate": _num(iv.estimate),
+            "lo": _num(iv.lo), "hi": _num(iv.hi), "resolved": None if math.isnan(iv.lo) else not iv.spans_zero}
+
+
+def _num(v: float) -> float | None:
+    return None if v is None or (isinstance(v, float) and math.isnan(v)) else float(v)
+
+
+def _fmt_differences(diffs: list[dict], args, datasets) -> str:
+    pts = lambda v: "-" if v is None else f"{100 * v:+.1f}"  # noqa: E731
+    n = ", ".join(f"{len(s)} recordings of {d}" for d, s, _ in datasets)
+    lines = [f"paired differences of AP0.5, 95 % bootstrap intervals ({args.bootstrap} resamples of the {n}, "
+             f"seed {args.seed}); 'not resolved': the interval contains 0; 'identical': the same scores on every scan"]
+    w = max(len(x["difference"]) for x in diffs)
+    for x in diffs:
+        same = x["estimate"] == x["lo"] == x["hi"] == 0.0
+        verdict = "  identical" if same else ("" if x["resolved"] in (None, True) else "  not resolved")
+        lines.append(f"{x['data']:<4}  s={x['stride']}  {x['difference']:<{w}}  {pts(x['estimate'])} "
+                     f"[{pts(x['lo'])}, {pts(x['hi'])}]{verdict}")
+    return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------------------------
 # output
 # ----------------------------------------------------------------------------------------------
 def _fmt_table(rows: list[dict]) -> str:
-    head = ["data", "stride", "method", "AP0.3", "AP0.5", "peak-F1", "EER", "FPS"]
     pct = lambda v: "-" if v is None else f"{100 * v:.1f}"  # noqa: E731
-    body = [[r["data"], str(r["stride"]), r["method"], pct(r["ap_0.3"]), pct(r["ap_0.5"]), pct(r["peak_f1_0.5"]),
-             pct(r["eer_0.5"]), "FAILED" if r.get("status") == FAILED else f"{r['fps']:.1f}"] for r in rows]
+    ci = any(r.get("ap_0.5_lo") is not None for r in rows)
+    head = ["data", "stride", "method", "AP0.3", "AP0.5"] + (["95 % interval"] if ci else []) + ["peak-F1", "EER",
+                                                                                                 "FPS"]
+    body = [[r["data"], str(r["stride"]), r["method"], pct(r["ap_0.3"]), pct(r["ap_0.5"])]
+            + ([f"[{pct(r['ap_0.5_lo'])}, {pct(r['ap_0.5_hi'])}]" if r.get("ap_0.5_lo") is not None else "-"]
+               if ci else [])
+            + [pct(r["peak_f1_0.5"]), pct(r["eer_0.5"]), "FAILED" if r.get("status") == FAILED else f"{r['fps']:.1f}"]
+            for r in rows]
     w = [max(len(x[i]) for x in [head, *body]) for i in range(len(head))]
     line = lambda r: "  ".join(c.ljust(w[i]) if i < 3 else c.rjust(w[i]) for i, c in enumerate(r))  # noqa: E731
     return "\n".join([line(head), "  ".join("-" * x for x in w), *map(line, body)])
@@ -425,7 +510,8 @@ def _side_by_side(rows: list[dict], datas: list[str]) -> str:
 OK, FAILED = "ok", "failed"
 #: a row's keys, in the CSV's column order
 ROW_KEYS = ("data", "stride", "method", "status", "precision", "fps", "calls", "scored_scans", "ap_0.3", "peak_f1_0.3", "eer_0.3",
-            "ap_0.5", "peak_f1_0.5", "eer_0.5", "num_gt", "num_ignored", "num_dropped_0.5", "error")
+            "ap_0.5", "peak_f1_0.5", "eer_0.5", "ap_0.3_lo", "ap_0.3_hi", "ap_0.5_lo", "ap_0.5_hi", "peak_f1_0.5_lo",
+            "peak_f1_0.5_hi", "eer_0.5_lo", "eer_0.5_hi", "num_gt", "num_ignored", "num_dropped_0.5", "error")
 
 
 def _row(data: str, stride: int, method: str, res, dets: Detections, num_ignored: int) -> dict:
@@ -519,6 +605,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="simulated suite: the first scans of each recording are streamed but not scored")
     p.add_argument("--max-scans", type=int, default=None,
                    help="use only the first N scans of each sequence (quick smoke runs; not the benchmark)")
+    p.add_argument("--bootstrap", type=int, default=1000, metavar="N",
+                   help="resamples of the recordings for the 95 %% intervals of every score and of the paired "
+                        "differences (0: none)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap resamples (the same intervals every run)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
 
@@ -539,6 +629,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         return args
     args.strides = _parse_strides(args)
     check_int("--min-beams", args.min_beams, lo=0)
+    check_int("--bootstrap", args.bootstrap, lo=0)
+    check_int("--seed", args.seed, lo=0)
     check_int("--burn-in", args.burn_in, lo=0)
     if args.max_scans is not None:
         check_int("--max-scans", args.max_scans, lo=1)
@@ -689,11 +781,19 @@ def _run(args) -> int:
 
     for r in rows:
         r["precision"] = precision                 # failed rows too: what the run used
+    differences: list[dict] = []
+    if args.bootstrap:
+        differences = _intervals(rows, results, all_dets, datasets, strides,
+                                 [m for m in methods if m.name not in failed], label, args)
     args.out.mkdir(parents=True, exist_ok=True)
     print(_fmt_table(rows))
+    if differences:
+        print("\n" + _fmt_differences(differences, args, datasets))
     if len(datasets) > 1:
         print("\n" + _side_by_side(rows, [d for d, _, _ in datasets]))
     info = {"suite_version": SUITE_VERSION, "strides": strides, "min_beams": args.min_beams, "burn_in": args.burn_in,
+            "bootstrap": {"resamples": args.bootstrap, "seed": args.seed, "level": 0.95, "unit": "recording"},
+            "differences": differences,
             "precision": precision, "device": args.device,
             "methods": [{"name": m.name, "model": m.model, "source": m.source, "kwargs": dict(m.spec.kwargs),
                          "status": FAILED if m.name in failed else OK, "error": failed.get(m.name)} for m in methods],

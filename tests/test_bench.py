@@ -102,8 +102,23 @@ def test_outputs_table_json_csv_plots(bench_run, capsys):
             assert 0.0 <= r[k] <= 1.0
         assert r["scored_scans"] == res["datasets"]["sim"]["scored_scans"]
         assert r["fps"] > 0
+    # every score with its 95 % bootstrap interval over the recordings, and the paired differences
+    assert res["bootstrap"] == {"resamples": 1000, "seed": 0, "level": 0.95, "unit": "recording"}
+    for r in rows:
+        for k in ("ap_0.3", "ap_0.5", "peak_f1_0.5", "eer_0.5"):
+            assert r[f"{k}_lo"] <= r[k] + 1e-9 and r[k] <= r[f"{k}_hi"] + 1e-9, (k, r)
+    diffs = {(d["stride"], d["difference"]): d for d in res["differences"]}
+    assert set(diffs) == {(1, "drow3 - spaam"), (2, "drow3 - spaam"), (2, "drow3: stride 2 - stride 1"),
+                          (2, "spaam: stride 2 - stride 1")}
+    by = {(r["stride"], r["method"]): r for r in rows}
+    d = diffs[(1, "drow3 - spaam")]
+    assert d["estimate"] == pytest.approx(by[(1, "drow3")]["ap_0.5"] - by[(1, "spaam")]["ap_0.5"])
+    assert d["lo"] <= d["estimate"] <= d["hi"] and d["resolved"] == (not d["lo"] <= 0 <= d["hi"])
+    same = diffs[(2, "drow3: stride 2 - stride 1")]             # DROW3 sees one scan: the same detections
+    assert same["estimate"] == same["lo"] == same["hi"] == 0.0
     with open(out / "results.csv") as f:
-        assert len(list(csv.DictReader(f))) == len(rows)
+        got = list(csv.DictReader(f))
+        assert len(got) == len(rows) and "ap_0.5_lo" in got[0]
     for s in (1, 2):
         assert (out / f"pr_stride{s}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
