@@ -58,7 +58,7 @@ from crowdsim.scanner import get_scanner
 from detector import drow
 from detector.evaluation import evaluate
 from detector.jsonio import write_json_atomic
-from detector.protocol import (BUILTIN, ENTRY_POINT_GROUP, CheckedDetector, DetectorError, DetectorSpec,
+from detector.protocol import (BUILTIN, ENTRY_POINT_GROUP, CheckedDetector, DetectorError, DetectorSpec, is_stateless,
                                installed_detectors, parse_detector_arg, parse_detector_option, resolve)
 
 PROG = "crowdsim-bench"
@@ -754,12 +754,19 @@ def _run(args) -> int:
     label = "" if precision == "float32" else " [bf16]"
     for data, seqs, simulated in datasets:
         gt = ground_truth_arrays(seqs, args.min_beams if simulated else 0)
+        once: dict[str, tuple] = {}          # stateless detectors: scored once, the same at every stride
         for stride in strides:
             for m in methods:
                 if m.name in failed:
                     rows.append(_failed_row(data, stride, m.name, failed[m.name]))
                     continue
                 det = detectors[m.name]
+                if m.name in once:               # (the same scans are scored at every stride)
+                    dets, res = once[m.name]
+                    results[(data, stride, m.name)] = res
+                    all_dets[(data, stride, m.name)] = dets
+                    rows.append(_row(data, stride, m.name + label, res, dets, int(gt[2].sum())))
+                    continue
                 # real DROW: DROW's own T scans, else the paper's 10 (enough for any temporal detector)
                 context = 0 if simulated else DEFAULT_CONTEXT.get(m.model, getattr(det.det, "num_scans", 10))
                 work = sum(s.scans.shape[0] if simulated else
@@ -775,6 +782,8 @@ def _run(args) -> int:
                     rows.append(_failed_row(data, stride, m.name, failed[m.name]))
                     continue
                 res = score(dets, *gt, num_frames=sum(len(x.annotated_rows) for x in seqs))
+                if is_stateless(det):
+                    once[m.name] = (dets, res)
                 results[(data, stride, m.name)] = res
                 all_dets[(data, stride, m.name)] = dets
                 rows.append(_row(data, stride, m.name + label, res, dets, int(gt[2].sum())))

@@ -364,6 +364,12 @@ class Detector:
         """Advance the sequence by one scan and return the raw per-point ``(pred_cls (N',), pred_reg (N', 2))``."""
         return self.run_network(self.make_cutout(self.check_scan(scan)))
 
+    @property
+    def stateless(self) -> bool:
+        """DROW3 (one scan, no template): its detections depend on the current scan alone
+        (:data:`detector.protocol.STATELESS_ATTRIBUTE`)."""
+        return self.model_name != "DR-SPAAM" and self.num_scans == 1
+
     def observe(self, scan: Any) -> None:
         """Advance the sequence by one scan without detecting.
 

@@ -250,6 +250,8 @@ class LegDetector:
         params: a :class:`LegParams` (default: the tuned one).
     """
 
+    stateless = True                 # one scan at a time (detector.protocol.STATELESS_ATTRIBUTE)
+
     def __init__(self, beam_angles: np.ndarray, params: LegParams | None = None) -> None:
         phi = np.asarray(beam_angles, np.float64)
         if phi.ndim != 1 or phi.size < 2 or not np.all(np.isfinite(phi)) or not np.all(np.diff(phi) > 0):

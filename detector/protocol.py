@@ -57,7 +57,7 @@ import numpy as np
 __all__ = ["PersonDetector", "ObservingDetector", "StreamBatcher", "DetectorFactory", "DetectorError",
            "DetectorSpec", "CheckedDetector", "ENTRY_POINT_GROUP", "BUILTIN", "resolve", "load_factory",
            "build", "installed_detectors", "parse_detector_option", "parse_detector_arg", "parse_value",
-           "checkpoint_factory", "check_output"]
+           "checkpoint_factory", "check_output", "is_stateless", "STATELESS_ATTRIBUTE"]
 
 ENTRY_POINT_GROUP = "crowdsim.detectors"
 
@@ -82,6 +82,17 @@ class PersonDetector(Protocol):
 
     def __call__(self, ranges: np.ndarray) -> tuple:
         """Detect persons in the next scan of the sequence; ``(xy (K, 2), scores (K,))`` first."""
+
+
+#: A detector may say that its detections depend on the current scan alone with a ``stateless = True``
+#: attribute (optional; absent means False). Runners may then skip the scans they do not score, and the
+#: bench scores it once for all strides (the scored scans are the same at every stride).
+STATELESS_ATTRIBUTE = "stateless"
+
+
+def is_stateless(det: Any) -> bool:
+    """Whether ``det`` declares ``stateless = True`` (see :data:`STATELESS_ATTRIBUTE`)."""
+    return getattr(det, STATELESS_ATTRIBUTE, False) is True
 
 
 @runtime_checkable
@@ -336,6 +347,7 @@ class CheckedDetector:
         self.det, self.name, self.num_beams = det, str(name), int(num_beams)
         self.scans_fed = 0          # since the last reset, for the error messages
         self.batched = callable(getattr(det, "detect_streams", None))
+        self.stateless = is_stateless(det)
         self._observe = getattr(det, "observe", None) if callable(getattr(det, "observe", None)) else None
 
     def _where(self) -> str:

@@ -240,3 +240,28 @@ def test_pytest_plugin_loads_a_detector_by_name(crowd_detector, crowd_stream, sc
         crowd_detector("test-bad-shape")(stream.scans[0].ranges)
     with pytest.raises(ValueError, match="exactly one"):
         crowd_detector()
+
+
+def test_stateless_detectors_say_so():
+    """DROW3 and the leg detector depend on the current scan alone (the bench scores them once for all
+    strides); DR-SPAAM (template) and DROW (T=5) do not; a plug-in without the attribute is not."""
+    from detector.detector import Detector
+    from detector.drow import laser_phi
+    from detector.legs import LegDetector
+    from detector.protocol import CheckedDetector, is_stateless
+
+    golden = Path(__file__).parent / "golden"
+    assert Detector(golden / "golden_drow3_state.pt", model="DROW3").stateless is True
+    assert Detector(golden / "golden_drow3_state.pt", model="DROW", num_scans=5).stateless is False
+    assert Detector(golden / "golden_dr_spaam_state.pt", model="DR-SPAAM").stateless is False
+    legs = LegDetector(laser_phi(450))
+    assert is_stateless(legs) and CheckedDetector(legs, "legs", 450).stateless
+
+    class Plain:
+        def reset(self):
+            pass
+
+        def __call__(self, ranges):
+            return np.zeros((0, 2)), np.zeros(0)
+
+    assert not is_stateless(Plain()) and not CheckedDetector(Plain(), "p", 450).stateless
