@@ -454,8 +454,9 @@ def convert(bag: BagScans, out_dir: str | Path, name: str, spec: ScannerSpec, to
 # command line
 # ----------------------------------------------------------------------------------------------
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    from detector._cli import ArgumentParser
+
+    p = ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
     p.add_argument("bag", type=Path, help="a ROS 1 .bag, a ROS 2 bag folder, or a .mcap / .db3 file")
     p.add_argument("out", type=Path, help="the folder to write <name>.bag.{csv,wp,wa,wc,odom2} in (created)")
     p.add_argument("--name", default=None, help="recording name (default: the bag's name)")
@@ -472,11 +473,6 @@ def _parser() -> argparse.ArgumentParser:
                    help="scan times from the header stamps or the bag's receive times")
     p.add_argument("--force", action="store_true", help="replace an existing recording (and scanner file)")
     return p
-
-
-def _fail(msg: str) -> int:
-    print(f"{PROG}: error: {msg}", file=sys.stderr)
-    return 2
 
 
 def _default_name(bag: Path) -> str:
@@ -508,11 +504,14 @@ def _write_text_atomic(path: Path, text: str) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """The ``crowdsim-convert`` command; returns the exit status (0 done, 2 bad bag or option)."""
-    try:
-        args = _parser().parse_args(argv)
-    except SystemExit as e:
-        return int(e.code) if isinstance(e.code, int) else 2
+    """The ``crowdsim-convert`` command; returns the exit status (0 done, 2 bad bag or option, 130 Ctrl-C)."""
+    from detector._cli import run_main
+
+    return run_main(PROG, _run, argv, interrupted="nothing partial was written")
+
+
+def _run(argv: Sequence[str] | None) -> int:
+    args = _parser().parse_args(argv)
     try:
         if not (math.isfinite(args.angle_tolerance) and args.angle_tolerance > 0):
             raise ConvertError(f"--angle-tolerance {args.angle_tolerance!r}: must be a positive number of degrees")
@@ -544,10 +543,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             fit_grid(bag, spec, tol)            # fits by construction; checked before anything is written
             res = convert(bag, args.out, name, spec, tol)
             _write_text_atomic(args.write_scanner, text)
-    except (ValueError, FileNotFoundError) as e:   # ConvertError; a bad scanner file or name (get_scanner)
-        return _fail(str(e))
-    except OSError as e:
-        return _fail(f"cannot write: {e}")
+    except OSError as e:                           # (ConvertError and a bad scanner file: run_main says them)
+        raise ConvertError(f"{e.filename or args.out}: {e.strerror or e}") from None
     s = res.selection
     print(f"{args.bag}: {bag.topic}: {res.scans} scans of {bag.num_beams} beams -> {res.prefix}.csv: "
           f"{s.count} beams for scanner {spec.name!r} (from beam {s.first}, every {s.stride}"

@@ -395,9 +395,10 @@ def format_table(summary: dict[str, Any]) -> str:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description="The realism statistics of DROW-format data (REALISM.md), "
-                                "beside the published figures of the real DROW v2.",
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    from detector._cli import ArgumentParser
+
+    p = ArgumentParser(prog=PROG, description="The realism statistics of DROW-format data (REALISM.md), "
+                       "beside the published figures of the real DROW v2.")
     p.add_argument("paths", nargs="+", type=Path, metavar="PATH",
                    help="data set roots (every split), split folders or recordings (.bag.csv)")
     p.add_argument("--json", type=Path, default=None, metavar="FILE", help="also write the statistics here")
@@ -407,31 +408,25 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """The ``crowdsim-stats`` command: 0 done, 2 bad input (one line naming it), 130 interrupted."""
-    try:
-        args = _parser().parse_args(argv)
-    except SystemExit as e:
-        return int(e.code) if isinstance(e.code, int) else 2
-    try:
-        if args.json is not None:
-            parent = args.json.resolve().parent
-            if not parent.is_dir():
-                raise StatsError(f"--json {str(args.json)!r}: folder {str(parent)!r} does not exist")
-            if args.json.is_dir():
-                raise StatsError(f"--json {str(args.json)!r}: is a folder, not a file")
-        for p in args.paths:
-            find_recordings(p)                   # every path is checked before the work starts
-        acc = dataset_stats(args.paths, progress=not args.no_progress)
-        summary = acc.summary()
-        print(format_table(summary))
-        if args.json is not None:
-            write_json_atomic(args.json, {"paths": [str(p) for p in args.paths], "statistics": summary,
-                                          "drow_v2": {k: v[0] for k, v in DROW_V2.items()}}, indent=1)
-    except StatsError as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"{PROG}: interrupted", file=sys.stderr)
-        return 130
+    from detector._cli import run_main
+
+    return run_main(PROG, _run, argv, interrupted="nothing was written")
+
+
+def _run(argv: Sequence[str] | None) -> int:
+    from detector._checks import check_output_file
+
+    args = _parser().parse_args(argv)
+    if args.json is not None:
+        check_output_file("--json", args.json)
+    for p in args.paths:
+        find_recordings(p)                       # every path is checked before the work starts
+    acc = dataset_stats(args.paths, progress=not args.no_progress)
+    summary = acc.summary()
+    print(format_table(summary))
+    if args.json is not None:
+        write_json_atomic(args.json, {"paths": [str(p) for p in args.paths], "statistics": summary,
+                                      "drow_v2": {k: v[0] for k, v in DROW_V2.items()}}, indent=1)
     return 0
 
 
