@@ -283,7 +283,7 @@ def sweep_rays(spec: ScannerSpec, geometry: SweepGeometry) -> tuple[np.ndarray, 
 
     Beam ``i`` is measured at ``t_ref + dt_i`` (``spec.beam_time_offsets()``); the scanner has then moved
     to ``pose + twist dt_i``. Returns ``origins (N, 2)``, ``directions (N, 2)`` unit, ``dt (N,)`` and the
-    world angles ``(N,)`` of the directions. The sub-rays of a beam (mixed pixels) turn its direction by
+    world angles ``(N,)`` of the directions. The rays across a beam's spot (the echo model) turn it by
     ``sweep_offsets(spec)`` (see ``crowdsim.raycast.cast_spots``).
     """
     o, d, dt, world, _ = _sweep(spec, geometry)

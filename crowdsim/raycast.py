@@ -9,7 +9,7 @@ Two entry points share one implementation:
 - :func:`cast_rays`: ``B`` independent rays, each with its own origin, direction and time;
 - :func:`cast_spots`: ``N`` beams of ``K`` rays each (the sub-rays across one beam spot, at fixed angular
   offsets from the beam's direction), the rays of a beam sharing its origin and time. The scanner's
-  mixed pixels run the same code: the broad phase and the gathering are done once per beam, not per ray.
+  the echo model runs the same code: the broad phase and the gathering are done once per beam, not per ray.
 
 Algorithm
 ---------

@@ -66,7 +66,7 @@ class ScenarioStream:
         num_scans: how many scans the stream yields (one scan period each, 0.08 s for DROW).
         num_pedestrians: override the scenario's crowd size.
         ideal: use the scanner's imperfection-free variant (:meth:`ScannerSpec.ideal`: no noise, bias,
-            quantisation, mixed pixels or dropout), so ranges are exact.
+            quantisation, echoes across surfaces, reflectivity limit or dropout), so ranges are exact.
     """
 
     scenario: Any = "hall"
