@@ -45,6 +45,10 @@ class ScannerSpec:
       safety standard's 1.8 % black test piece at 4.2 m: 1.5x the data sheet's safety-rated ranges for those
       (8 m warning field at 15 %, 3 m protective field at 1.8 %, which must hold with contaminated optics), so
       the two data-sheet figures agree with one threshold and a safety margin of 2.3 in power.
+    - ``spot_rays`` 3: how finely the spot is sampled (a numerical choice, not a property of the S300): on
+      ``crowdsim-generate OUT --recordings 6 --scans 500 --seed 2024`` every ``crowdsim-stats`` figure with 5
+      rays equals that with 3 to the digit shown, but for spikes (0.44 % against 0.43 %) and steps (2.03 %
+      against 2.01 %); 3 rays cost less (``benchmarks.perf_sim``).
     - ``detection_sigma`` 0.25: the received power of one pulse fluctuates (speckle of a diffuse target,
       receiver noise); 0.25 in ``ln`` power puts the detection probability at 10 % / 90 % at 1.17x / 0.85x the
       50 % range, and at the safety-rated ranges (2.3x the threshold) at 99.95 %. Not published; the check is
