@@ -399,9 +399,10 @@ def _intervals(rows: list[dict], results: dict, all_dets: dict, datasets, stride
                args) -> list[dict]:
     """Fill every row's ``*_lo`` / ``*_hi`` (95 % bootstrap over recordings) and return the paired differences
     of AP0.5: each pair of methods at each stride, and each method's change from stride 1."""
-    from detector.intervals import bootstrap_scores, percentile_interval, resample_counts
+    from detector.intervals import METRICS, bootstrap_scores, percentile_interval, resample_counts
 
     samples: dict[tuple[str, int, str], dict[float, np.ndarray]] = {}
+    by_result: dict[int, dict[float, np.ndarray]] = {}      # a stateless detector's one result, every stride
     by_key = {(r["data"], r["stride"], r["method"]): r for r in rows}
     out: list[dict] = []
     for data, seqs, simulated in datasets:
@@ -416,15 +417,16 @@ def _intervals(rows: list[dict], results: dict, all_dets: dict, datasets, stride
                 if res is None:
                     continue
                 row = by_key[(data, stride, m.name + label)]
-                xy = all_dets[(data, stride, m.name)].xy           # per scored scan, in frame order (score())
-                det_frames = np.repeat(np.arange(len(xy)), [len(x) for x in xy]) if xy else np.zeros(0, np.int64)
-                group = rec_of_frame[det_frames]
-                per_r = {}
+                per_r = by_result.get(id(res))
+                if per_r is None:
+                    xy = all_dets[(data, stride, m.name)].xy       # per scored scan, in frame order (score())
+                    det_frames = np.repeat(np.arange(len(xy)), [len(x) for x in xy]) if xy else np.zeros(0, np.int64)
+                    group = rec_of_frame[det_frames]
+                    per_r = by_result[id(res)] = {r: bootstrap_scores(res[r].curve, group, counted, counts)
+                                                  for r in RADII}
                 for r in RADII:
-                    b = bootstrap_scores(res[r].curve, group, counted, counts)
-                    per_r[r] = b
-                    est = res[r]
-                    for col, name in enumerate(("ap", "peak_f1", "eer")):
+                    b, est = per_r[r], res[r]
+                    for col, name in enumerate(METRICS):
                         key = f"{name}_{r}"
                         if f"{key}_lo" in row:
                             iv = percentile_interval(getattr(est, name), b[:, col])
@@ -758,7 +760,7 @@ def _run(args) -> int:
         for stride in strides:
             for m in methods:
                 if m.name in failed:
-                    rows.append(_failed_row(data, stride, m.name, failed[m.name]))
+                    rows.append(_failed_row(data, stride, m.name + label, failed[m.name]))
                     continue
                 det = detectors[m.name]
                 if m.name in once:               # (the same scans are scored at every stride)
@@ -779,7 +781,7 @@ def _run(args) -> int:
                 except DetectorError as e:
                     failed[m.name] = str(e)
                     print(f"{PROG}: {e}", file=sys.stderr)
-                    rows.append(_failed_row(data, stride, m.name, failed[m.name]))
+                    rows.append(_failed_row(data, stride, m.name + label, failed[m.name]))
                     continue
                 res = score(dets, *gt, num_frames=sum(len(x.annotated_rows) for x in seqs))
                 if is_stateless(det):

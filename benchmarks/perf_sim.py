@@ -554,7 +554,7 @@ def _bench_world(quick, persons_list, scenarios, min_time, repeats, seed, base):
                     theirs.append(base.step_cpu(name, n, seed, calls))
                 mine, other = float(np.median(ours)), float(np.median(theirs))
                 row.update({"cpu step ms (interleaved)": mine * 1e3,
-                            f"baseline cpu step ms": other * 1e3, "vs baseline": other / mine})
+                            "baseline cpu step ms": other * 1e3, "vs baseline": other / mine})
                 notes.append(f"{name:9s} {n:4d} pedestrians: World.step {mine * 1e3:.3f} ms (CPU, median of "
                              f"{len(ours)} interleaved rounds) vs {other * 1e3:.3f} ms at {base.ref}: "
                              f"{100 * (mine / other - 1):+.1f} %")
@@ -746,7 +746,11 @@ def main(argv: list[str] | None = None) -> dict[str, tuple[list[dict], list[str]
           f"load average {os.getloadavg()[0]:.2f}")
     if threads["OMP_NUM_THREADS"] != "1":
         print("# note: run with OMP_NUM_THREADS=1 for single-core figures")
-    extra = {"laser": {"baseline": args.baseline}, "world": {"baseline": args.baseline},
+    # a baseline directory holds the laser's modules only: the world section needs a git revision
+    world_base = None if args.baseline is None or Path(args.baseline).is_dir() else args.baseline
+    if args.baseline is not None and world_base is None and "world" in _sections(args.sections):
+        print(f"# note: --baseline {args.baseline} is a directory: the world section runs without a baseline")
+    extra = {"laser": {"baseline": args.baseline}, "world": {"baseline": world_base},
              "memory": {"steps": args.memory_steps},
              "env": {"steps": args.env_steps}}
     out = {}

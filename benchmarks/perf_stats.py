@@ -59,7 +59,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"data set: {a.recordings} recordings x {a.scans:,} scans = {n:,} scans, {n * 450 / 1e6:.1f} M "
               f"readings, {size / 1e6:.0f} MB of .csv (written in {time.perf_counter() - t0:.1f} s)")
         # crowdsim-stats in a child process: its own peak memory
-        before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
         t0 = time.perf_counter()
         subprocess.run([sys.executable, "-m", "crowdsim.stats", str(root), "--no-progress"], check=True,
                        stdout=subprocess.DEVNULL)
@@ -70,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
         np.loadtxt(root / "test" / "rec0.bag.csv", delimiter=",")
         base = time.perf_counter() - t0
     print(f"crowdsim-stats: {n / wall:,.0f} scans/s ({wall:.1f} s for the whole command), peak resident "
-          f"memory {max(peak, before) / 1024:.0f} MB")
+          f"memory {peak / 1024:.0f} MB")
     print(f"baseline numpy.loadtxt (one recording, parsing only): {a.scans / base:,.0f} scans/s; crowdsim-stats "
           f"is {(n / wall) / (a.scans / base):.1f}x that, statistics included")
     goal = 20_000

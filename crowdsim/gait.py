@@ -261,7 +261,7 @@ class Gait:
         stride = speed / f
         dfwd = 0.5 * beta * stride
         psi = (self.phase[:, None] + _LEG_OFFSET[None, :]) % 1.0                  # (P,2)
-        rest = pelvis[:, None, :] + (_LEG_SIDE[None, :, None] * self.half_width[:, None, None]) * lat[:, None, :]
+        rest = pelvis[:, None, :] + self._side[..., None] * lat[:, None, :]
         in_stance = psi < beta
         # stance: landed psi/f ago, dfwd ahead of the pelvis of then
         back = np.where(in_stance, dfwd[:, None] - stride[:, None] * psi,
@@ -273,11 +273,6 @@ class Gait:
         self._update_seated(centre, velocity)
         self._pelvis, self._pelvis_velocity, self._f = pelvis, velocity, f
         self._shanks()
-
-    @property
-    def p(self) -> GaitParams:
-        """Deprecated alias of :attr:`params`."""
-        return self.params
 
     # --- helpers ---------------------------------------------------------------------------------
     def _axes(self) -> tuple[np.ndarray, np.ndarray]:
@@ -342,13 +337,12 @@ class Gait:
 
     # --- the leg at scanner height ------------------------------------------------------------------
     def _leg_constants(self) -> tuple:
-        """Per-leg constants, (P, 2) each: the shank's length, body height, the legs' lateral offsets (as ``i``
-        times a complex number: left of the heading), and the walking tables. (Every array of the shank's
-        computation is (P, 2): numpy's same-shape loops cost a fifth of its broadcasting ones here.)"""
+        """Per-leg constants: the shank's length and body height, (P, 2) each, and the walking tables. (Every
+        array of the shank's computation is (P, 2): numpy's same-shape loops cost a fifth of its broadcasting
+        ones here.)"""
         q = self.params
         H = np.repeat(self.body_height[:, None], 2, axis=1)                            # (P, 2): same shapes
-        side = (_LEG_SIDE[None, :] * self.half_width[:, None]).astype(np.complex128)   # (P, 2) left +
-        return q.shank_ratio * H, H, 1j * side, _walking_tables(q)
+        return q.shank_ratio * H, H, _walking_tables(q)
 
     def _shanks(self) -> None:
         """``legs`` and ``leg_velocity``: the shank's centre at ``scan_height`` and its exact time derivative.
@@ -360,7 +354,7 @@ class Gait:
         (per unit body height), tabulated with their derivatives once (:func:`_walking_tables`).
         """
         q = self.params
-        ls, H, side_i, (base, standing) = self._legc
+        _, H, (base, standing) = self._legc
         P = self.phase.shape[0]
         # per person, repeated for both legs: (P, 2) each
         omega, psi_dot, w, w_dot = np.stack((self.heading_rate, self._f * ~(self.stopped | self.seated), self.stand,

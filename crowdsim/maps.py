@@ -18,7 +18,7 @@ from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
-from crowdsim.materials import DEFAULT_PILLAR, DEFAULT_WALL, Material, get_material
+from crowdsim.materials import DEFAULT_WALL, Material, get_material
 
 # pymunk collision categories (STACK.md section 1): the laser sees walls and legs, never torsos or the robot.
 CAT_WALL = 0b00001
@@ -110,8 +110,7 @@ class Map:
 
         Materials are names (:mod:`crowdsim.materials`, or ``custom_materials``): one per segment, per polygon
         (all its edges), per circle and for the boundary (one name, or one per boundary edge: edge ``i`` runs
-        from vertex ``i`` to vertex ``i + 1``); what is not given is ``material`` (pillars:
-        :data:`~crowdsim.materials.DEFAULT_PILLAR` unless ``material`` is given otherwise)."""
+        from vertex ``i`` to vertex ``i + 1``); what is not given is ``material``."""
         segs = [np.asarray(s, dtype=np.float64).reshape(2, 2) for s in segments]
         polys = tuple(np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in polygons)
         bnd = None if boundary is None else np.asarray(boundary, dtype=np.float64).reshape(-1, 2)
@@ -141,7 +140,7 @@ class Map:
         circles = list(circles)
         circ = np.array([np.asarray(c, dtype=np.float64).reshape(3) for c in circles],
                         dtype=np.float64).reshape(-1, 3)
-        circ_mat = names(circle_materials, len(circ), "circle", DEFAULT_PILLAR if material == DEFAULT_WALL else material)
+        circ_mat = names(circle_materials, len(circ), "circle", material)
         if bounds is None:
             pts = [seg_arr.reshape(-1, 2)]
             if len(circ):
@@ -159,12 +158,14 @@ class Map:
 
     def __post_init__(self) -> None:
         # what the laser needs, once: opaque walls with their reflectivity, and the glass apart
+        # a Map made directly without materials: painted walls; a list of the wrong length is an error
+        for name, n in (("segment_materials", self.segments.shape[0]), ("circle_materials", self.circles.shape[0])):
+            given = getattr(self, name)
+            if len(given) == 0 and n:
+                object.__setattr__(self, name, (get_material(DEFAULT_WALL),) * n)
+            elif len(given) != n:
+                raise ValueError(f"Map: field {name!r} has {len(given)} materials for {n} elements")
         transparent = np.array([m.transparent for m in self.segment_materials], dtype=bool).reshape(-1)
-        if transparent.shape[0] != self.segments.shape[0]:   # a Map made directly, without materials
-            object.__setattr__(self, "segment_materials", (get_material(DEFAULT_WALL),) * self.segments.shape[0])
-            transparent = np.zeros(self.segments.shape[0], dtype=bool)
-        if len(self.circle_materials) != self.circles.shape[0]:
-            object.__setattr__(self, "circle_materials", (get_material(DEFAULT_PILLAR),) * self.circles.shape[0])
         refl = np.array([m.reflectivity for m in self.segment_materials], dtype=np.float64).reshape(-1)
         opaque = ~transparent
         derived = {

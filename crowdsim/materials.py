@@ -29,7 +29,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Mapping
 
-__all__ = ["Material", "MATERIALS", "DEFAULT_WALL", "DEFAULT_PILLAR", "get_material", "material_from_dict",
+__all__ = ["Material", "MATERIALS", "DEFAULT_WALL", "get_material", "material_from_dict",
            "CLOTHING", "WALKER_TUBES", "WHEELCHAIR_TYRES", "WHEELCHAIR_FRAME", "ROBOT_BODY"]
 
 
@@ -80,7 +80,6 @@ MATERIALS: dict[str, Material] = {m.name: m for m in (
 )}
 
 DEFAULT_WALL = "painted_wall"
-DEFAULT_PILLAR = "painted_wall"
 #: (material, share of people) of trouser or skin materials at shin height; each person draws one, and then
 #: a reflectivity within +-30 % of it (one garment differs from another of its kind)
 CLOTHING: tuple[tuple[str, float], ...] = (("dark_trousers", 0.35), ("jeans", 0.30), ("light_trousers", 0.25),

@@ -194,7 +194,6 @@ class _Plan:
     dt: np.ndarray          # (N,) beam time offsets
     offsets: np.ndarray | None  # (K,) ray angles across the spot, or None without echoes
     sub: tuple | None       # raycast.prepare_subrays(offsets)
-    turn: np.ndarray | None # (K,) complex exp(1j offsets): a ray's direction from its beam's
     centre: int             # index of the centre sub-ray (K // 2; 0 without sub-rays)
     step: float             # angle increment between beams
     dt_first: float         # dt[0], dt[-1], the middle of the sweep and the half-span of its times
@@ -232,7 +231,6 @@ def _plan(spec: ScannerSpec) -> _Plan:
             a.flags.writeable = False
     first, last = float(dt[0]), float(dt[-1])
     p = _Plan(angles=angles, dt=dt, offsets=offsets, sub=None if offsets is None else prepare_subrays(offsets),
-              turn=None if offsets is None else np.exp(1j * offsets),
               centre=0 if offsets is None else K // 2, step=spec.angle_increment,
               dt_first=first, dt_last=last, dt_mid=0.5 * (first + last), dt_half=0.5 * (last - first))
     if len(_PLANS) < 256:

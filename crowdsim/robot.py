@@ -168,7 +168,7 @@ class Robot:
 
     # --- control ---------------------------------------------------------------------------------
     def controller_command(self, people: np.ndarray | None = None, people_radius: np.ndarray | None = None,
-                           dt: float = 0.0) -> tuple[float, float]:
+                           dt: float | None = None) -> tuple[float, float]:
         """The built-in controller's (v, omega): parked, or pure-pursuit-ish waypoint following.
 
         Turns toward the current waypoint (omega proportional to the bearing error), drives at the cruise speed
@@ -181,6 +181,9 @@ class Robot:
         if self._wp >= len(self.waypoints):
             return 0.0, 0.0
         if self._dwell_left > 0.0:
+            if dt is None or not dt > 0:
+                raise ValueError(f"controller_command: dt = {dt!r}: a robot that dwells needs the time since the "
+                                 "last call (seconds > 0)")
             self._dwell_left -= dt
             return 0.0, 0.0
         to = self.waypoints[self._wp] - self.pose[:2]
