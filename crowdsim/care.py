@@ -19,6 +19,12 @@ wheelchair and walker users as pedestrians; a robot parked in the scene, which, 
 to drive, drives slowly (0.25-0.35 m/s) between a few waypoints and stands at each for ``dwell`` seconds.
 Materials (:mod:`crowdsim.materials`): painted walls, wooden doors and furniture, dark upholstery, glass.
 
+Only the class mix (REALISM.md's test counts) and the robot's behaviour are taken from DROW; the rest are
+assumptions for a care home, checked together by ``crowdsim-stats`` against DROW v2 (README, "How real the
+scans are"): residents walk N(0.85, 0.2) m/s (0.45-1.3; older adults about 1.0 m/s, SPEC section 4), staff
+N(1.25, 0.2), rollator users 0.35-0.7 m/s and self-propelled wheelchairs 0.4-0.8 m/s; 30 % of residents
+stand (in groups where the layout has room), 45 % of the wheelchairs are parked; the robot dwells 20-45 s.
+
 Preset functions take ``(rng, n)``, ``n`` the number of agents, and return ``(description, MapSpec,
 regions, pedestrians, robot)`` like the crowd presets in :mod:`crowdsim.scenario`, which registers them.
 """
@@ -39,11 +45,16 @@ CHAIR_LEG, TABLE_LEG = 0.015, 0.025          # radius of chair and table legs at
 
 def _slow(rng: np.random.Generator) -> float:
     """Residents' walking speed: older adults about 1.0 m/s (SPEC section 4), many slower."""
-    return float(np.clip(rng.normal(0.85, 0.2), 0.45, 1.3))
+    from crowdsim.scenario import _speed
+
+    return _speed(rng, 0.85, 0.2, 0.45, 1.3)
 
 
 def _staff(rng: np.random.Generator) -> float:
-    return float(np.clip(rng.normal(1.25, 0.2), 0.8, 1.7))
+    """Staff and visitors: a little below the crowd presets' 1.34 m/s (indoors, in a care home)."""
+    from crowdsim.scenario import _speed
+
+    return _speed(rng, 1.25, 0.2, 0.8, 1.7)
 
 
 def _classes(rng: np.random.Generator, n: int) -> list[str]:
@@ -93,11 +104,9 @@ def _edge_index(outline: list[tuple[float, float]], a: tuple[float, float], b: t
 
 def _furniture_legs(cx: float, cy: float, w: float, d: float, r: float, angle: float = 0.0) -> list[tuple]:
     """The four legs (x, y, r) of a table or chair ``w`` x ``d`` centred at (cx, cy), rotated by ``angle``."""
-    c, s = math.cos(angle), math.sin(angle)
-    out = []
-    for dx, dy in ((-w / 2, -d / 2), (w / 2, -d / 2), (w / 2, d / 2), (-w / 2, d / 2)):
-        out.append((cx + c * dx - s * dy, cy + s * dx + c * dy, r))
-    return out
+    from crowdsim.maps import box
+
+    return [(x, y, r) for x, y in box(cx, cy, w, d, angle)]
 
 
 def _agents(sp, rng, kinds: list[str], walk_boxes: list, stand_boxes: list, regions_cycle: list[tuple[str, ...]],

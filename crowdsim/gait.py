@@ -101,12 +101,17 @@ class GaitParams:
     shank_ratio: float = 0.246       # knee-ankle length / body height
     ankle_ratio: float = 0.039       # ankle height / body height
     ball_ratio: float = 0.076        # ankle to the ball of the foot / body height
-    heel_off: float = 0.35           # share of the cycle at which the heel rises (terminal stance)
-    toe_off_foot_angle: float = 0.61 # rad (35 deg): the foot's angle to the floor at toe-off (an estimate)
-    swing_clearance: float = 0.018   # the ankle's extra lift at mid-swing / body height (3 cm at 1.70 m)
-    stand_tau: float = 0.3           # s: a stopped person relaxes to straight knees and flat feet
-    sway_amplitude: float = 0.012    # m: a standing person's postural sway at shin height (per axis)
-    sway_frequency: float = 0.3      # Hz: its typical frequency (quiet-standing sway is below 1 Hz)
+    heel_off: float = 0.35           # share of the cycle at which the heel rises (Perry: terminal stance, 31-50 %)
+    # estimates, not fitted (no table at hand; each moves the shank at 37 cm by a few cm at most): the foot's
+    # angle to the floor at toe-off (rad, 35 deg: Perry's ~20 deg of plantarflexion plus the forefoot's
+    # extension), the ankle's extra lift at mid-swing / body height (3 cm at 1.70 m), and how fast a
+    # stopped person relaxes to straight knees and flat feet (s, about a third of a step)
+    toe_off_foot_angle: float = 0.61
+    swing_clearance: float = 0.018
+    stand_tau: float = 0.3
+    sway_amplitude: float = 0.012    # m: a standing person's postural sway at shin height, per axis (0.8 cm RMS
+    #                                  of a sinusoid: Prieto et al. 1996's ~1 cm RMS centre-of-pressure sway)
+    sway_frequency: float = 0.3      # Hz: its typical frequency (Prieto et al. 1996: mostly below 1 Hz)
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)

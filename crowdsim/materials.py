@@ -59,29 +59,33 @@ class Material:
             raise ValueError(f"Material {self.name!r}: field 'transparent' = {self.transparent!r}: must be true or false")
 
 
-#: the built-in materials (reflectivity at 905 nm; sources in the module docstring)
+#: the built-in materials (reflectivity at 905 nm; sources in the module docstring). Where no table gives the
+#: value ("estimate" below), it is placed between the SICK table's neighbours by what the surface is; the
+#: check on them together is ``crowdsim-stats``' no-return share and its too-dark causes on the default scenes
 MATERIALS: dict[str, Material] = {m.name: m for m in (
     Material("white_paint", 0.85),        # white matt wall paint (the 90 % reference target class)
-    Material("painted_wall", 0.60),       # light, slightly soiled wall paint of a corridor
+    Material("painted_wall", 0.60),       # light, slightly soiled wall paint (estimate: between grey PVC 50 % and white 80-90 %)
     Material("concrete", 0.25),           # grey concrete (SICK table: 18 %), a bit lighter when painted over
     Material("wood", 0.35),               # doors and furniture, untreated to varnished
     Material("grey_plastic", 0.50),       # PVC, skirting boards (SICK table: grey PVC 50 %)
-    Material("dark_furniture", 0.10),     # dark varnished wood, black upholstery
+    Material("dark_furniture", 0.10),     # dark varnished wood, black upholstery (estimate: the black photo card's 10 %)
     Material("black_rubber", 0.03),       # tyres, door bumpers (SICK table: 2 %)
-    Material("steel", 0.40),              # brushed steel posts and frames (diffuse part)
-    Material("aluminium", 0.45),          # anodised tubes of walkers and handrails (diffuse part)
+    Material("steel", 0.40),              # brushed steel posts and frames, diffuse part (estimate)
+    Material("aluminium", 0.45),          # anodised tubes of walkers and handrails, diffuse part (estimate)
     Material("glass", 0.04, transparent=True),   # passes the beam (the 4 % Fresnel reflection is specular)
     Material("dark_trousers", 0.08),      # black or navy synthetics
     Material("jeans", 0.35),              # indigo denim (indigo is NIR-transparent)
     Material("light_trousers", 0.55),     # beige, grey or white cotton
     Material("skin", 0.50),               # bare shins, stockings
-    Material("robot_shell", 0.30),        # a grey plastic robot base
+    Material("robot_shell", 0.30),        # a grey plastic robot base (estimate; only another scanner would see it)
     Material("retroreflector", 8.0),      # reflective tape (SICK: > 2,000 % relative to white; capped here)
 )}
 
 DEFAULT_WALL = "painted_wall"
 #: (material, share of people) of trouser or skin materials at shin height; each person draws one, and then
-#: a reflectivity within +-30 % of it (one garment differs from another of its kind)
+#: a reflectivity within +-30 % of it (one garment differs from another of its kind). The shares and the
+#: spread are assumptions (no survey of clothing at 905 nm was at hand); the too-dark share of no-returns
+#: and the persons' beam counts in ``crowdsim-stats`` / the sidecar are what they move
 CLOTHING: tuple[tuple[str, float], ...] = (("dark_trousers", 0.35), ("jeans", 0.30), ("light_trousers", 0.25),
                                            ("skin", 0.10))
 WALKER_TUBES = "aluminium"

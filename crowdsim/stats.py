@@ -419,9 +419,7 @@ def _run(argv: Sequence[str] | None) -> int:
     args = _parser().parse_args(argv)
     if args.json is not None:
         check_output_file("--json", args.json)
-    for p in args.paths:
-        find_recordings(p)                       # every path is checked before the work starts
-    acc = dataset_stats(args.paths, progress=not args.no_progress)
+    acc = dataset_stats(args.paths, progress=not args.no_progress)    # (every path found before any is read)
     summary = acc.summary()
     print(format_table(summary))
     if args.json is not None:

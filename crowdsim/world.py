@@ -270,7 +270,9 @@ class World:
         self.leg_reflectivity = self._leg_reflectivity(rg, scenario)
         seated = self.classes == AgentClass.WHEELCHAIR
         pelvis = np.where(self.classes == AgentClass.WALKER, WALKER_PELVIS_OFFSET, 0.0)
-        # body height sizes the leg (gait.py): adults N(1.70, 0.09) m (both sexes pooled), clipped to 1.50-1.95
+        # body height sizes the leg (gait.py): adults N(1.70, 0.09) m, clipped to 1.50-1.95: both sexes pooled
+        # (European adults: men about 1.78 m, women 1.65 m, each with an sd of about 0.07 m; NCD Risk Factor
+        # Collaboration, eLife 2016); older residents are a few cm shorter, which this does not model
         body_height = np.clip(rg.normal(1.70, 0.09, P), 1.50, 1.95)
         self.gait = Gait(GaitParams(), self._pos, self._vel, heading, half_width, cadence, phase, standing,
                          pelvis_offset=pelvis, seated=seated, seated_legs=np.broadcast_to(SEATED_SHINS, (P, 2, 2)),
