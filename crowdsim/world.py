@@ -267,7 +267,7 @@ class World:
         trousers = np.where(rg.random(P) < 0.6, rg.uniform(0.005, 0.02, P), 0.0)
         self._leg_radii = (base + trousers)[:, None] * rg.uniform(0.98, 1.02, (P, 2))
         self._circles = None             # the laser's circle attributes that do not change step to step
-        self.leg_reflectivity = self._leg_reflectivity(rg, scenario)
+        self._leg_refl = self._draw_leg_reflectivity(rg, scenario)
         seated = self.classes == AgentClass.WHEELCHAIR
         pelvis = np.where(self.classes == AgentClass.WALKER, WALKER_PELVIS_OFFSET, 0.0)
         # body height sizes the leg (gait.py): adults N(1.70, 0.09) m, clipped to 1.50-1.95: both sexes pooled
@@ -291,7 +291,7 @@ class World:
         self.robot.update_odometry()
 
     @staticmethod
-    def _leg_reflectivity(rg: np.random.Generator, scenario: Scenario) -> np.ndarray:
+    def _draw_leg_reflectivity(rg: np.random.Generator, scenario: Scenario) -> np.ndarray:
         """(P, 2) reflectivity of each shin: the pedestrian's ``legs`` material, or a garment drawn from
         :data:`crowdsim.materials.CLOTHING` (one per person, both legs alike, within +-30 % of its kind)."""
         P = len(scenario.pedestrians)
@@ -493,6 +493,19 @@ class World:
         if value.shape != (self.num_agents, 2) or not np.all(np.isfinite(value)) or not np.all(value > 0):
             raise ValueError(f"World.leg_radii must be a ({self.num_agents}, 2) array of positive radii")
         self._leg_radii = value.copy()
+        self._circles = None
+
+    @property
+    def leg_reflectivity(self) -> np.ndarray:
+        """(P, 2) reflectivity of each shin at 905 nm (assign to change them: the laser follows)."""
+        return self._leg_refl
+
+    @leg_reflectivity.setter
+    def leg_reflectivity(self, value: np.ndarray) -> None:
+        value = np.asarray(value, dtype=np.float64)
+        if value.shape != (self.num_agents, 2) or not np.all((value > 0) & (value <= 10)):
+            raise ValueError(f"World.leg_reflectivity must be a ({self.num_agents}, 2) array in (0, 10]")
+        self._leg_refl = value.copy()
         self._circles = None
 
     def _circle_attributes(self) -> tuple:

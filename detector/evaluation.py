@@ -43,7 +43,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-__all__ = ["EvalResult", "PRCurve", "RadiusResult", "ap_f1_eer", "evaluate", "precision_recall"]
+__all__ = ["EvalResult", "PRCurve", "RadiusResult", "ap_f1_eer", "curve_from_outcomes", "evaluate",
+           "precision_recall"]
 
 # ---------------------------------------------------------------------------------------------
 # results
@@ -426,15 +427,20 @@ def _curve(prep: _Prepared, radius: float) -> PRCurve:
 
     dropped = near_ignored & ~is_tp
     ordk = prep.order[~dropped[prep.order]]
-    tp = np.cumsum(is_tp[ordk])
-    n = np.arange(1, ordk.shape[0] + 1)
+    return curve_from_outcomes(is_tp[ordk], prep.scores[ordk].astype(np.float32), prep.num_gt, det_indices=ordk,
+                               num_dropped=int(dropped.sum()))
+
+
+def curve_from_outcomes(is_tp: np.ndarray, thresholds: np.ndarray, num_gt: int, **fields: Any) -> PRCurve:
+    """The curve of kept detections already in acceptance order, from whether each is a true positive:
+    precision TP / accepted and recall TP / ``num_gt`` after each (float32, NaN recall without persons).
+    ``fields``: the other :class:`PRCurve` fields (``det_indices``, ``num_dropped``)."""
+    tp = np.cumsum(is_tp)
+    n = np.arange(1, tp.shape[0] + 1)
     precisions = (tp / n).astype(np.float32) if n.size else np.zeros(0, np.float32)
-    if prep.num_gt:
-        recalls = (tp / prep.num_gt).astype(np.float32)
-    else:
-        recalls = np.full(ordk.shape[0], np.nan, np.float32)
-    return PRCurve(precisions=precisions, recalls=recalls, thresholds=prep.scores[ordk].astype(np.float32),
-                   num_gt=prep.num_gt, det_indices=ordk, is_tp=is_tp[ordk], num_dropped=int(dropped.sum()))
+    recalls = (tp / num_gt).astype(np.float32) if num_gt else np.full(n.shape[0], np.nan, np.float32)
+    return PRCurve(precisions=precisions, recalls=recalls, thresholds=thresholds, num_gt=num_gt, is_tp=is_tp,
+                   **fields)
 
 
 # ---------------------------------------------------------------------------------------------

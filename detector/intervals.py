@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from detector.evaluation import PRCurve, ap_f1_eer
+from detector.evaluation import PRCurve, ap_f1_eer, curve_from_outcomes
 
 __all__ = ["Interval", "resample_counts", "bootstrap_scores", "percentile_interval", "paired_interval",
            "METRICS"]
@@ -88,13 +88,7 @@ def bootstrap_scores(curve: PRCurve, det_group: np.ndarray, counted_per_group: n
     for b, w in enumerate(counts):
         rep = w[group]
         idx = np.repeat(np.arange(group.shape[0]), rep)
-        tp = np.cumsum(curve.is_tp[idx])
-        num_gt = int(w @ counted)
-        n = np.arange(1, idx.shape[0] + 1)
-        precisions = (tp / n).astype(np.float32) if n.size else np.zeros(0, np.float32)
-        recalls = (tp / num_gt).astype(np.float32) if num_gt else np.full(n.shape[0], np.nan, np.float32)
-        out[b] = ap_f1_eer(PRCurve(precisions=precisions, recalls=recalls, thresholds=thresholds[idx],
-                                   num_gt=num_gt))
+        out[b] = ap_f1_eer(curve_from_outcomes(curve.is_tp[idx], thresholds[idx], int(w @ counted)))
     return out
 
 

@@ -227,3 +227,16 @@ def test_safety_over_5000_physics_substeps(name):
     # the crowd actually moved: every walking person covered ground
     walkers = np.array([not p.standing for p in w.scenario.pedestrians])
     assert np.all(moved[walkers] > 2.0)
+
+
+def test_leg_reflectivity_can_be_set_and_the_laser_follows():
+    from crowdsim.scanner import ScannerSpec
+    w = one_person(3.2, 0.0, heading=0.0, scanner=ScannerSpec(noise_sigma=0.0))   # with the reflectivity limit
+    scan, gt = w.sense()
+    assert gt.beam_hits[0] >= 3                       # the person 3 m ahead is seen
+    with pytest.raises(ValueError, match="leg_reflectivity"):
+        w.leg_reflectivity = np.zeros((1, 2))
+    w.leg_reflectivity = np.full((1, 2), 1e-4)        # far darker than any cloth: too dark at 3 m
+    np.testing.assert_array_equal(w.leg_reflectivity, np.full((1, 2), 1e-4))
+    scan, gt = w.sense()
+    assert gt.beam_hits[0] == 0
