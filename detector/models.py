@@ -327,6 +327,13 @@ class DrowNet(_Backbone):
             cls, reg = self._back(feat)
         return _as_float(cls).view(B, N, 1), _as_float(reg).view(B, N, 2)
 
+    def forward_frames(self, x: Tensor) -> tuple[Tensor, Tensor, list]:
+        """Every frame of ``x (B, N, T, M)`` on its own (DROW3 on T consecutive scans): ``(cls (B, T, N, 1),
+        reg (B, T, N, 2), [])``, the signature of :meth:`DrSpaam.forward_frames`, for sequence training."""
+        B, N, T, M = x.shape
+        cls, reg = self(x.permute(0, 2, 1, 3).reshape(B * T, N, 1, M))
+        return cls.view(B, T, N, 1), reg.view(B, T, N, 2), []
+
 
 def _band_columns(num: int, window_size: int, panoramic: bool, device) -> tuple[Tensor, Tensor]:
     """Neighbour columns of every cutout: ``(cols (num, w) long, valid (num, w) bool)``.
@@ -589,3 +596,29 @@ class DrSpaam(_Backbone):
         if return_sim and band is not None:
             sim = self.gate.dense_similarity(_as_float(band))
         return _as_float(cls).view(B, N, 1), _as_float(reg).view(B, N, 2), sim
+
+    def forward_frames(self, x: Tensor) -> tuple[Tensor, Tensor, list]:
+        """A fresh sequence with an output for every frame (sequence training): ``x (B, N, T, M)`` ->
+        ``(cls (B, T, N, 1), reg (B, T, N, 2), bands)``, ``bands[t - 1]`` the ``(B, N, w)`` attention weights
+        of frame ``t >= 1``.
+
+        Frame ``t``'s outputs equal those of :meth:`forward` on frames ``0..t`` up to BatchNorm: in training
+        mode blocks 1-2 and 3-4 run on all ``T`` frames in one call each (their batch statistics pool the
+        frames), and the template is not detached between frames, so the loss of a late frame reaches the
+        gate through every earlier update (backpropagation through the chunk).
+        """
+        self._check_input(x, "DrSpaam", self.num_pts)
+        B, N, T, M = x.shape
+        self.gate.reset()
+        feats = self._front(x.permute(0, 2, 1, 3).reshape(B * T * N, 1, M))
+        feats = feats.view(B, T, N, *feats.shape[1:])                       # (B, T, N, C, L)
+        outs, bands = [], []
+        for t in range(T):
+            out, band = self.gate(feats[:, t])
+            outs.append(out)
+            if band is not None:
+                bands.append(band)
+        self.gate.reset()                     # no graph kept alive in the module between calls
+        out = torch.stack(outs, dim=1)
+        cls, reg = self._back(out.reshape(B * T * N, *out.shape[3:]))
+        return _as_float(cls).view(B, T, N, 1), _as_float(reg).view(B, T, N, 2), bands

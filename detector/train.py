@@ -22,6 +22,31 @@ give the same losses, and a resumed run ends with the same weights as an uninter
 same device with the same number of torch threads (the thread count changes the float summation
 order of the CPU kernels; CUDA runs set ``cudnn.deterministic``).
 
+The shipped recipe adds what a CPU budget needs to teach DR-SPAAM's attention (all off by default, so
+the defaults stay the published recipe):
+
+* ``--sequence L --burn-in B``: sequence training (:class:`detector.train_data.ChunkItems`): chunks of
+  ``L`` consecutive scans streamed through the network as at inference, the template carried from scan
+  to scan (:meth:`detector.models.DrSpaam.forward_frames`), the loss on every annotated scan after the
+  first ``B``. One forward pass per supervised scan instead of ``T``.
+* ``--gate-lr-scale``: the attention gate's learning rate, relative to the backbone's.
+* ``--freeze-blocks K --freeze-steps S``: the backbone's first ``K`` conv blocks frozen (no gradient,
+  BatchNorm statistics kept) for the first ``S`` steps (default: the whole run).
+* ``--lr-hold F``: the rate held at ``--lr-start`` for the first fraction ``F`` of the steps, then the
+  exponential decay to ``--lr-end``; ``--steps N`` sets the run's length (the schedule spans it).
+* ``--val-every N``: validation snapshots every ``N`` steps (and at step 0, the starting point); the best
+  AP0.5 on the validation split is ``<out>.best.pt``, whose metadata holds the selection log
+  (``history``: every snapshot's scores and diagnostics, ``selected_step``).
+* the ablations ``--model DR-AM`` (the paper's DR-AM: the template blended at the same beam, i.e.
+  DR-SPAAM with an attention window of 1) and ``--freeze-gate`` (DR-SPAAM with its gate frozen at its
+  initialisation; BatchNorm's statistics still follow the data). Their checkpoints say so in ``name``
+  (``"DR-AM"``, ``"DR-SPAAM (frozen gate)"``), which :class:`detector.Detector`, ``crowdsim-eval`` and the
+  bench show.
+
+DR-SPAAM and DROW3 are validated as the bench runs them (:func:`detector.diagnostics.stream_validate`:
+every validation recording streamed scan by scan), with the gate's distance from its initialisation and
+the same-agent attention share logged per snapshot; DROW (T scans) on its samples.
+
 Checkpoints (:mod:`detector.checkpoint`, atomic writes): ``--out`` is rewritten every
 ``--checkpoint-every`` steps, at the end of every epoch, when ``--max-steps`` is reached and on
 SIGINT/SIGTERM (after the step in flight), with the optimizer state, the RNG states and the position
@@ -41,7 +66,6 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-import numpy as np
 import torch
 from tqdm import tqdm
 
@@ -50,14 +74,17 @@ from detector.cutout import CutoutConfig
 from detector.detector import build_model, canonical_model_name
 from detector.drow import DrowSamples, list_recordings
 from detector.torch_data import DrowTorchDataset, collate_samples
+from detector.train_data import ChunkItems, SampleItems, collate_chunks, cut_windows, epoch_batches
 
 __all__ = ["TrainArgs", "build_parser", "parse_args", "check_args", "check_paths", "output_paths", "train", "main",
-           "lr_at", "DEFAULT_NUM_SCANS"]
+           "lr_at", "DEFAULT_NUM_SCANS", "run_name", "MODEL_CHOICES"]
 
-DEFAULT_NUM_SCANS = {"DR-SPAAM": 10, "DROW3": 1, "DROW": 5}
+DEFAULT_NUM_SCANS = {"DR-SPAAM": 10, "DROW3": 1, "DROW": 5, "DR-AM": 10}
+MODEL_CHOICES = ("DR-SPAAM", "DROW3", "DROW", "DR-AM")
 # arguments that change the trajectory: a resumed run must use the same ones
 _RESUME_FIXED = ("model", "num_scans", "scan_stride", "epochs", "batch_size", "crop_points", "precision",
-                 "seed", "lr_start", "lr_end", "window_size", "flip_prob", "train_split", "init_from")
+                 "seed", "lr_start", "lr_end", "window_size", "flip_prob", "train_split", "init_from", "sequence",
+                 "burn_in", "gate_lr_scale", "freeze_blocks", "freeze_steps", "freeze_gate", "lr_hold", "steps")
 
 
 PROG = "crowdsim-train"
@@ -79,7 +106,8 @@ class TrainArgs:
     """
 
     data_dir: str = _opt(None, "DROW-format dataset root (with train/ and optionally val/)", positional=True)
-    model: str = _opt("DR-SPAAM", "DR-SPAAM, DROW3 or DROW (T scans)")
+    model: str = _opt("DR-SPAAM", "DR-SPAAM, DROW3, DROW (T scans), or DR-AM (DR-SPAAM without spatial attention: "
+                                  "window 1)")
     num_scans: int | None = _opt(None, "T scans per sample, the newest annotated (default: 10 DR-SPAAM, 5 DROW, "
                                        "1 DROW3)", type=int)
     scan_stride: int = _opt(1, "temporal stride between the T scans")
@@ -107,15 +135,33 @@ class TrainArgs:
     progress: bool = _opt(True, "no tqdm progress bar", option="--no-progress")
     init_from: str | None = _opt(None, "start from these weights (a fresh optimizer and schedule: fine-tuning, "
                                        "warm starts)", type=str, metavar="CKPT")
+    steps: int | None = _opt(None, "the run's length in optimizer steps, which the schedule spans (default: "
+                                   "--epochs passes over the data)", type=int)
+    lr_hold: float = _opt(0.0, "fraction of the steps at --lr-start before the exponential decay")
+    gate_lr_scale: float = _opt(1.0, "the attention gate's learning rate relative to the backbone's")
+    freeze_blocks: int = _opt(0, "freeze the backbone's first K conv blocks (0-4; BatchNorm statistics kept)")
+    freeze_steps: int | None = _opt(None, "steps the --freeze-blocks stay frozen (default: the whole run)", type=int)
+    freeze_gate: bool = _opt(False, "ablation: DR-SPAAM's gate frozen at its initialisation")
+    sequence: int = _opt(0, "sequence training: chunks of L consecutive scans streamed as at inference, the loss on "
+                            "each annotated scan after --burn-in (0: the published samples)")
+    burn_in: int = _opt(2, "with --sequence: scans at the start of each chunk without a loss")
+    val_every: int | None = _opt(None, "validation snapshots every N steps and at step 0 (default: each epoch's "
+                                       "end)", type=int)
+    val_scans: int | None = _opt(None, "streamed validation: at most this many scans of each recording (default: "
+                                       "all)", type=int)
+    val_burn_in: int = _opt(10, "streamed validation: scans of each recording fed before the first scored one")
 
     def __post_init__(self) -> None:
         from detector._checks import UsageError
 
+        key = str(self.model).upper().replace("_", "").replace("-", "").replace(" ", "")
         try:
-            model = canonical_model_name(self.model)
+            model = "DR-AM" if key == "DRAM" else canonical_model_name(self.model)
         except ValueError:
-            raise UsageError(f"--model = {self.model!r}: must be one of DR-SPAAM, DROW3, DROW") from None
+            raise UsageError(f"--model = {self.model!r}: must be one of {', '.join(MODEL_CHOICES)}") from None
         object.__setattr__(self, "model", model)
+        if model == "DR-AM":
+            object.__setattr__(self, "window_size", 1)
         if self.num_scans is None:
             object.__setattr__(self, "num_scans", DEFAULT_NUM_SCANS[model])
         check_args(self)
@@ -158,8 +204,29 @@ def check_args(a: TrainArgs) -> None:
         return "--" + name.replace("_", "-")
 
     for name, low in (("num_scans", 1), ("scan_stride", 1), ("epochs", 1), ("batch_size", 1), ("crop_points", 0),
-                      ("workers", 0), ("checkpoint_every", 1), ("window_size", 1), ("seed", 0)):
+                      ("workers", 0), ("checkpoint_every", 1), ("window_size", 1), ("seed", 0), ("sequence", 0),
+                      ("burn_in", 0), ("val_burn_in", 0)):
         check_int(opt(name), getattr(a, name), lo=low)
+    check_int("--freeze-blocks", a.freeze_blocks, lo=0, hi=4)
+    for name in ("steps", "freeze_steps", "val_every", "val_scans"):
+        if getattr(a, name) is not None:
+            check_int(opt(name), getattr(a, name), lo=1)
+    if check_number("--lr-hold", a.lr_hold, lo=0.0, hi=1.0) == 1.0:
+        raise UsageError("--lr-hold = 1.0: must be below 1 (the run must decay at some point)")
+    check_number("--gate-lr-scale", a.gate_lr_scale, lo=0.0)
+    spaam = a.model in ("DR-SPAAM", "DR-AM")
+    if a.freeze_gate and not spaam:
+        raise UsageError(f"--freeze-gate: {a.model} has no attention gate")
+    if a.model == "DR-AM" and a.window_size != 1:
+        raise UsageError(f"--window-size = {a.window_size}: DR-AM attends to the same beam only (window 1)")
+    if a.sequence:
+        if a.model == "DROW":
+            raise UsageError(f"--sequence = {a.sequence}: DROW places every scan's cutouts by the newest scan, so its "
+                             "scans cannot be streamed; use DR-SPAAM, DR-AM or DROW3")
+        if a.burn_in >= a.sequence:
+            raise UsageError(f"--burn-in = {a.burn_in}: must be smaller than --sequence = {a.sequence}")
+        if a.scan_stride != 1:
+            raise UsageError(f"--scan-stride = {a.scan_stride}: sequence training streams consecutive scans (stride 1)")
     if a.model == "DROW3" and a.num_scans != 1:
         raise UsageError(f"--num-scans = {a.num_scans}: DROW3 is the single-scan model; use --model DROW for T > 1")
     if a.val_max_samples is not None:
@@ -222,38 +289,30 @@ def check_paths(a: TrainArgs) -> None:
                          "or choose another --out")
 
 
-def lr_at(step: int, total_steps: int, lr_start: float, lr_end: float) -> float:
-    """Exponential decay: ``lr_start`` at step 0, ``lr_end`` at the last step ``total_steps - 1``."""
-    progress = step / max(total_steps - 1, 1)
+def lr_at(step: int, total_steps: int, lr_start: float, lr_end: float, hold: float = 0.0) -> float:
+    """``lr_start`` for the first ``hold`` fraction of the steps, then exponential decay to ``lr_end`` at the
+    last step ``total_steps - 1`` (``hold = 0``: the published schedule, decaying from step 0)."""
+    held = int(hold * total_steps)
+    if step < held:
+        return lr_start
+    progress = (step - held) / max(total_steps - 1 - held, 1)
     return lr_start * (lr_end / lr_start) ** min(progress, 1.0)
 
 
-class TrainItems(torch.utils.data.Dataset):
-    """Training items keyed by ``(epoch, index)``: flip and crop drawn from ``default_rng([seed, epoch, index])``."""
-
-    def __init__(self, base: DrowTorchDataset, seed: int, crop_points: int, flip_prob: float) -> None:
-        self.base, self.seed, self.crop, self.flip_prob = base, int(seed), int(crop_points), float(flip_prob)
-
-    def __len__(self) -> int:
-        return len(self.base)
-
-    def __getitem__(self, key: tuple[int, int]) -> dict:
-        epoch, index = key
-        rng = np.random.default_rng([self.seed, epoch, index])
-        flip = bool(rng.random() < self.flip_prob)
-        item = self.base.item_from_sample(self.base.samples[index], flip=flip)
-        n = item["input"].shape[0]
-        if 0 < self.crop < n:
-            s = int(rng.integers(0, n - self.crop + 1))
-            for k in ("input", "target_cls", "target_reg"):
-                item[k] = item[k][s:s + self.crop]
-        return item
+def run_name(args: TrainArgs) -> str:
+    """The name a run's checkpoints carry (``name`` in their metadata), shown by the Detector and the bench."""
+    if args.model == "DROW":
+        return f"DROW (T={args.num_scans})"
+    return args.model + (" (frozen gate)" if args.freeze_gate else "")
 
 
-def epoch_batches(num_samples: int, batch_size: int, seed: int, epoch: int) -> list[list[tuple[int, int]]]:
-    """The epoch's shuffled batches of ``(epoch, index)`` keys (the last one may be smaller)."""
-    order = np.random.default_rng([seed, epoch]).permutation(num_samples)
-    return [[(epoch, int(i)) for i in order[s:s + batch_size]] for s in range(0, num_samples, batch_size)]
+def architecture(args: TrainArgs) -> str:
+    """The network a run trains: DR-AM is DR-SPAAM with a window of 1."""
+    return "DR-SPAAM" if args.model == "DR-AM" else args.model
+
+
+#: kept for callers of the old name (the published samples)
+TrainItems = SampleItems
 
 
 def forward(net: torch.nn.Module, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -305,6 +364,125 @@ def validate(net: torch.nn.Module, data: DrowTorchDataset, device: torch.device,
     return evaluate_frames(frames).to_dict()
 
 
+def _freeze(net: torch.nn.Module, args: TrainArgs, step: int) -> None:
+    """The run's frozen parts at ``step``: no gradient, and BatchNorm of frozen backbone blocks in eval mode
+    (its statistics kept); call after every ``net.train()``."""
+    frozen = args.freeze_blocks if (args.freeze_steps is None or step < args.freeze_steps) else 0
+    for i in range(1, 5):
+        block = getattr(net, f"conv_block_{i}")
+        block.requires_grad_(i > frozen)
+        if i <= frozen and net.training:
+            block.eval()
+        elif net.training:
+            block.train()
+    if args.freeze_gate:
+        net.gate.requires_grad_(False)     # BatchNorm's statistics still follow the data (train mode)
+
+
+def _param_groups(net: torch.nn.Module, args: TrainArgs) -> list[dict]:
+    """Adam's groups: the backbone, and the attention gate at ``--gate-lr-scale`` times its rate."""
+    gate = [p for k, p in net.named_parameters() if k.startswith("gate.")]
+    rest = [p for k, p in net.named_parameters() if not k.startswith("gate.")]
+    groups = [{"params": rest, "lr_scale": 1.0, "name": "backbone"}]
+    if gate:
+        groups.append({"params": gate, "lr_scale": float(args.gate_lr_scale), "name": "gate"})
+    return groups
+
+
+def _warm_start(net: torch.nn.Module, args: TrainArgs, train_set: dict) -> None:
+    """``--init-from``: the weights of another run or the published files (the gate kept fresh if absent)."""
+    src = load_checkpoint(args.init_from)
+    # DR-SPAAM's layers are DROW's plus the attention gate, so a trained DROW backbone is a valid
+    # warm start: the gate keeps its fresh (seeded) initialisation and learns in this run.
+    src_model = canonical_model_name(src["model"]) if src.get("model") else None
+    keep_fresh = ("gate.",) if architecture(args) == "DR-SPAAM" and src_model in ("DROW3", "DROW") else ()
+    fresh = load_model_state(net, src["model_state"], args.init_from, keep_fresh=keep_fresh)
+    train_set["init_from"] = Path(args.init_from).name
+    if fresh:
+        train_set["init_fresh"] = sorted({k.split(".")[0] for k in fresh})
+    print(f"{PROG}: initialised from {args.init_from} ({src.get('model') or 'published'} weights"
+          + (f", step {src['global_step']}" if src.get("global_step") is not None else "")
+          + (f"; kept fresh: {', '.join(train_set['init_fresh'])}" if fresh else "") + ")", file=sys.stderr)
+
+
+class _Data:
+    """The run's training items, loader settings and validation data (see :func:`_build_data`)."""
+
+    def __init__(self, items, collate, val, supervised_per_item: int, num_recordings: int) -> None:
+        self.items, self.collate, self.val = items, collate, val
+        self.supervised_per_item, self.num_recordings = supervised_per_item, num_recordings
+
+
+def _build_data(args: TrainArgs, root: Path, cutout: CutoutConfig) -> _Data:
+    """Training items (published samples, or chunks with ``--sequence``) and the validation data: whole
+    recordings to stream (DR-SPAAM, DR-AM, DROW3) or samples (DROW). Every recording is read now: a
+    malformed line fails here, naming its file, not an hour into an epoch."""
+    from detector.diagnostics import read_validation
+
+    if args.sequence:
+        samples = DrowSamples(root, args.train_split, num_scans=1, all_scans=True)
+        samples.read_all(keep=args.workers == 0)
+        items = ChunkItems(samples, cutout, length=args.sequence, burn_in=args.burn_in, seed=args.seed,
+                           crop_points=args.crop_points, flip_prob=args.flip_prob)
+        if len(items) == 0:
+            raise ValueError(f"{root / args.train_split}: no recording has --sequence = {args.sequence} scans")
+        data = _Data(items, collate_chunks, None, args.sequence - args.burn_in, len(samples.paths))
+    else:
+        samples = DrowSamples(root, args.train_split, num_scans=args.num_scans, stride=args.scan_stride)
+        if len(samples) == 0:
+            raise ValueError(f"no annotated scans in {root / args.train_split}")
+        samples.read_all(keep=args.workers == 0)
+        items = SampleItems(DrowTorchDataset(samples, cutout), args.seed, args.crop_points, args.flip_prob)
+        data = _Data(items, collate_samples, None, 1, len(samples.paths))
+    if args.val_max_samples != 0 and (root / args.val_split).is_dir() and list_recordings(root / args.val_split):
+        if args.model == "DROW":
+            val = DrowSamples(root, args.val_split, num_scans=args.num_scans, stride=args.scan_stride)
+            val.read_all()
+            data.val = DrowTorchDataset(val, cutout) if len(val) else None
+        else:
+            data.val = read_validation(root, args.val_split)
+    return data
+
+
+def _run_validation(net, data: _Data, args: TrainArgs, device, gate_init) -> dict[str, Any]:
+    """One validation snapshot: AP0.3 / AP0.5, and for DR-SPAAM the gate's distance and attention share."""
+    from detector.diagnostics import gate_distance, stream_validate
+
+    t0 = time.perf_counter()
+    if isinstance(data.val, DrowTorchDataset):
+        res = validate(net, data.val, device, args.precision, args.val_max_samples, args.progress)
+    else:
+        res = stream_validate(net, data.val, device, args.precision, burn_in=args.val_burn_in,
+                              max_scans=args.val_scans)
+    rec = {"val_ap_0_3": res["0.3"]["ap"], "val_ap_0_5": res["0.5"]["ap"]}
+    for k in ("scored", "attention_share", "uniform_share"):
+        if k in res:
+            rec[k] = res[k]
+    dist = gate_distance(net, gate_init) if gate_init else None
+    if dist is not None:
+        rec["gate_distance"], rec["gate_cosine"] = dist["relative"], dist["cosine"]
+    return rec, time.perf_counter() - t0     # the time is printed, not logged: the log is reproducible
+
+
+def _step_loss(net, batch: dict, args: TrainArgs, device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int]:
+    """Forward and loss of one batch: ``(loss, cls_loss, reg_loss, supervised scans)``."""
+    x = batch["input"].to(device, non_blocking=True)
+    target_cls = batch["target_cls"].to(device, non_blocking=True)
+    target_reg = batch["target_reg"].to(device, non_blocking=True)
+    with autocast(device, args.precision):
+        if args.sequence:
+            logits, reg, _ = net.forward_frames(x)                       # (B, L, N, 1), (B, L, N, 2)
+            B, L, N = target_cls.shape
+            logits, reg = logits.reshape(B * L, N, 1), reg.reshape(B * L, N, 2)
+            target_cls, target_reg = target_cls.reshape(B * L, N), target_reg.reshape(B * L, N, 2)
+            supervised = int(batch["supervised"].sum())
+        else:
+            logits, reg = forward(net, x)
+            supervised = int(x.shape[0])
+    loss, cls_loss, reg_loss = detection_loss(logits.float(), reg.float(), target_cls, target_reg)
+    return loss, cls_loss, reg_loss, supervised
+
+
 def train(args: TrainArgs, step_callback: Callable[[int, float], None] | None = None) -> dict[str, Any]:
     """Run (or resume) a training run; returns ``{"losses": [...this invocation's steps...], ...}``.
 
@@ -314,6 +492,7 @@ def train(args: TrainArgs, step_callback: Callable[[int, float], None] | None = 
             settings, or a non-finite loss (before its optimizer step; the last checkpoint is kept).
     """
     from detector._cli import torch_summary
+    from detector.diagnostics import gate_parameters
 
     check_args(args)
     check_paths(args)
@@ -333,43 +512,31 @@ def train(args: TrainArgs, step_callback: Callable[[int, float], None] | None = 
     # --- data -------------------------------------------------------------------------------
     root = Path(args.data_dir)
     cutout = CutoutConfig(fixed=args.model != "DROW")
-    train_samples = DrowSamples(root, args.train_split, num_scans=args.num_scans, stride=args.scan_stride)
-    if len(train_samples) == 0:
-        raise ValueError(f"no annotated scans in {root / args.train_split}")
-    # read every recording now: a malformed line fails here, naming its file, not an hour into an epoch
-    train_samples.read_all(keep=args.workers == 0)
-    train_data = TrainItems(DrowTorchDataset(train_samples, cutout), args.seed, args.crop_points, args.flip_prob)
-    val_data = None
-    if args.val_max_samples != 0 and (root / args.val_split).is_dir() and list_recordings(root / args.val_split):
-        val_samples = DrowSamples(root, args.val_split, num_scans=args.num_scans, stride=args.scan_stride)
-        val_samples.read_all()
-        val_data = DrowTorchDataset(val_samples, cutout) if len(val_samples) else None
-    steps_per_epoch = math.ceil(len(train_samples) / args.batch_size)
-    total_steps = args.epochs * steps_per_epoch
-    train_set = {"root": str(root.resolve()), "split": args.train_split, "num_samples": len(train_samples),
-                 "recordings": [p.name[: -len(".bag.csv")] for p in train_samples.paths],
-                 "num_scans": args.num_scans, "scan_stride": args.scan_stride}
+    data = _build_data(args, root, cutout)
+    steps_per_epoch = math.ceil(len(data.items) / args.batch_size)
+    total_steps = args.steps if args.steps is not None else args.epochs * steps_per_epoch
+    num_epochs = math.ceil(total_steps / steps_per_epoch)
+    train_set = {"root": str(root.resolve()), "split": args.train_split, "num_items": len(data.items),
+                 "num_samples": len(data.items) * data.supervised_per_item,
+                 "recordings": [p.name[: -len(".bag.csv")] for p in data.items.samples.paths]
+                 if hasattr(data.items, "samples") else None,
+                 "num_scans": args.num_scans, "scan_stride": args.scan_stride,
+                 "sequence": args.sequence or None}
+    if train_set["recordings"] is None:
+        train_set["recordings"] = [p.name[: -len(".bag.csv")] for p in data.items.base.samples.paths]
 
     # --- network and optimizer -------------------------------------------------------------
-    net = build_model(args.model, window_size=args.window_size).to(device)
-    opt = torch.optim.Adam(net.parameters(), lr=args.lr_start, amsgrad=True)
-    model_config = {"num_scans": args.num_scans, "window_size": args.window_size, "dropout": 0.5,
-                    "cutout": dataclasses.asdict(cutout)}
+    net = build_model(architecture(args), window_size=args.window_size).to(device)
+    opt = torch.optim.Adam(_param_groups(net, args), lr=args.lr_start, amsgrad=True)
+    model_config = {"num_scans": args.num_scans if args.model == "DROW" else 1, "window_size": args.window_size,
+                    "dropout": 0.5, "cutout": dataclasses.asdict(cutout)}
     epoch, epoch_step, global_step = 0, 0, 0
     best_ap, history = None, []
     if args.init_from is not None:
-        src = load_checkpoint(args.init_from)
-        # DR-SPAAM's layers are DROW's plus the attention gate, so a trained DROW backbone is a valid
-        # warm start: the gate keeps its fresh (seeded) initialisation and learns in this run.
-        src_model = canonical_model_name(src["model"]) if src.get("model") else None
-        keep_fresh = ("gate.",) if args.model == "DR-SPAAM" and src_model in ("DROW3", "DROW") else ()
-        fresh = load_model_state(net, src["model_state"], args.init_from, keep_fresh=keep_fresh)
-        train_set["init_from"] = Path(args.init_from).name
-        if fresh:
-            train_set["init_fresh"] = sorted({k.split(".")[0] for k in fresh})
-        print(f"{PROG}: initialised from {args.init_from} ({src.get('model') or 'published'} weights"
-              + (f", step {src['global_step']}" if src.get("global_step") is not None else "")
-              + (f"; kept fresh: {', '.join(train_set['init_fresh'])}" if fresh else "") + ")", file=sys.stderr)
+        _warm_start(net, args, train_set)
+    # the gate's starting point, for its distance from it (fresh or warm-started, before any step)
+    gate_init = gate_parameters(net)
+    best_state = None
     if args.resume and out.is_file():
         ck = load_checkpoint(out)
         old = ck.get("args") or {}
@@ -383,28 +550,56 @@ def train(args: TrainArgs, step_callback: Callable[[int, float], None] | None = 
         set_rng_state(ck["rng_state"], device)
         epoch, epoch_step, global_step = ck["epoch"], ck["epoch_step"], ck["global_step"]
         best_ap, history = ck["best_val_ap"], list(ck.get("history") or [])
+        if ck.get("gate_init"):
+            gate_init = {k: v.float() for k, v in ck["gate_init"].items()}
+        if best_path.is_file():
+            best_state = load_checkpoint(best_path)["model_state"]
         print(f"{PROG}: resumed {out} at epoch {epoch}, step {global_step}/{total_steps}", file=sys.stderr)
-    print(f"{PROG}: {args.model} (T={args.num_scans}) in {args.precision} on {torch_summary(device)}; "
-          f"{root / args.train_split}: {len(train_samples.paths)} recordings, {len(train_samples)} samples"
-          + (f"; validating on {root / args.val_split}" if val_data is not None else "; no validation")
-          + f"; {steps_per_epoch} steps/epoch x {args.epochs} epochs -> {out}", file=sys.stderr)
+    cut = cut_windows(args.crop_points, 450, args.window_size) if architecture(args) == "DR-SPAAM" else 0.0
+    print(f"{PROG}: {run_name(args)} (" + (f"sequences of {args.sequence} scans, burn-in {args.burn_in}"
+                                          if args.sequence else f"T={args.num_scans}")
+          + f") in {args.precision} on {torch_summary(device)}; {root / args.train_split}: {data.num_recordings} "
+          f"recordings, {len(data.items)} items"
+          + (f"; crops of {args.crop_points} cut {100 * cut:.1f} % of the attention windows" if cut else "")
+          + (f"; validating on {root / args.val_split}" if data.val is not None else "; no validation")
+          + f"; {steps_per_epoch} steps/epoch, {total_steps} steps -> {out}", file=sys.stderr)
 
-    def save(path: Path = out, model_only: bool = False, half: bool = False) -> None:
-        bad = next((k for k, v in net.state_dict().items() if v.is_floating_point() and not torch.isfinite(v).all()),
-                   None)
+    def save(path: Path = out, model_only: bool = False, half: bool = False, state=None) -> None:
+        state = net.state_dict() if state is None else state
+        bad = next((k for k, v in state.items() if v.is_floating_point() and not torch.isfinite(v).all()), None)
         if bad is not None:   # never write a checkpoint that a later run would refuse to load
             raise ValueError(f"step {global_step}: the weights are no longer finite ({bad}); not saved to {path}; "
                              "lower --lr-start or check the data")
+        selected = next((h["global_step"] for h in history if h.get("val_ap_0_5") == best_ap), None)
         save_checkpoint(
-            path, net.state_dict(), model=args.model, model_config=model_config, epoch=epoch,
+            path, state, model=architecture(args), model_config=model_config, epoch=epoch,
             global_step=global_step, optimizer_state=None if model_only else opt.state_dict(),
-            scheduler_state={"kind": "exponential", "lr_start": args.lr_start, "lr_end": args.lr_end,
-                             "total_steps": total_steps, "global_step": global_step,
-                             "lr": lr_at(min(global_step, total_steps - 1), total_steps, args.lr_start, args.lr_end)},
+            scheduler_state={"kind": "hold-exponential" if args.lr_hold else "exponential", "lr_start": args.lr_start,
+                             "lr_end": args.lr_end, "hold": args.lr_hold, "total_steps": total_steps,
+                             "global_step": global_step, "gate_lr_scale": args.gate_lr_scale,
+                             "lr": lr_at(min(global_step, total_steps - 1), total_steps, args.lr_start, args.lr_end,
+                                         args.lr_hold)},
             rng_state=None if model_only else rng_state(device), seed=args.seed, train_set=train_set,
             best_val_ap=best_ap, half=half,
             extra={"epoch_step": epoch_step, "args": dataclasses.asdict(args), "history": history,
-                   "steps_per_epoch": steps_per_epoch})
+                   "steps_per_epoch": steps_per_epoch, "name": run_name(args), "selected_step": selected,
+                   **({} if model_only or not gate_init else {"gate_init": gate_init})})
+
+    def snapshot(record: dict[str, Any]) -> None:
+        """Validate, log, and keep the best on the validation split (the selection rule)."""
+        nonlocal best_ap, best_state
+        scores, seconds = _run_validation(net, data, args, device, gate_init)
+        record.update(scores)
+        ap = record["val_ap_0_5"]
+        history.append(record)
+        if ap is not None and (best_ap is None or ap > best_ap):
+            best_ap = ap
+            best_state = {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}
+            save(best_path, model_only=True, half=args.half)
+        extra = "".join(f", {k.replace('_', ' ')} {record[k]:.3f}" for k in
+                        ("gate_distance", "attention_share", "uniform_share") if record.get(k) is not None)
+        bar.write(f"step {record['global_step']}: val AP0.5 {ap if ap is not None else float('nan'):.4f} (best "
+                  f"{best_ap if best_ap is not None else float('nan'):.4f}{extra}; {seconds:.0f} s)")
 
     # a stop request (Ctrl-C, SIGTERM) finishes the step in flight, checkpoints and returns
     stop = {"requested": False}
@@ -425,28 +620,29 @@ def train(args: TrainArgs, step_callback: Callable[[int, float], None] | None = 
             handlers[s] = signal.signal(s, request_stop)
 
     losses: list[float] = []
+    supervised_total, train_seconds = 0, 0.0
     status = "finished"
     bar = tqdm(total=total_steps, initial=global_step, disable=not args.progress, dynamic_ncols=True,
-               desc=f"{args.model} epoch {epoch + 1}/{args.epochs}")
+               desc=f"{run_name(args)} epoch {epoch + 1}/{num_epochs}")
     try:
+        if args.val_every is not None and data.val is not None and global_step == 0 and not history:
+            snapshot({"epoch": 0, "global_step": 0, "train_loss_last": None})    # the starting point
         # --- the loop ----------------------------------------------------------------------
-        while epoch < args.epochs:
-            batches = epoch_batches(len(train_data), args.batch_size, args.seed, epoch)[epoch_step:]
+        while epoch < num_epochs and global_step < total_steps:
+            batches = epoch_batches(len(data.items), args.batch_size, args.seed, epoch)[epoch_step:]
+            batches = batches[:total_steps - global_step]
             # an explicit generator: DataLoader would otherwise draw its base seed from the global RNG
             loader = torch.utils.data.DataLoader(
-                train_data, batch_sampler=batches, num_workers=args.workers, collate_fn=collate_samples,
+                data.items, batch_sampler=batches, num_workers=args.workers, collate_fn=data.collate,
                 generator=torch.Generator().manual_seed(args.seed), pin_memory=device.type == "cuda")
             net.train()
             for batch in loader:
-                lr = lr_at(global_step, total_steps, args.lr_start, args.lr_end)
+                t_step = time.perf_counter()
+                lr = lr_at(global_step, total_steps, args.lr_start, args.lr_end, args.lr_hold)
                 for group in opt.param_groups:
-                    group["lr"] = lr
-                x = batch["input"].to(device, non_blocking=True)
-                target_cls = batch["target_cls"].to(device, non_blocking=True)
-                target_reg = batch["target_reg"].to(device, non_blocking=True)
-                with autocast(device, args.precision):
-                    logits, reg = forward(net, x)
-                loss, cls_loss, reg_loss = detection_loss(logits.float(), reg.float(), target_cls, target_reg)
+                    group["lr"] = lr * group.get("lr_scale", 1.0)
+                _freeze(net, args, global_step)
+                loss, cls_loss, reg_loss, supervised = _step_loss(net, batch, args, device)
                 if not bool(torch.isfinite(loss)):   # refused before it reaches the weights (STYLE.md section 6)
                     raise ValueError(f"step {global_step + 1}: the loss is {float(loss.detach())} (classification "
                                      f"{float(cls_loss.detach())}, offsets {float(reg_loss.detach())}); stopped "
@@ -459,45 +655,47 @@ def train(args: TrainArgs, step_callback: Callable[[int, float], None] | None = 
                 global_step += 1
                 epoch_step += 1
                 losses.append(float(loss.detach()))
+                supervised_total += supervised
+                train_seconds += time.perf_counter() - t_step
                 bar.update(1)
                 bar.set_postfix(loss=f"{losses[-1]:.4f}", cls=f"{float(cls_loss.detach()):.4f}",
                                 reg=f"{float(reg_loss.detach()):.4f}", lr=f"{lr:.2e}")
                 if step_callback is not None:
                     step_callback(global_step, losses[-1])
-                if args.max_steps is not None and global_step >= args.max_steps:
+                if args.max_steps is not None and global_step >= args.max_steps and global_step < total_steps:
                     stop["requested"] = True
                     status = "max_steps"
                 if stop["requested"]:
                     if status == "finished":
                         status = "interrupted"
                     break
+                if (args.val_every is not None and data.val is not None and global_step % args.val_every == 0
+                        and global_step < total_steps):
+                    snapshot({"epoch": epoch + 1, "global_step": global_step, "train_loss_last": losses[-1]})
+                    net.train()
                 if global_step % args.checkpoint_every == 0:
                     save()
-            if stop["requested"] and epoch_step < steps_per_epoch:
+            if stop["requested"] and epoch_step < steps_per_epoch and global_step < total_steps:
                 save()
                 break
 
-            # --- end of epoch: validate, keep the best, checkpoint ------------------------
+            # --- end of epoch (or of the run): validate, keep the best, checkpoint ----------
             record: dict[str, Any] = {"epoch": epoch + 1, "global_step": global_step,
                                       "train_loss_last": losses[-1] if losses else None}
-            if val_data is not None:
-                res = validate(net, val_data, device, args.precision, args.val_max_samples, args.progress)
-                record.update(val_ap_0_3=res["0.3"]["ap"], val_ap_0_5=res["0.5"]["ap"])
-                ap = record["val_ap_0_5"]
-                if ap is not None and (best_ap is None or ap > best_ap):
-                    best_ap = ap
-                    save(best_path, model_only=True, half=args.half)
-                bar.write(f"epoch {epoch + 1}: val AP0.5 {ap if ap is not None else float('nan'):.4f} "
-                          f"(best {best_ap if best_ap is not None else float('nan'):.4f})")
-            history.append(record)
+            if data.val is not None and (args.val_every is None or global_step >= total_steps):
+                snapshot(record)
+            elif args.val_every is None:
+                history.append(record)
             epoch += 1
             epoch_step = 0
-            bar.set_description(f"{args.model} epoch {min(epoch + 1, args.epochs)}/{args.epochs}")
+            bar.set_description(f"{run_name(args)} epoch {min(epoch + 1, num_epochs)}/{num_epochs}")
             save()
             if stop["requested"]:
                 break
-        if epoch >= args.epochs:
+        if global_step >= total_steps:
             save(final_path, model_only=True, half=args.half)
+            if best_state is not None:        # the selection log complete in the selected snapshot
+                save(best_path, model_only=True, half=args.half, state=best_state)
     finally:
         bar.close()
         for s, h in handlers.items():
@@ -505,7 +703,8 @@ def train(args: TrainArgs, step_callback: Callable[[int, float], None] | None = 
     return {"status": status, "losses": losses, "global_step": global_step, "epoch": epoch,
             "total_steps": total_steps, "best_val_ap": best_ap, "history": history, "checkpoint": str(out),
             "best_checkpoint": str(best_path) if best_path.is_file() else None,
-            "final_checkpoint": str(final_path) if epoch >= args.epochs else None}
+            "final_checkpoint": str(final_path) if global_step >= total_steps else None,
+            "supervised_scans": supervised_total, "train_seconds": train_seconds}
 
 
 def _in_main_thread() -> bool:
@@ -528,7 +727,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         t0 = time.perf_counter()
         res = train(args)
         print(f"{PROG}: {res['status']} at step {res['global_step']}/{res['total_steps']} "
-              f"(epoch {res['epoch']}/{args.epochs}) in {time.perf_counter() - t0:.1f} s; checkpoint "
+              f"(epoch {res['epoch']}) in {time.perf_counter() - t0:.1f} s; checkpoint "
               f"{res['checkpoint']}" + (f"; best val AP0.5 {res['best_val_ap']:.4f} in {res['best_checkpoint']}"
                                         if res["best_val_ap"] is not None else ""), file=sys.stderr)
         return 130 if res["status"] == "interrupted" else 0
