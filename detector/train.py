@@ -290,8 +290,9 @@ def check_paths(a: TrainArgs) -> None:
 
 
 def lr_at(step: int, total_steps: int, lr_start: float, lr_end: float, hold: float = 0.0) -> float:
-    """``lr_start`` for the first ``hold`` fraction of the steps, then exponential decay to ``lr_end`` at the
-    last step ``total_steps - 1`` (``hold = 0``: the published schedule, decaying from step 0)."""
+    """``lr_start`` for the first ``hold`` fraction of the steps ``H = int(hold * total_steps)``, then the
+    exponential decay from ``lr_start`` at step ``H`` to ``lr_end`` at the last step ``total_steps - 1``
+    (``hold = 0``: the published schedule, decaying from step 0)."""
     held = int(hold * total_steps)
     if step < held:
         return lr_start

@@ -75,7 +75,7 @@ class ChunkItems(torch.utils.data.Dataset):
     """Chunks of ``length`` consecutive scans of one recording, keyed by ``(epoch, index)``.
 
     Recording ``r`` with ``S`` scans holds ``S // length`` chunks; in each epoch they start at an offset
-    drawn in ``[0, S - length * (S // length)]`` (``default_rng([seed, epoch, -1 - r])``), so that the
+    drawn in ``[0, S - length * (S // length)]`` (``default_rng([seed, epoch, 2**31 + r])``), so that the
     chunk borders move between epochs. Item::
 
         input (N', L, M) float32        every scan's own cutouts (DR-SPAAM's fixed cutout)
@@ -116,7 +116,7 @@ class ChunkItems(torch.utils.data.Dataset):
     def rows(self, epoch: int, index: int) -> np.ndarray:
         """Sample indices of chunk ``index`` in ``epoch`` (consecutive scans of one recording)."""
         r = int(self._recording[index])
-        offset = int(np.random.default_rng([self.seed, epoch, -1 - r]).integers(0, self._spare[r] + 1))
+        offset = int(np.random.default_rng([self.seed, epoch, 2 ** 31 + r]).integers(0, self._spare[r] + 1))
         first = int(self._starts[r]) + offset + int(self._rank[index]) * self.length
         return np.arange(first, first + self.length)
 
