@@ -29,34 +29,41 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -n 2 -q
 
-# Retrain the shipped models: the README's exact recipe (data, DROW3, then DROW (T=5) and DR-SPAAM from
-# DROW3's weights, half-precision export into detector/weights/). Every step resumes, so an interrupted run is
-# continued by running it again. The step limits are this 2-core CPU's budget; on a GPU drop them:
-#   make models DEVICE=cuda EPOCHS=40 DROW3_STEPS= DROW5_STEPS=
+# Retrain the shipped models: the README's exact recipe. Data: 100 DROW-like recordings (crowdsim-generate's
+# defaults) with every scan annotated, 80 to train on, 20 to validate on. Five runs with the same data,
+# warm start, seed, steps and snapshot rule: DR-SPAAM, its two ablations (DR-AM; the gate frozen at its
+# initialisation), DROW3 and DROW (T=5), each from DROW3's weights of crowdsim 0.2 (drow3_warm_start.pt,
+# 700 steps on the crowd presets), blocks 1-2 frozen, sequence training for the single-scan networks. The
+# snapshot with the best validation AP0.5 is exported (half precision) into detector/weights/. Two runs
+# at a time, one thread each (the results depend on the thread count). Every run resumes: an interrupted
+# `make models` continues where it stopped. On a GPU, benchmarks/train_published.py runs the published
+# recipe instead.
 DATA        ?= data/train
 RUNS        ?= runs
 DEVICE      ?= cpu
-EPOCHS      ?= 1
-DROW3_STEPS ?= --max-steps 700
-DROW5_STEPS ?= --max-steps 400
-SPAAM_STEPS ?=
-GEN_ARGS    ?= --recordings 30 --scans 400
-TRAIN       := $(VENV)/bin/crowdsim-train $(DATA) --device $(DEVICE) --epochs $(EPOCHS) --batch-size 8 \
-               --crop-points 48 --checkpoint-every 50 --resume --seed 0
+STEPS       ?= 60
+GEN_ARGS    ?= --recordings 100 --scans 100 --split 0.8,0.2,0 --annotate all --seed 11 --workers 1
+TRAIN       := OMP_NUM_THREADS=1 $(VENV)/bin/crowdsim-train $(DATA) --device $(DEVICE) \
+               --init-from detector/weights/drow3_warm_start.pt --crop-points 224 --freeze-blocks 2 \
+               --steps $(STEPS) --lr-start 3e-4 --lr-end 1e-5 --lr-hold 0.5 --val-every 30 --val-scans 30 \
+               --val-burn-in 10 --checkpoint-every 10 --resume --seed 0 --no-progress
+SEQ         := --sequence 8 --burn-in 2 --batch-size 4
+EXPORT      := $(PY) -m detector.checkpoint export
 
 models: $(STAMP)
-	$(VENV)/bin/crowdsim-generate $(DATA) $(GEN_ARGS) --scenarios hall,corridor,crossing,doorway,aisle \
-	    --split 0.9,0.1,0.0 --annotate all --robot mixed --seed 1 --workers 1
-	# results depend on the thread count: these are the ones the shipped models were trained with
-	OMP_NUM_THREADS=1 $(TRAIN) --model DROW3 --out $(RUNS)/drow3.pt --val-max-samples 300 $(DROW3_STEPS)
-	# the temporal models start from DROW3's weights (DR-SPAAM: its gate fresh)
-	OMP_NUM_THREADS=2 $(TRAIN) --model DROW --num-scans 5 --out $(RUNS)/drow5.pt \
-	    --init-from $(RUNS)/drow3.pt --lr-start 3e-4 --lr-end 1e-6 --val-max-samples 0 $(DROW5_STEPS)
-	OMP_NUM_THREADS=2 $(TRAIN) --model DR-SPAAM --num-scans 5 --window-size 17 --out $(RUNS)/dr_spaam.pt \
-	    --init-from $(RUNS)/drow3.pt --lr-start 3e-4 --lr-end 1e-6 --val-max-samples 300 $(SPAAM_STEPS)
-	$(PY) -m detector.checkpoint export $(RUNS)/drow3.pt detector/weights/drow3_crowdsim.pt
-	$(PY) -m detector.checkpoint export $(RUNS)/drow5.pt detector/weights/drow5_crowdsim.pt
-	$(PY) -m detector.checkpoint export $(RUNS)/dr_spaam.pt detector/weights/dr_spaam_crowdsim.pt
+	$(VENV)/bin/crowdsim-generate $(DATA) $(GEN_ARGS)
+	( $(TRAIN) $(SEQ) --model DR-SPAAM --window-size 11 --gate-lr-scale 5 --out $(RUNS)/dr_spaam.pt && \
+	  $(TRAIN) $(SEQ) --model DR-AM --gate-lr-scale 5 --out $(RUNS)/dr_am.pt && \
+	  $(TRAIN) --model DROW --num-scans 5 --batch-size 24 --out $(RUNS)/drow5.pt ) & p1=$$!; \
+	( $(TRAIN) $(SEQ) --model DR-SPAAM --window-size 11 --gate-lr-scale 5 --freeze-gate \
+	      --out $(RUNS)/frozen_gate.pt && \
+	  $(TRAIN) $(SEQ) --model DROW3 --out $(RUNS)/drow3.pt ) & p2=$$!; \
+	wait $$p1 && wait $$p2
+	$(EXPORT) $(RUNS)/dr_spaam.best.pt detector/weights/dr_spaam_crowdsim.pt
+	$(EXPORT) $(RUNS)/dr_am.best.pt detector/weights/dr_am_crowdsim.pt
+	$(EXPORT) $(RUNS)/frozen_gate.best.pt detector/weights/dr_spaam_frozen_gate_crowdsim.pt
+	$(EXPORT) $(RUNS)/drow3.best.pt detector/weights/drow3_crowdsim.pt
+	$(EXPORT) $(RUNS)/drow5.best.pt detector/weights/drow5_crowdsim.pt
 
 clean:
 	rm -rf $(VENV) build *.egg-info

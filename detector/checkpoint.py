@@ -281,7 +281,11 @@ def export_model(src: str | os.PathLike, dst: str | os.PathLike, *, half: bool =
     ck = load_checkpoint(src)
     if ck.get("model") is None:
         raise CheckpointError(f"checkpoint {src}: no 'model' name in it (not one of ours); cannot export")
-    extra = {k: ck[k] for k in ("history",) if ck.get(k) is not None}
+    # the selection log (history, selected_step), the run's name and its recipe (args) travel with the model
+    extra = {k: ck[k] for k in ("history", "name", "selected_step", "args") if ck.get(k) is not None}
+    if "args" in extra:       # without the trainer's directories
+        extra["args"] = {k: (Path(str(v)).name if k in ("data_dir", "out", "init_from") and v else v)
+                         for k, v in dict(extra["args"]).items()}
     train_set = dict(ck.get("train_set") or {})
     if "root" in train_set:   # a shipped file should not carry the trainer's directories
         train_set["root"] = Path(str(train_set["root"])).name

@@ -365,6 +365,15 @@ class Detector:
         return self.run_network(self.make_cutout(self.check_scan(scan)))
 
     @property
+    def name(self) -> str:
+        """The run's name from the checkpoint's metadata (``crowdsim-train`` writes it: ``"DR-AM"``,
+        ``"DR-SPAAM (frozen gate)"``, ...), else the model's (``"DROW (T=5)"`` for DROW)."""
+        saved = self.checkpoint_info.get("name")
+        if isinstance(saved, str) and saved:
+            return saved
+        return f"DROW (T={self.num_scans})" if self.model_name == "DROW" else self.model_name
+
+    @property
     def stateless(self) -> bool:
         """DROW3 (one scan, no template): its detections depend on the current scan alone
         (:data:`detector.protocol.STATELESS_ATTRIBUTE`)."""

@@ -544,7 +544,7 @@ def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
     progress = not a.no_progress
     t0 = time.perf_counter()
     precision = str(det.dtype).replace("torch.", "")
-    print(f"{PROG}: {model} ({Path(a.ckpt).name}) in {precision} on {torch_summary(det.device)}; "
+    print(f"{PROG}: {det.name} ({Path(a.ckpt).name}) in {precision} on {torch_summary(det.device)}; "
           f"{root / a.split}: {len(paths)} recordings; stride {a.stride}, context {context}, "
           f"{'voting tuned on ' + a.tune_split if a.tune_postprocess else a.postprocess}", flush=True)
 
@@ -561,7 +561,7 @@ def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
     overall, per_rec = score_predictions(preds, det, config)
     counts = {rp.name: len(rp.scans) for rp in preds}
     table = format_table(overall, per_rec, counts)
-    print(f"{model} on {root / a.split}: stride {a.stride}, context {context}, {config.method}")
+    print(f"{det.name} on {root / a.split}: stride {a.stride}, context {context}, {config.method}")
     print(table)
 
     result = {

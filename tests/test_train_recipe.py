@@ -242,3 +242,38 @@ def test_perf_train_runs(capsys):
                             "--chunks", "1", "--sequence", "3", "--burn-in", "1"]) == 0
     out = capsys.readouterr().out
     assert "shipped / plain: x" in out and math.isfinite(float(out.split("shipped / plain: x")[1].split()[0]))
+
+
+def _narrow_dataset(root, beams: int = 48):
+    """Recordings of ``beams`` beams (a narrow scanner): the published step at its exact settings, but cheap."""
+    from detector.drow import write_recording
+
+    rng = np.random.default_rng(0)
+    for split, n in (("train", 2), ("val", 1)):
+        for i in range(n):
+            scans = rng.uniform(1.0, 8.0, (30, beams)).astype(np.float32).round(2)
+            persons = [np.array([[3.0, 0.05 * (t % 5)]]) for t in range(0, 30, 2)]
+            write_recording(root / split, f"narrow_{split}_{i}", np.arange(30) + 100, np.arange(30) * 0.08, scans,
+                            {"persons": persons}, np.arange(30)[::2] + 100)
+    return root
+
+
+def test_published_recipe_runs_two_steps_on_the_cpu(tmp_path, capsys):
+    """The GPU script's recipe, exactly (T = 10, window 11, whole scans, batch 8), two steps on the CPU (on a
+    48-beam scanner, so that the test stays fast)."""
+    import json
+
+    from benchmarks import train_published as P
+
+    data = _narrow_dataset(tmp_path / "narrow")
+    out = tmp_path / "pub.pt"
+    assert P.main([str(data), "--out", str(out), "--device", "cpu", "--max-steps", "2", "--workers", "0",
+                   "--no-progress"]) == 0
+    ck = load_checkpoint(out)
+    a = ck["args"]
+    assert (a["num_scans"], a["window_size"], a["crop_points"], a["epochs"], a["batch_size"]) == (10, 11, 0, 40, 8)
+    assert (a["lr_start"], a["lr_end"], a["sequence"], a["model"]) == (1e-3, 1e-6, 0, "DR-SPAAM")
+    assert ck["global_step"] == 2 and ck["optimizer_state"]["param_groups"][0]["amsgrad"] is True
+    timing = json.loads(out.with_name("pub.timing.json").read_text())
+    assert timing["steps_run"] == 2 and timing["total_steps"] == 40 * math.ceil(30 / 8)
+    assert "published recipe: crowdsim-train" in capsys.readouterr().err
