@@ -19,6 +19,11 @@ Models:
   (``fixed=False``). Until T scans have been seen, the first scan of the sequence fills the missing
   older slots (so the first call sees T copies of scan 0, the second T-1 copies of scan 0 and scan 1, ...).
 
+Several streams at once: ``det.detect_streams(ranges (B, N), slots (B,), new (B,), scored (B,))`` advances B
+independent streams by one scan each, each slot with its own DROW scan buffer or DR-SPAAM template
+(:class:`detector.protocol.StreamBatcher`, :mod:`detector.streams`); the detections are those of each stream
+run alone (:meth:`Detector.detect_streams` says to what rounding).
+
 Beam angles: pass ``beam_angles`` ((N,) radians, increasing, beam 0 rightmost) or the field of view
 from first to last beam as ``fov`` (radians) or ``fov_deg`` (degrees; the published detector's
 ``set_laser_fov(224.5)`` is ``fov_deg=224.5``); with neither, the DROW SICK S300 preset (450 beams,
@@ -60,6 +65,7 @@ from detector.checkpoint import CheckpointError, load_checkpoint, load_model_sta
 from detector.cutout import CutoutConfig, scans_to_cutout
 from detector.drow import laser_phi
 from detector.postprocess import PostprocessConfig, postprocess
+from detector.streams import check_stream_batch, split_templates, stack_templates
 
 __all__ = ["Detector", "MODEL_NAMES", "canonical_model_name", "build_model", "parse_device", "ScanError",
            "DROW_FOV_DEG", "DROW_NUM_BEAMS", "MAX_RANGE"]
@@ -69,6 +75,9 @@ DROW_NUM_BEAMS = 450
 DROW_FOV_DEG = 224.5           # first to last beam of the 450 DROW keeps (0.5 deg steps)
 MAX_RANGE = 29.99              # larger ranges are clipped to the cutout padding value
 DEFAULT_NUM_SCANS = {"DR-SPAAM": 1, "DROW3": 1, "DROW": 5}
+#: streams per network pass of ``detect_streams``: bounds the activations (DR-SPAAM holds about 60 MB per
+#: 450-beam stream at its peak), while passes of 16 streams already fill a GPU (``benchmarks/perf_detector.py``)
+MAX_PASS_STREAMS = 16
 
 
 class ScanError(ValueError):
@@ -246,6 +255,9 @@ class Detector:
         self.window_size = int(window_size)
         self.cutout_config = CutoutConfig(fixed=self.model_name != "DROW", stride=self.stride)
         self._buffer: deque[np.ndarray] = deque(maxlen=self.num_scans)
+        # detect_streams: each slot's own state (DROW's last scans, DR-SPAAM's template), by slot
+        self._slot_buffers: dict[int, deque[np.ndarray]] = {}
+        self._slot_templates: dict[int, Any] = {}
         if onnx_net is not None:
             # the graph holds T and the attention window: they must be the ones asked for
             for what, asked, held in (("num_scans", self.num_scans, onnx_net.num_scans),
@@ -318,18 +330,24 @@ class Detector:
 
     def make_cutout(self, scan: np.ndarray) -> np.ndarray:
         """Cutouts ``(N', T, M)`` of a checked scan; for DROW this pushes the scan into the ring buffer."""
+        return self._cutout_after(scan, self._buffer)
+
+    def _cutout_after(self, scan: np.ndarray, buffer: deque[np.ndarray] | None) -> np.ndarray:
+        """Cutouts ``(N', T, M)`` of ``scan`` pushed into ``buffer`` (a stream's last T scans; None when T = 1)."""
         if self.num_scans == 1:
             stack = scan[None]
         else:
-            self._push(scan)
-            stack = np.stack(self._buffer)
+            self._push(scan, buffer)
+            stack = np.stack(buffer)
         return scans_to_cutout(stack, self.beam_angles, self.cutout_config)
 
-    def _push(self, scan: np.ndarray) -> None:
-        if not self._buffer:                  # a new sequence: its first scan fills every slot
-            self._buffer.extend([scan] * self.num_scans)
+    def _push(self, scan: np.ndarray, buffer: deque[np.ndarray] | None = None) -> None:
+        """Append a checked scan to a stream's ring buffer (default: the one-stream buffer)."""
+        buffer = self._buffer if buffer is None else buffer
+        if not buffer:                        # a new sequence: its first scan fills every slot
+            buffer.extend([scan] * self.num_scans)
         else:
-            self._buffer.append(scan)
+            buffer.append(scan)
 
     def _autocast(self):
         if self.dtype == torch.float32:
@@ -343,14 +361,22 @@ class Detector:
         """
         if self.backend == "onnxruntime":
             return self.net.run(cutout)
-        x = torch.from_numpy(cutout).to(self.device)[None]
+        cls, reg = self._run_torch(cutout[None])
+        return cls[0], reg[0]
+
+    def _run_torch(self, cutouts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The torch network on a batch ``(B, N', T, M)`` -> (probabilities ``(B, N')``, offsets ``(B, N', 2)``).
+
+        DR-SPAAM reads and leaves its template in the gate's memory ``(B, N', C, L)``.
+        """
+        x = torch.from_numpy(cutouts).to(self.device)
         with torch.inference_mode(), self._autocast():
             if self.model_name == "DR-SPAAM":
                 logits, reg, _ = self.net(x, inference=True)
             else:
                 logits, reg = self.net(x)
-        cls = torch.sigmoid(logits[0, :, 0].float())
-        return cls.cpu().numpy(), reg[0].float().cpu().numpy()
+        cls = torch.sigmoid(logits[:, :, 0].float())
+        return cls.cpu().numpy(), reg.float().cpu().numpy()
 
     def postprocess_predictions(self, scan: np.ndarray, pred_cls: np.ndarray, pred_reg: np.ndarray,
                                 config: PostprocessConfig | None = None):
@@ -397,9 +423,157 @@ class Detector:
         cls, reg = self.run_network(self.make_cutout(s))
         return self.postprocess_predictions(s, cls, reg)
 
+    # --- batched streams (detector.protocol.StreamBatcher; the per-slot state: detector.streams) ------
+    @property
+    def batched(self) -> bool:
+        """Whether :meth:`detect_streams` runs several streams per network pass: True with torch (passes of up
+        to :data:`MAX_PASS_STREAMS` streams).
+
+        False with ONNX Runtime: the exported graph takes one stream (DR-SPAAM's template is an input of shape
+        ``(N', 256, 14)``), so there :meth:`detect_streams` runs its rows one by one (the same detections, no
+        faster), and runners use the one-stream calls instead (:func:`detector.eval_cli.detect_recordings`).
+        """
+        return self.backend == "torch"
+
+    def detect_streams(self, ranges: Any, slots: Any, new: Any, scored: Any) -> list:
+        """Advance several independent streams by one scan each (:class:`detector.protocol.StreamBatcher`).
+
+        Args:
+            ranges: ``(B, N)`` ranges in metres; row ``b`` is the next scan of the stream in slot ``slots[b]``.
+            slots: ``(B,)`` distinct integers ``>= 0``. Each slot holds one stream's state (DROW's last T scans,
+                DR-SPAAM's template), apart from the one-stream state of :meth:`__call__` and :meth:`observe`;
+                slots missing from a call keep theirs.
+            new: ``(B,)`` bool: the row starts a new stream in its slot (:meth:`reset` for that slot alone). A
+                slot that has held no stream since :meth:`reset` starts one either way.
+            scored: ``(B,)`` bool: detect, or only observe (the slot's state advances as :meth:`observe`
+                advances it: DR-SPAAM runs the network, DROW stores the scan, DROW3 does nothing).
+
+        Returns:
+            ``B`` entries: ``(dets_xy (K, 2), dets_cls (K,), instance_mask (N',))`` as :meth:`__call__` returns
+            them for a scored row, ``None`` for an observed one.
+
+        Detections are those of running each stream alone (tests/test_batched.py). With torch on the CPU the
+        offsets and DR-SPAAM's templates are bit-identical to the one-stream path, the person probabilities equal
+        to float32 rounding: MKL's matrix-vector product, the 1-output classification head, sums a product's
+        last rows in another order, and in a batch a stream's last cutouts are no longer the product's last
+        rows. A few of them (within the last 10 of 450) may differ by an ulp (measured: at most 6e-8); the
+        template, hence every later scan, does not. ONNX Runtime runs one row at a time: bit-identical.
+
+        Raises:
+            ValueError: ``ranges`` not ``(B, N)``, a flag or slot array not ``(B,)``, a negative or repeated slot.
+            TypeError: ``slots`` not integers, ``new`` or ``scored`` not bool.
+            ScanError: a bad range; the message names the row, its slot and the beam.
+        """
+        batch = check_stream_batch(ranges, slots, new, scored, self.num_beams)
+        scans = [self._check_row(batch, b) for b in range(len(batch))]
+        for s in batch.slots[batch.new].tolist():
+            self._forget_slot(s)
+        slot_ids = batch.slots.tolist()
+        if self.model_name == "DR-SPAAM":
+            preds = self._spaam_streams(scans, slot_ids)
+        else:
+            preds = self._drow_streams(scans, slot_ids, batch.scored.tolist())
+        return [self.postprocess_predictions(s, *p) if sc else None for s, p, sc in zip(scans, preds, batch.scored)]
+
+    def _check_row(self, batch, b: int) -> np.ndarray:
+        """Row ``b``'s scan as :meth:`check_scan` returns it; a bad one names the row and its slot."""
+        try:
+            return self.check_scan(batch.ranges[b])
+        except ScanError as e:
+            why = str(e).removeprefix("Detector: ")
+            raise ScanError(f"Detector.detect_streams: row {b} (slot {int(batch.slots[b])}): {why}") from None
+
+    def _forget_slot(self, slot: int) -> None:
+        self._slot_buffers.pop(slot, None)
+        self._slot_templates.pop(slot, None)
+
+    def _drow_streams(self, scans: list[np.ndarray], slots: list[int], scored: list[bool]) -> list:
+        """DROW3 / DROW: each row's scan joins its slot's buffer (T > 1); only the scored rows run the network,
+        in one pass, as :meth:`observe` runs none. ``(pred_cls (N',), pred_reg (N', 2))`` per scored row, else None."""
+        cuts = []
+        for scan, slot, sc in zip(scans, slots, scored):
+            buffer = None
+            if self.num_scans > 1:
+                buffer = self._slot_buffers.setdefault(slot, deque(maxlen=self.num_scans))
+            if sc:
+                cuts.append(self._cutout_after(scan, buffer))
+            elif buffer is not None:
+                self._push(scan, buffer)
+        preds = iter(self._run_rows(cuts))
+        return [next(preds) if sc else None for sc in scored]
+
+    def _run_rows(self, cuts: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Stateless networks on several streams' cutouts ``(N', T, M)``: torch passes of up to
+        :data:`MAX_PASS_STREAMS` streams, or ONNX Runtime row by row."""
+        if not cuts:
+            return []
+        if self.backend == "onnxruntime":
+            return [self.net.run(c) for c in cuts]
+        out = []
+        for i in range(0, len(cuts), MAX_PASS_STREAMS):
+            cls, reg = self._run_torch(np.stack(cuts[i:i + MAX_PASS_STREAMS]))
+            out.extend(zip(cls, reg))
+        return out
+
+    def _spaam_streams(self, scans: list[np.ndarray], slots: list[int]) -> list:
+        """DR-SPAAM: every row runs the network, scored or not, since its template must advance.
+
+        The gate takes one memory for a whole pass (or none: then each row's features become its template), so rows
+        whose slot holds a template and rows that start one run in separate passes (a call usually has one kind
+        only), each of up to :data:`MAX_PASS_STREAMS` streams.
+        """
+        cuts = [self._cutout_after(s, None) for s in scans]
+        out: list = [None] * len(scans)
+        warm = [b for b, s in enumerate(slots) if s in self._slot_templates]
+        cold = [b for b, s in enumerate(slots) if s not in self._slot_templates]
+        step = MAX_PASS_STREAMS
+        passes = [rows[i:i + step] for rows in (cold, warm) for i in range(0, len(rows), step)]
+        for rows in passes:
+            preds, templates = self._spaam_pass([cuts[b] for b in rows],
+                                                [self._slot_templates.get(slots[b]) for b in rows])
+            for b, pred, template in zip(rows, preds, templates):
+                out[b] = pred
+                self._slot_templates[slots[b]] = template
+        return out
+
+    def _spaam_pass(self, cuts: list[np.ndarray], templates: list) -> tuple[list, list]:
+        """DR-SPAAM on cutouts ``(N', 1, M)`` of several streams, continuing ``templates`` (all None, or all set).
+
+        Returns the per-row ``(pred_cls, pred_reg)`` and the rows' new templates. The network keeps its one-stream
+        template in the gate (torch) or the session (ONNX Runtime); it is set aside for the pass and put back.
+        """
+        if self.backend == "onnxruntime":
+            return self._spaam_rows_onnx(cuts, templates)
+        gate = self.net.gate
+        own = gate._memory          # (models.py has no setter; the gate reads and writes _memory itself)
+        try:
+            with torch.inference_mode():
+                gate._memory = None if templates[0] is None else stack_templates(templates)
+            cls, reg = self._run_torch(np.stack(cuts))
+            with torch.inference_mode():
+                new = split_templates(gate._memory)
+        finally:
+            gate._memory = own
+        return list(zip(cls, reg)), new
+
+    def _spaam_rows_onnx(self, cuts: list[np.ndarray], templates: list) -> tuple[list, list]:
+        """DR-SPAAM under ONNX Runtime: the graph takes one template ``(N', 256, 14)``, so one row at a time."""
+        own = self.net.template
+        preds, new = [], []
+        try:
+            for cut, template in zip(cuts, templates):
+                self.net.template = template
+                preds.append(self.net.run(cut))
+                new.append(self.net.template)
+        finally:
+            self.net.template = own
+        return preds, new
+
     def reset(self) -> None:
-        """Forget the sequence: DR-SPAAM's template and DROW's scan buffer."""
+        """Forget the sequence: DR-SPAAM's template and DROW's scan buffer, and every slot of :meth:`detect_streams`."""
         self._buffer.clear()
+        self._slot_buffers.clear()
+        self._slot_templates.clear()
         if hasattr(self.net, "reset"):
             self.net.reset()
 

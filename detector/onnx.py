@@ -275,6 +275,16 @@ class OnnxNetwork:
         """DR-SPAAM: the template ``(N, 256, 14)`` after the last call, or ``None`` after :meth:`reset`."""
         return self._template
 
+    @template.setter
+    def template(self, value: np.ndarray | None) -> None:
+        """The template the next call continues from (``None``: a new sequence); ``Detector.detect_streams`` keeps
+        one per stream and sets it before each row."""
+        if value is not None and (not isinstance(value, np.ndarray) or value.ndim != 3
+                                  or value.shape[1:] != TEMPLATE_SHAPE):
+            what = value.shape if isinstance(value, np.ndarray) else type(value).__name__
+            raise ValueError(f"OnnxNetwork: field template = {what}: must be None or an (N, 256, 14) array")
+        self._template = value
+
     def reset(self) -> None:
         """Forget the template: the next scan starts a new sequence."""
         self._template = None

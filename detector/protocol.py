@@ -20,7 +20,9 @@ Any object with these methods is a detector here (numpy in, numpy out; no base c
   has it, so DROW3 and DROW run no network on unscored scans. FPS counts scored scans only.
 * optional ``detect_streams(ranges (B, N), slots (B,), new (B,), scored (B,))``: several independent
   streams in one call (the models-and-verdicts issue's batched call; see :class:`StreamBatcher`). Runners
-  use it when a detector has it, and must get the same detections as from the one-stream calls.
+  use it when a detector has it, and must get the same detections as from the one-stream calls. A detector
+  whose ``detect_streams`` is no faster than the one-stream calls may say so with ``batched = False``
+  (:class:`detector.Detector` under ONNX Runtime); runners then use the one-stream calls.
 
 The factory gets the scanner's ``beam_angles`` ((N,) float64 radians, increasing, beam 0 rightmost:
 :meth:`crowdsim.scanner.ScannerSpec.beam_angles`) and ``scan_period`` (seconds between delivered scans
@@ -339,14 +341,15 @@ class CheckedDetector:
     """A detector as a runner sees it: every output checked, every failure a :class:`DetectorError` naming it.
 
     ``observe`` falls back to a call whose result is dropped; ``detect_streams`` is there only if the
-    wrapped detector has it (:attr:`batched`). ``scan_index`` counts the scans fed since the last reset,
-    so an error says where in the stream it happened.
+    wrapped detector has it and does not say ``batched = False`` (:attr:`batched`). ``scan_index`` counts
+    the scans fed since the last reset, so an error says where in the stream it happened.
     """
 
     def __init__(self, det: Any, name: str, num_beams: int) -> None:
         self.det, self.name, self.num_beams = det, str(name), int(num_beams)
         self.scans_fed = 0          # since the last reset, for the error messages
-        self.batched = callable(getattr(det, "detect_streams", None))
+        # a detector may have detect_streams and still say that it gains nothing from it (batched = False)
+        self.batched = callable(getattr(det, "detect_streams", None)) and getattr(det, "batched", True) is not False
         self.stateless = is_stateless(det)
         self._observe = getattr(det, "observe", None) if callable(getattr(det, "observe", None)) else None
 

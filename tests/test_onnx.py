@@ -12,6 +12,7 @@ from detector import checkpoint
 from detector.detector import Detector
 from detector.onnx import OnnxNetwork, describe, quantize_int8, read_metadata, export_onnx
 from detector.pretrained import pretrained_path
+from detector.protocol import CheckedDetector
 
 GOLDEN = Path(__file__).parent / "golden"
 ATOL = 1e-4
@@ -110,6 +111,19 @@ def test_golden_dr_spaam_onnx_streams_its_template(g, tmp_path):
         ref_xy, ref_score, _ = ort(scan)
         np.testing.assert_allclose(score, ref_score, atol=ATOL)
         np.testing.assert_allclose(xy, ref_xy, atol=ATOL)
+    # batched streams: one row at a time with each slot's template, so bit for bit the one-stream calls; runners
+    # are told that it gains nothing (batched = False) and use those
+    assert ort.batched is False and CheckedDetector(ort, "x", 450).batched is False
+    alone, scans, want = Detector(path, beam_angles=phi), g["scans"], []
+    for k in (0, 4):
+        alone.reset()
+        want.append([alone(s) for s in scans[k:k + 3]])
+    ort.reset()
+    for t in range(3):
+        got = ort.detect_streams(scans[[t, 4 + t]], np.array([3, 1]), np.full(2, t == 0), np.array([t != 1, True]))
+        assert got[0] is None if t == 1 else all(np.array_equal(a, b) for a, b in zip(got[0], want[0][t]))
+        assert all(np.array_equal(a, b) for a, b in zip(got[1], want[1][t]))
+    assert ort.net.template is None                   # the one-stream template, untouched
     # a reset starts over: the first frame again
     ort.reset()
     np.testing.assert_allclose(ort.net.run(g["cutouts_per_frame"][:, :1])[0], g["dr_spaam_w17_pred_cls"][0, :, 0],
