@@ -1,7 +1,7 @@
 """Per-stage timings and frames per second of the streaming ``detector.Detector`` on the golden scans.
 
 Run: ``.venv/bin/python -m benchmarks.perf_detector [--rounds 30] [--threads 2] [--no-bf16] [--no-onnx]
-[--calib DATA] [--json out.json]``
+[--calib DATA] [--json out.json] [--batch-sizes 1,4,8,16] [--batch-rounds 5] [--no-batched | --batched-only]``
 
 For DROW3 and DR-SPAAM (w17), PyTorch float32 and bfloat16 and ONNX Runtime float32 and int8 (:mod:`detector.onnx`:
 exported from the same weights at the start of the run; int8 calibrated on ``--calib``, a ``crowdsim-generate``
@@ -22,6 +22,13 @@ Ratios are given against it and against the reference code's figures on the 2-co
 another machine (with AMX), so they compare only roughly. Goals (2 cores): DR-SPAAM fp32 call at least
 1.3x faster than 161.85 ms, bf16 under 50 ms; on a CPU without bf16 units, the int8 ONNX network at least 1.5x
 faster than PyTorch float32 (the network stage, the same run).
+
+Batched streams (``Detector.detect_streams``, :class:`detector.protocol.StreamBatcher`): for B = 1, 4, 8, 16
+independent streams of the golden scans (stream b starts at scan b), scans per second of B one-stream Detectors
+called in turn (the per-call path: ``det(scan)``, each with its own template or scan buffer) against one Detector
+advancing all B streams in one ``detect_streams`` call, every row scored; DROW3, DROW (T=5, on the DROW3 golden
+weights, the same network) and DR-SPAAM, float32 on the CPU. The two paths alternate round by round (one round:
+every stream advances by one scan), and the ratio is batched / per-call throughput of the same run.
 """
 from __future__ import annotations
 
@@ -83,6 +90,48 @@ def time_stages(det: Detector, scan: np.ndarray) -> dict[str, float]:
     return out
 
 
+def _golden_detector(model: str, phi: np.ndarray) -> Detector:
+    """The golden-weights Detector of ``model``; DROW (T=5) runs the DROW3 network on five scans."""
+    if model == "DROW":
+        return Detector(STATE["DROW3"], model="DROW", num_scans=5, beam_angles=phi)
+    return Detector(STATE[model], model=model, beam_angles=phi)
+
+
+def measure_batched(models, batch_sizes, rounds: int, warmup: int, scans: np.ndarray, phi: np.ndarray) -> list[dict]:
+    """Scans per second of B streams, per call and batched (see the module docstring); one row per model and B."""
+    rows = []
+    for model in models:
+        for B in batch_sizes:
+            singles = [_golden_detector(model, phi) for _ in range(B)]
+            batched = _golden_detector(model, phi)
+            slots, scored = np.arange(B), np.ones(B, bool)
+            spent = {"per-call": 0.0, "batched": 0.0}
+            for r in range(warmup + rounds):
+                batch = scans[(np.arange(B) + r) % len(scans)]           # (B, N): stream b at scan b + r
+                t0 = time.perf_counter()
+                for det, scan in zip(singles, batch):
+                    det(scan)
+                t1 = time.perf_counter()
+                batched.detect_streams(batch, slots, np.full(B, r == 0), scored)
+                t2 = time.perf_counter()
+                if r >= warmup:
+                    spent["per-call"] += t1 - t0
+                    spent["batched"] += t2 - t1
+            per_call, fused = B * rounds / spent["per-call"], B * rounds / spent["batched"]
+            rows.append({"model": model, "streams": B, "per_call_scans_per_s": per_call,
+                         "batched_scans_per_s": fused, "ratio": fused / per_call})
+    return rows
+
+
+def print_batched(rows: list[dict], rounds: int) -> None:
+    """The batched-streams table: scans/s of both paths and their ratio."""
+    print(f"\nbatched streams: scans/s over {rounds} alternating rounds (float32, cpu, every row scored)")
+    print(f"{'model':<10}  {'B':>3}  {'per-call':>9}  {'batched':>9}  {'ratio':>6}")
+    for r in rows:
+        print(f"{r['model']:<10}  {r['streams']:>3}  {r['per_call_scans_per_s']:9.1f}  "
+              f"{r['batched_scans_per_s']:9.1f}  x{r['ratio']:5.2f}")
+
+
 def export_onnx_variants(models, calib: str | None) -> dict[str, dict[str, Path]]:
     """ONNX float32 and int8 files of the golden weights, in a temporary folder kept for the run."""
     import tempfile
@@ -115,11 +164,19 @@ def main(argv=None) -> dict:
     ap.add_argument("--no-onnx", action="store_true", help="skip the ONNX Runtime variants")
     ap.add_argument("--calib", default=None, help="int8 calibration data: a crowdsim-generate folder (val split)")
     ap.add_argument("--json", default=None, help="write the medians here")
+    ap.add_argument("--batch-sizes", default="1,4,8,16", help="streams per batched call (batched-streams section)")
+    ap.add_argument("--batch-rounds", type=int, default=5, help="timed rounds of the batched-streams section")
+    ap.add_argument("--batch-models", default="DROW3,DROW,DR-SPAAM", help="models of the batched-streams section")
+    section = ap.add_mutually_exclusive_group()
+    section.add_argument("--no-batched", action="store_true", help="skip the batched-streams section")
+    section.add_argument("--batched-only", action="store_true", help="run the batched-streams section only")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     warnings.filterwarnings("ignore", message="Detector: precision='bfloat16'", category=RuntimeWarning)
     with np.load(GOLDEN / "golden_io.npz") as f:
         scans, phi = f["scans"], f["detector_scan_phi"]
+    if args.batched_only:
+        return {"threads": torch.get_num_threads(), "batched": _batched_section(args, scans, phi)}
 
     flags = cpu_flags()
     bf16_hw = sorted(flags & {"avx512_bf16", "amx_bf16", "amx_tile"})
@@ -196,9 +253,21 @@ def main(argv=None) -> dict:
                   f"{'MET' if r >= 1.5 else 'MISSED'}" + ("" if not bf16_hw else " (this CPU has bf16 units)"))
     result = {"threads": torch.get_num_threads(), "rounds": args.rounds, "cpu_bf16_units": bf16_hw,
               "median_ms": med, "p90_ms": p90, "reference_ms": REF, "goals": goals}
+    if not args.no_batched:
+        result["batched"] = _batched_section(args, scans, phi)
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
     return result
+
+
+def _batched_section(args, scans: np.ndarray, phi: np.ndarray) -> list[dict]:
+    """Measure and print the batched-streams section; its rows also go to ``--json``."""
+    sizes = [int(b) for b in args.batch_sizes.split(",")]
+    rows = measure_batched(args.batch_models.split(","), sizes, args.batch_rounds, 1, scans, phi)
+    print_batched(rows, args.batch_rounds)
+    if args.json and args.batched_only:
+        Path(args.json).write_text(json.dumps({"batched": rows}, indent=2) + "\n")
+    return rows
 
 
 if __name__ == "__main__":

@@ -233,3 +233,14 @@ def test_detect_recordings_batched_scores_equal_the_per_call_scores(detectors, s
     for a, b, sa, sb in zip(d2.xy, d1.xy, d2.cls, d1.cls):
         np.testing.assert_array_equal(a, b)
         np.testing.assert_allclose(sa, sb, rtol=0, atol=SCORE_ATOL)
+
+
+# --- the timing script, smoke-tested at a tiny size ---------------------------------------------------------------
+def test_perf_detector_batched_section_smoke():
+    from benchmarks.perf_detector import GOLDEN, measure_batched
+
+    with np.load(GOLDEN / "golden_io.npz") as f:
+        scans, phi = f["scans"][:, ::BEAM_STEP], f["detector_scan_phi"][::BEAM_STEP]
+    rows = measure_batched(["DROW3", "DR-SPAAM"], [1, 2], rounds=1, warmup=1, scans=scans, phi=phi)
+    assert [(r["model"], r["streams"]) for r in rows] == [("DROW3", 1), ("DROW3", 2), ("DR-SPAAM", 1), ("DR-SPAAM", 2)]
+    assert all(r["per_call_scans_per_s"] > 0 and r["batched_scans_per_s"] > 0 and r["ratio"] > 0 for r in rows)
