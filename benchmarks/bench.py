@@ -1,7 +1,9 @@
 """``crowdsim-bench``: sampling-rate robustness of person detectors against exact ground truth.
 
-    crowdsim-bench --stride 3                 # stride 1 and 3 on the built-in simulated suite
+    crowdsim-bench --stride 3                 # stride 1 and 3 on the default suite (DROW-like scenes)
     crowdsim-bench --strides 1,2,3,4,5        # the paper's Table V
+    crowdsim-bench --stride 3 --suite large   # tighter intervals (see SUITES); --suite crowd: the crowd presets
+    crowdsim-bench --stride 3 --suite data/my_scenes   # your own: crowdsim-generate data/my_scenes --annotate all
     crowdsim-bench --stride 3 --drow-dir ~/data/DROW-v2     # ... beside the real DROW test split
     crowdsim-bench --stride 3 --ckpt mine=runs/dr_spaam.pt  # add your own checkpoint (or .onnx model) as a row
     crowdsim-bench --stride 3 --detector mine=my_pkg.det:make --detector-arg mine:threshold=0.3   # any detector
@@ -10,8 +12,10 @@
 What it measures (the paper's Table V, on simulated data): a scanner running at 1/s of its rate
 delivers every s-th scan. For each stride s the detectors see exactly that stream:
 
-* the simulated suite (:data:`SUITE`, simulated once with ``crowdsim-generate`` and cached on disk)
-  has every scan labelled from the exact ground truth. At stride s each recording splits into the s
+* the simulated suite has every scan labelled from the exact ground truth: a built-in suite (``--suite``
+  ``default``, ``large`` or ``crowd``: :data:`SUITES`, simulated once with ``crowdsim-generate`` and
+  cached on disk) or a folder a user made with ``crowdsim-generate --annotate all`` (:func:`open_suite`),
+  read and scored the same way (:func:`suite_sequences`). At stride s each recording splits into the s
   interleaved streams with offsets 0..s-1, which together cover every scan once, so the *same* scans
   are scored at every stride, each in the every-s-th stream that ends at it. DR-SPAAM carries its
   template along the stream, DROW3 sees single scans, DROW (T=5) the last five scans of the stream.
@@ -47,9 +51,10 @@ import json
 import math
 import os
 import sys
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Collection, Sequence
 
 import numpy as np
 
@@ -67,30 +72,81 @@ DEFAULT_MIN_BEAMS = 3
 
 
 # ----------------------------------------------------------------------------------------------
-# the simulated suite
+# the suites: built-in (simulated once, cached) or a user's folder
 # ----------------------------------------------------------------------------------------------
-SUITE_VERSION = 2          # 2: crowdsim 0.2's scans (the echo model, reflectivity, the shank at 37 cm)
+SUITE_VERSION = 3          # 3: named suites (default and large DROW-like, crowd), at least 12 recordings each
 #: the first scans of every suite recording are streamed but never scored, at any stride, so that each
 #: scored scan has a full context (DROW's five scans, four earlier templates for DR-SPAAM) up to stride 5
 BURN_IN = 20
+#: every built-in suite has at least this many recordings (the unit of the bootstrap); a user's folder
+#: with fewer is scored with a warning
+MIN_RECORDINGS = 12
 
 
-def suite_config():
-    """The fixed, versioned benchmark suite: a ``crowdsim-generate`` configuration (test split only).
+@dataclass(frozen=True)
+class BuiltinSuite:
+    """A named benchmark suite: a fixed ``crowdsim-generate`` configuration (test split, every scan annotated).
 
-    Changing anything here changes the numbers: bump :data:`SUITE_VERSION` (the cache folder is named
-    after it, so an old cache is never mixed with a new suite).
+    Fields:
+        name: what ``--suite`` takes.
+        scenes: ``"drow-like"`` (the care-facility presets and every other default of ``crowdsim-generate``,
+            :mod:`crowdsim.care`) or ``"crowd"`` (the crowd presets hall, corridor, crossing, doorway, aisle,
+            round-robin, nothing randomised but the layouts).
+        recordings: number of recordings (at least :data:`MIN_RECORDINGS`).
+        scans: scans per recording, the first ``--burn-in`` (:data:`BURN_IN`) of them unscored.
+        seed: the data set's seed.
+        about: one line for ``--help``: what the suite is for and how long ``--stride 3`` takes on it.
     """
-    from crowdsim.generate import GenerateConfig, Randomisation
 
-    return GenerateConfig(
-        recordings=6, scans=50,
-        scenarios=("hall", "corridor", "crossing", "doorway", "aisle", "hall"),
-        split=(0.0, 0.0, 1.0), annotate="all", scanner="drow", robot="mixed", moving_fraction=0.5,
-        seed=20261213, min_beams=0, annotate_range=15.0,
-        randomisation=Randomisation(density=(1.0, 1.0), speed=(1.0, 1.0), leg_radius=None,
-                                    noise=None, bias=None, dropout=None),
-    )
+    name: str
+    scenes: str
+    recordings: int
+    scans: int
+    seed: int
+    about: str
+
+    def config(self):
+        """The suite's :class:`crowdsim.generate.GenerateConfig`."""
+        from crowdsim.generate import GenerateConfig, Randomisation
+
+        common = dict(recordings=self.recordings, scans=self.scans, split=(0.0, 0.0, 1.0), annotate="all",
+                      seed=self.seed)
+        if self.scenes == "drow-like":
+            # crowdsim-generate's defaults: the care presets, a mostly parked robot, randomised crowd size,
+            # speeds, shins and scanner: `crowdsim-generate DIR --split 0,0,1 --annotate all --recordings R
+            # --scans S --seed SEED` writes the same files
+            return GenerateConfig(**common)
+        if self.scenes == "crowd":
+            return GenerateConfig(**common, scenarios=("hall", "corridor", "crossing", "doorway", "aisle"),
+                                  scanner="drow", robot="mixed", moving_fraction=0.5, min_beams=0, annotate_range=15.0,
+                                  randomisation=Randomisation(density=(1.0, 1.0), speed=(1.0, 1.0), leg_radius=None,
+                                                              noise=None, bias=None, dropout=None))
+        raise ValueError(f"BuiltinSuite {self.name!r}: field scenes = {self.scenes!r}: must be 'drow-like' or 'crowd'")
+
+    def describe(self) -> str:
+        """``"default (16 DROW-like recordings x 25 scans): ..."``, for ``--help``."""
+        scenes = {"drow-like": "DROW-like", "crowd": "crowd"}.get(self.scenes, self.scenes)
+        return f"{self.name} ({self.recordings} {scenes} recordings x {self.scans} scans): {self.about}"
+
+
+#: The built-in suites, by ``--suite`` name. Changing one changes its numbers: bump :data:`SUITE_VERSION`
+#: (the cache folder is named after it, so an old cache is never mixed with a new suite). The runtimes are
+#: ``crowdsim-bench --stride 3 --suite NAME`` from an empty cache, the four shipped detectors, float32, on
+#: the project's 2-core AMD EPYC with other jobs beside it (README).
+SUITES: dict[str, BuiltinSuite] = {s.name: s for s in (
+    BuiltinSuite("default", "drow-like", 16, 25, 20270301,
+                 "the default, sized to about 4 min for --stride 3 on 2 CPU cores"),
+    BuiltinSuite("large", "drow-like", 120, 40, 20270302,
+                 "AP0.5 intervals of the shipped networks within 2 points either side; --stride 3 about N h"),
+    BuiltinSuite("crowd", "crowd", 15, 50, 20261213,
+                 "the crowd presets, 3 recordings each (the first 6 are suite v2's); --stride 3 about N min"),
+)}
+DEFAULT_SUITE = "default"
+
+
+def suite_config(name: str = DEFAULT_SUITE):
+    """The :class:`crowdsim.generate.GenerateConfig` of built-in suite ``name`` (:data:`SUITES`)."""
+    return SUITES[name].config()
 
 
 def default_cache_dir() -> Path:
@@ -99,17 +155,17 @@ def default_cache_dir() -> Path:
     return Path(base) / "bench"
 
 
-def suite_dir(cache_dir: Path) -> Path:
-    """The cache folder of this suite: named after its version and a hash of everything that defines it
-    (configuration, scanner, package version), so a changed suite is never read from an old cache."""
+def suite_dir(cache_dir: Path, name: str = DEFAULT_SUITE) -> Path:
+    """The cache folder of built-in suite ``name``: named after it, its version and a hash of everything that
+    defines it (configuration, scanner, package version), so a changed suite is never read from an old cache."""
     import hashlib
 
     import crowdsim
 
-    cfg = suite_config()
+    cfg = suite_config(name)
     key = json.dumps({"config": cfg.to_dict(), "scanner": get_scanner(cfg.scanner).to_dict(),
                       "version": crowdsim.__version__}, sort_keys=True)
-    return cache_dir / f"suite-v{SUITE_VERSION}-{hashlib.sha256(key.encode()).hexdigest()[:10]}"
+    return cache_dir / f"suite-{name}-v{SUITE_VERSION}-{hashlib.sha256(key.encode()).hexdigest()[:10]}"
 
 
 def _say(msg: str) -> None:
@@ -128,13 +184,14 @@ def _clear_suite(root: Path) -> None:
                 f.unlink()
 
 
-def ensure_suite(cache_dir: Path, progress: bool = True, say: Callable[[str], None] = _say) -> Path:
-    """The suite's DROW-format folder, simulated once and verified against its manifest on every use.
+def ensure_suite(cache_dir: Path, name: str = DEFAULT_SUITE, progress: bool = True,
+                 say: Callable[[str], None] = _say) -> Path:
+    """Built-in suite ``name``'s DROW-format folder, simulated once and verified against its manifest on every use.
 
     The manifest holds the SHA-256 of every file (:mod:`detector.manifest`): a missing or altered file makes
     that recording re-simulated (``crowdsim-generate`` resumes it, with a line saying so), never scored as it
     is. A manifest that cannot be read, or one without checksums (written by an older crowdsim), makes the
-    whole suite re-simulated (about a second).
+    whole suite re-simulated.
 
     Raises:
         ValueError: the suite cannot be simulated, or is still damaged afterwards (the message says what to delete).
@@ -142,7 +199,7 @@ def ensure_suite(cache_dir: Path, progress: bool = True, say: Callable[[str], No
     from crowdsim.generate import generate
     from detector.manifest import DatasetError, dataset_problems, read_metadata
 
-    root = suite_dir(cache_dir)
+    root = suite_dir(cache_dir, name)
     try:
         meta = read_metadata(root)
     except DatasetError as e:
@@ -156,15 +213,127 @@ def ensure_suite(cache_dir: Path, progress: bool = True, say: Callable[[str], No
         elif not dataset_problems(root):
             return root
     elif meta is None:
-        say(f"simulating the benchmark suite v{SUITE_VERSION} once into {root}")
+        say(f"simulating the benchmark suite {name} v{SUITE_VERSION} once into {root}")
     # generate() re-simulates what is missing or altered (it says which) and rewrites the manifest
-    generate(root, suite_config(), workers=1, progress=progress, say=lambda m: say(f"cached suite: {m}"))
+    generate(root, suite_config(name), workers=1, progress=progress, say=lambda m: say(f"cached suite: {m}"))
     left = dataset_problems(root)
     if left:
         raise DatasetError(f"{root}: the cached suite is still damaged after re-simulating it ({left[0]}); "
                            f"delete {root} to rebuild it")
     return root
 
+
+@dataclass(frozen=True)
+class Suite:
+    """What ``--suite`` names: a built-in suite (:data:`SUITES`) or a folder made by ``crowdsim-generate
+    --annotate all``. Both are read and scored the same way (:func:`suite_sequences`).
+
+    Fields:
+        name: the built-in suite's name, or the folder as given.
+        builtin: the built-in suite, or None for a folder.
+        root: a folder's data set root (the folder with ``manifest.json``); None for a built-in suite
+            until it is simulated (:func:`ensure_suite`).
+        recordings: ``(split, name)`` of every recording scored, in order (a folder's; () for a built-in one).
+    """
+
+    name: str
+    builtin: BuiltinSuite | None = None
+    root: Path | None = None
+    recordings: tuple[tuple[str, str], ...] = ()
+
+    @property
+    def num_recordings(self) -> int:
+        """Recordings scored (a built-in suite's before it is read: its configuration's)."""
+        return len(self.recordings) if self.recordings or self.builtin is None else self.builtin.recordings
+
+    def label(self) -> str:
+        """How the header names it: ``"suite default v3"`` or ``"suite <folder>"``."""
+        return f"suite {self.name} v{SUITE_VERSION}" if self.builtin is not None else f"suite {self.name}"
+
+
+def open_suite(text: str) -> Suite:
+    """``--suite``: a built-in suite's name, or a folder made by ``crowdsim-generate --annotate all`` (its root,
+    with ``manifest.json``, or one of its split folders), checked here: finished, every file as written
+    (:func:`detector.manifest.check_dataset`), every scan annotated, the DROW scanner's beams and rate.
+
+    Raises:
+        UsageError: neither a built-in name nor such a folder, or a folder of another kind (the line says why).
+        DatasetError: an unfinished run, unreadable metadata, or a recording missing or altered.
+    """
+    from detector._checks import UsageError
+    from detector.manifest import MANIFEST_FILE, check_dataset, read_metadata
+
+    if text in SUITES:
+        return Suite(text, SUITES[text])
+    where = f"--suite = {text!r}"
+    path = Path(text)
+    if not path.is_dir():
+        raise UsageError(f"{where}: neither a built-in suite ({', '.join(SUITES)}) nor a folder")
+    root, split = path, None
+    meta = read_metadata(path)
+    if meta is None and path.name in drow.SPLITS and path.parent != path:
+        root, split, meta = path.parent, path.name, read_metadata(path.parent)
+    if meta is None:
+        raise UsageError(f"{where}: not a data set made by crowdsim-generate (no {MANIFEST_FILE} in it"
+                         + (" or its parent)" if path.name in drow.SPLITS else ")")
+                         + "; make one with crowdsim-generate DIR --annotate all")
+    check_dataset(root, drow.SPLITS if split is None else [split])   # unfinished, missing or altered: refused
+    manifest = meta[1]
+    config = manifest.get("config") if isinstance(manifest.get("config"), dict) else {}
+    if config.get("annotate") != "all":
+        raise UsageError(f"{where}: made with crowdsim-generate --annotate {config.get('annotate')}, not --annotate "
+                         "all (the bench scores every scan after the burn-in, so each needs its ground truth)")
+    _check_scanner(where, manifest.get("scanner_spec"))
+    recs = tuple((r["split"], r["name"]) for s in drow.SPLITS for r in manifest["recordings"]
+                 if r["split"] == s and (split is None or s == split))
+    if not recs:
+        raise UsageError(f"{where}: no recordings in " + (f"its {split} split" if split else "its manifest"))
+    return Suite(str(text), None, root, recs)
+
+
+def _check_scanner(where: str, spec: Any) -> None:
+    """The shipped detectors read the DROW scanner's scans: refuse a folder simulated with other beams or rate."""
+    from crowdsim.scanner import ScannerSpec
+    from detector._checks import UsageError
+
+    drow_spec = get_scanner("drow")
+    try:
+        spec = ScannerSpec.from_dict(spec, source=f"{where}: its manifest's scanner_spec")
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    if spec.num_beams != drow_spec.num_beams or not np.allclose(spec.beam_angles(), drow_spec.beam_angles()) \
+            or not math.isclose(spec.scan_period, drow_spec.scan_period):
+        raise UsageError(f"{where}: simulated with a {spec.num_beams}-beam scanner at "
+                         f"{math.degrees(spec.angle_increment):g} deg, {spec.scan_period:g} s a scan; the bench runs "
+                         f"the DROW scanner's {drow_spec.num_beams} beams at "
+                         f"{math.degrees(drow_spec.angle_increment):g} deg, {drow_spec.scan_period:g} s")
+
+
+def suite_sequences(suite: Suite, cache_dir: Path, *, max_scans: int | None, burn_in: int,
+                    progress: bool = True) -> tuple[Suite, list[BenchSequence]]:
+    """The recordings of ``suite`` as :class:`BenchSequence` rows, with beam counts: a built-in suite simulated
+    into ``cache_dir`` if needed, then read exactly like a user's folder (the recordings its manifest lists,
+    split by split). Returns the suite with its ``root`` and ``recordings`` filled in.
+    """
+    from detector.manifest import MANIFEST_FILE
+
+    if suite.builtin is not None:
+        root = ensure_suite(cache_dir, suite.name, progress=progress)
+        manifest = json.loads((root / MANIFEST_FILE).read_text())
+        suite = Suite(suite.name, suite.builtin, root,
+                      tuple((r["split"], r["name"]) for s in drow.SPLITS for r in manifest["recordings"]
+                            if r["split"] == s))
+    seqs: list[BenchSequence] = []
+    try:
+        for split in dict.fromkeys(s for s, _ in suite.recordings):
+            names = {n for s, n in suite.recordings if s == split}
+            seqs += load_sequences(suite.root / split, with_beams=True, max_scans=max_scans, burn_in=burn_in,
+                                   names=names)
+    except ValueError as e:
+        fix = (f"delete {suite.root} to re-simulate it" if suite.builtin is not None else
+               "run the crowdsim-generate command that made it again")
+        raise ValueError(f"{e} (the suite's folder is damaged: {fix})") from None
+    return suite, seqs
 
 # ----------------------------------------------------------------------------------------------
 # one benchmark sequence (a recording) with its ground truth
@@ -190,8 +359,9 @@ class BenchSequence:
 
 
 def load_sequences(split_dir: Path, with_beams: bool, max_scans: int | None = None,
-                   burn_in: int = 0) -> list[BenchSequence]:
-    """Read every recording of a DROW-format split; with the crowdsim sidecar, also each person's beam count.
+                   burn_in: int = 0, names: Collection[str] | None = None) -> list[BenchSequence]:
+    """Read every recording of a DROW-format split (or those ``names``); with the crowdsim sidecar, also each
+    person's beam count.
 
     ``burn_in``: annotated scans in the first rows are not scored. ``max_scans`` keeps only the first
     scans of each recording (for smoke runs).
@@ -199,7 +369,12 @@ def load_sequences(split_dir: Path, with_beams: bool, max_scans: int | None = No
     from crowdsim.generate import SIDECAR_SUFFIX
 
     seqs = []
-    for csv_path in drow.list_recordings(split_dir):
+    paths = drow.list_recordings(split_dir)
+    if names is not None:
+        paths = [p for p in paths if p.name[: -len(".bag.csv")] in names]
+        if len(paths) != len(names):
+            raise ValueError(f"{split_dir}: {len(names) - len(paths)} of its {len(names)} recordings are missing")
+    for csv_path in paths:
         rec = drow.read_recording(csv_path)
         rows = rec.annotation_index()
         persons = [rec.persons[i] for i in range(rec.num_annotated)]
@@ -461,7 +636,8 @@ def _num(v: float) -> float | None:
 
 def _fmt_differences(diffs: list[dict], args, datasets) -> str:
     pts = lambda v: "-" if v is None else f"{100 * v:+.1f}"  # noqa: E731
-    n = ", ".join(f"{len(s)} recordings of {d}" for d, s, _ in datasets)
+    n = ", ".join(f"{len(s)} recordings of {d}" + (f" ({args.suite.label()})" if d == "sim" else "")
+                  for d, s, _ in datasets)
     lines = [f"paired differences of AP0.5, 95 % bootstrap intervals ({args.bootstrap} resamples of the {n}, "
              f"seed {args.seed}); 'not resolved': the interval contains 0; 'identical': the same scores on every scan"]
     w = max(len(x["difference"]) for x in diffs)
@@ -511,9 +687,10 @@ def _side_by_side(rows: list[dict], datas: list[str]) -> str:
 
 OK, FAILED = "ok", "failed"
 #: a row's keys, in the CSV's column order
-ROW_KEYS = ("data", "stride", "method", "status", "precision", "fps", "calls", "scored_scans", "ap_0.3", "peak_f1_0.3", "eer_0.3",
-            "ap_0.5", "peak_f1_0.5", "eer_0.5", "ap_0.3_lo", "ap_0.3_hi", "ap_0.5_lo", "ap_0.5_hi", "peak_f1_0.5_lo",
-            "peak_f1_0.5_hi", "eer_0.5_lo", "eer_0.5_hi", "num_gt", "num_ignored", "num_dropped_0.5", "error")
+ROW_KEYS = ("data", "suite", "stride", "method", "status", "precision", "fps", "calls", "scored_scans",
+            "ap_0.3", "peak_f1_0.3", "eer_0.3", "ap_0.5", "peak_f1_0.5", "eer_0.5", "ap_0.3_lo", "ap_0.3_hi",
+            "ap_0.5_lo", "ap_0.5_hi", "peak_f1_0.5_lo", "peak_f1_0.5_hi", "eer_0.5_lo", "eer_0.5_hi", "num_gt",
+            "num_ignored", "num_dropped_0.5", "error")
 
 
 def _row(data: str, stride: int, method: str, res, dets: Detections, num_ignored: int) -> dict:
@@ -574,6 +751,16 @@ def _parse_strides(args) -> list[int]:
     return sorted(set(strides))
 
 
+def _suite_help() -> str:
+    return ("the simulated recordings to score (every scan after --burn-in, at every stride). A built-in suite, "
+            "simulated once into --cache: " + "; ".join(s.describe() for s in SUITES.values())
+            + f". Or a folder made by crowdsim-generate --annotate all (your own scenes): its root (with "
+            "manifest.json) or one split folder, the recordings its manifest lists, streamed and scored exactly "
+            "like a built-in suite; refused if unfinished or altered, not --annotate all, or not the DROW "
+            f"scanner's beams and rate; fewer than {MIN_RECORDINGS} recordings: a warning (wide intervals). "
+            f"Default: {DEFAULT_SUITE}")
+
+
 def _parser() -> argparse.ArgumentParser:
     from detector._cli import ArgumentParser
 
@@ -581,8 +768,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--stride", type=int, default=3, help="temporal stride to test (stride 1 is always added)")
     p.add_argument("--strides", default=None, help="comma-separated strides, e.g. 1,2,3,4,5 (overrides --stride)")
     p.add_argument("--out", type=Path, default=Path("bench_out"), help="folder for results.json/.csv and plots")
+    p.add_argument("--suite", default=None, metavar="NAME_OR_PATH", help=_suite_help())
     p.add_argument("--cache", type=Path, default=None,
-                   help="where the simulated suite is cached (default: $CROWDSIM_CACHE, else ~/.cache/crowdsim)")
+                   help="where the built-in suites are cached (default: $CROWDSIM_CACHE, else ~/.cache/crowdsim)")
     p.add_argument("--min-beams", type=int, default=DEFAULT_MIN_BEAMS,
                    help="persons hit by fewer beams are don't-care (0: the plain DROW rule, everyone counts)")
     p.add_argument("--drow-dir", type=Path, default=None, help="real DROW data set root (its --drow-split is scored)")
@@ -604,7 +792,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="cpu", help="torch device: cpu or cuda")
     p.add_argument("--rerun", type=Path, default=None, metavar="FILE.rrd", help="record scans, truth and detections")
     p.add_argument("--burn-in", type=int, default=BURN_IN,
-                   help="simulated suite: the first scans of each recording are streamed but not scored")
+                   help="the suite (built-in or a folder): the first scans of each recording are streamed but "
+                        "not scored")
     p.add_argument("--max-scans", type=int, default=None,
                    help="use only the first N scans of each sequence (quick smoke runs; not the benchmark)")
     p.add_argument("--bootstrap", type=int, default=1000, metavar="N",
@@ -618,7 +807,8 @@ def _parser() -> argparse.ArgumentParser:
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     """Parse and check every option, checkpoint and output path, without simulating or scoring anything.
 
-    Adds ``strides`` (sorted list) and ``methods`` (:class:`Method` rows) to the namespace.
+    Adds ``strides`` (sorted list) and ``methods`` (:class:`Method` rows) to the namespace, and turns ``suite``
+    into a :class:`Suite` (None with ``--no-sim``).
 
     Raises:
         ValueError (UsageError, CheckpointError, DatasetError): naming the option or file and the value.
@@ -643,6 +833,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         raise UsageError("--no-sim needs --drow-dir (there would be nothing to score)")
     if args.drow_dir is not None and not (args.drow_dir / args.drow_split).is_dir():
         raise UsageError(f"--drow-dir = {str(args.drow_dir)!r}: no folder {args.drow_split!r} in it (--drow-split)")
+    if args.no_sim and args.suite is not None:
+        raise UsageError(f"--suite = {args.suite!r} with --no-sim: --no-sim skips the suite")
+    args.suite = None if args.no_sim else open_suite(DEFAULT_SUITE if args.suite is None else args.suite)
     try:
         parse_device(args.device)
     except ValueError as e:
@@ -700,7 +893,7 @@ def _header(args, precision: str, datasets) -> str:
         size = (f"{len(seqs)} recordings, {sum(s.scans.shape[0] for s in seqs):,} scans, "
                 f"{sum(len(s.annotated_rows) for s in seqs):,} scored, {int((~gt_ignore).sum()):,} of "
                 f"{len(gt_ignore):,} persons counted")
-        parts.append(f"suite v{SUITE_VERSION} ({size}"
+        parts.append(f"{args.suite.label()} ({size}"
                      + (f"; >= {args.min_beams} beams" if args.min_beams else "") + ")" if simulated
                      else f"{data} ({size})")
     return (f"{PROG}: {precision} on {torch_summary(args.device)}; " + "; ".join(parts)
@@ -715,13 +908,15 @@ def _run(args) -> int:
 
     strides, methods, precision = args.strides, args.methods, args.precision
     datasets: list[tuple[str, list[BenchSequence], bool]] = []
-    if not args.no_sim:
-        root = ensure_suite(args.cache or default_cache_dir(), progress=not args.quiet)
-        try:
-            seqs = load_sequences(root / "test", with_beams=True, max_scans=args.max_scans, burn_in=args.burn_in)
-        except ValueError as e:
-            raise ValueError(f"{e} (the cached suite is damaged: delete {root} to re-simulate it)") from None
+    t_start = time.perf_counter()
+    if args.suite is not None:
+        if args.suite.builtin is None and args.suite.num_recordings < MIN_RECORDINGS:
+            _say(f"warning: {args.suite.label()} has {args.suite.num_recordings} recordings, fewer than "
+                 f"{MIN_RECORDINGS}: its intervals over recordings are wide")
+        args.suite, seqs = suite_sequences(args.suite, args.cache or default_cache_dir(), max_scans=args.max_scans,
+                                           burn_in=args.burn_in, progress=not args.quiet)
         datasets.append(("sim", seqs, True))
+    t_data = time.perf_counter() - t_start
     if args.drow_dir is not None:
         check_dataset(args.drow_dir, [args.drow_split])
         split_dir = args.drow_dir / args.drow_split
@@ -739,6 +934,7 @@ def _run(args) -> int:
     print(_header(args, precision, datasets), flush=True)
 
     rows: list[dict] = []
+    walls = {m.name: 0.0 for m in methods}  # wall time of each method, every scan it was fed (unscored ones too)
     results: dict[tuple[str, int, str], Any] = {}
     all_dets: dict[tuple[str, int, str], Detections] = {}
     from detector.eval_cli import DEFAULT_CONTEXT
@@ -774,6 +970,7 @@ def _run(args) -> int:
                 work = sum(s.scans.shape[0] if simulated else
                            sum(len(context_rows(int(r), stride, context)) for r in s.annotated_rows) for s in seqs)
                 dets = Detections()
+                t0 = time.perf_counter()
                 try:
                     with tqdm(total=work, desc=f"{data} s={stride} {m.name}", unit="scan", disable=args.quiet,
                               leave=False, file=sys.stderr) as bar:
@@ -783,6 +980,7 @@ def _run(args) -> int:
                     print(f"{PROG}: {e}", file=sys.stderr)
                     rows.append(_failed_row(data, stride, m.name + label, failed[m.name]))
                     continue
+                walls[m.name] += time.perf_counter() - t0
                 res = score(dets, *gt, num_frames=sum(len(x.annotated_rows) for x in seqs))
                 if is_stateless(det):
                     once[m.name] = (dets, res)
@@ -790,8 +988,10 @@ def _run(args) -> int:
                 all_dets[(data, stride, m.name)] = dets
                 rows.append(_row(data, stride, m.name + label, res, dets, int(gt[2].sum())))
 
+    suite = args.suite
     for r in rows:
         r["precision"] = precision                 # failed rows too: what the run used
+        r["suite"] = suite.name if r["data"] == "sim" else None
     differences: list[dict] = []
     if args.bootstrap:
         differences = _intervals(rows, results, all_dets, datasets, strides,
@@ -802,7 +1002,17 @@ def _run(args) -> int:
         print("\n" + _fmt_differences(differences, args, datasets))
     if len(datasets) > 1:
         print("\n" + _side_by_side(rows, [d for d, _, _ in datasets]))
-    info = {"suite_version": SUITE_VERSION, "strides": strides, "min_beams": args.min_beams, "burn_in": args.burn_in,
+    t_total = time.perf_counter() - t_start
+    rest = t_total - t_data - sum(walls.values())
+    print(f"\ntime (wall): data {t_data:.1f} s; " + ", ".join(f"{n} {w:.1f} s" for n, w in walls.items())
+          + f"; the rest (loading the detectors, scoring, intervals) {rest:.1f} s; {t_total:.1f} s in all")
+    info = {"suite": None if suite is None else {
+                "name": suite.name, "builtin": suite.builtin is not None, "root": str(suite.root),
+                "version": SUITE_VERSION if suite.builtin is not None else None,
+                "recordings": suite.num_recordings},
+            "suite_version": SUITE_VERSION if suite is not None and suite.builtin is not None else None,
+            "strides": strides, "min_beams": args.min_beams, "burn_in": args.burn_in,
+            "wall_s": {"data": t_data, "methods": walls, "total": t_total},
             "bootstrap": {"resamples": args.bootstrap, "seed": args.seed, "level": 0.95, "unit": "recording"},
             "differences": differences,
             "precision": precision, "device": args.device,

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -83,8 +84,8 @@ def bench_run(tmp_path_factory):
     """One small real run: the cached suite, two published-format checkpoints, strides 1 and 2."""
     tmp = tmp_path_factory.mktemp("bench")
     cache, out = tmp / "cache", tmp / "out"
-    argv = ["--stride", "2", "--cache", str(cache), "--out", str(out), "--max-scans", "6", "--burn-in", "2", "--no-shipped",
-            "--ckpt", f"drow3={DROW3}", "--ckpt", f"spaam={SPAAM}", "--precision", "float32", "--quiet",
+    argv = ["--stride", "2", "--cache", str(cache), "--out", str(out), "--max-scans", "3", "--burn-in", "2",
+            "--no-shipped", "--ckpt", f"drow3={DROW3}", "--ckpt", f"spaam={SPAAM}", "--precision", "float32", "--quiet",
             "--rerun", str(tmp / "bench.rrd")]
     assert bench.main(argv) == 0
     return tmp, argv
@@ -97,6 +98,9 @@ def test_outputs_table_json_csv_plots(bench_run, capsys):
     rows = res["results"]
     assert {(r["stride"], r["method"]) for r in rows} == {(s, m) for s in (1, 2) for m in ("drow3", "spaam")}
     assert res["suite_version"] == bench.SUITE_VERSION
+    assert res["suite"]["name"] == "default" and res["suite"]["recordings"] == bench.SUITES["default"].recordings
+    assert {r["suite"] for r in rows} == {"default"}
+    assert set(res["wall_s"]["methods"]) == {"drow3", "spaam"} and res["wall_s"]["total"] > 0
     for r in rows:
         for k in ("ap_0.3", "ap_0.5", "peak_f1_0.5", "eer_0.5"):
             assert 0.0 <= r[k] <= 1.0
@@ -195,3 +199,139 @@ def test_unknown_shipped_method_is_an_error(capsys, tmp_path):
 def test_checkpoint_model_inferred_from_keys():
     assert bench.method_from_checkpoint("x", SPAAM).model == "DR-SPAAM"
     assert bench.method_from_checkpoint("x", DROW3).model == "DROW3"
+
+
+# --- the suites: built-in names, a user's folder -------------------------------------------------------------
+def _one_error_line(capsys, rc: int, *needles: str) -> str:
+    """The single stderr line of a refused run (exit 2), which must contain every needle."""
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert rc == 2 and len(lines) == 1 and lines[0].startswith("crowdsim-bench: error: "), (rc, err)
+    for n in needles:
+        assert n in lines[0], (n, lines[0])
+    return lines[0]
+
+
+def test_every_builtin_suite_has_at_least_12_recordings_every_scan_annotated():
+    from crowdsim.generate import GenerateConfig, plan_recordings
+
+    assert set(bench.SUITES) == {"default", "large", "crowd"} and bench.DEFAULT_SUITE == "default"
+    defaults = GenerateConfig()
+    for name, suite in bench.SUITES.items():
+        cfg = bench.suite_config(name)
+        plans = plan_recordings(cfg)
+        assert len(plans) == cfg.recordings == suite.recordings >= bench.MIN_RECORDINGS >= 12, name
+        assert {p.split for p in plans} == {"test"} and cfg.annotate == "all", name
+        assert cfg.scans > bench.BURN_IN, name                        # every recording has scored scans
+        if suite.scenes == "drow-like":                                 # crowdsim-generate's DROW-like defaults
+            for f in ("scenarios", "robot", "moving_fraction", "randomisation", "scanner", "min_beams",
+                      "annotate_range"):
+                assert getattr(cfg, f) == getattr(defaults, f), (name, f)
+        else:
+            assert set(cfg.scenarios) == {"hall", "corridor", "crossing", "doorway", "aisle"}
+    dirs = {bench.suite_dir(Path("c"), n).name for n in bench.SUITES}
+    assert len(dirs) == len(bench.SUITES) and all(f"-v{bench.SUITE_VERSION}-" in d for d in dirs)
+
+
+def test_help_lists_the_suites(capsys):
+    with pytest.raises(SystemExit) as e:
+        bench.main(["--help"])
+    assert e.value.code == 0
+    text = " ".join(capsys.readouterr().out.split())
+    for s in bench.SUITES.values():
+        assert f"{s.name} ({s.recordings} " in text
+    assert "--annotate all" in text and "fewer than 12 recordings: a warning" in text
+
+
+TINY = bench.BuiltinSuite("default", "drow-like", 2, 4, 5, "tiny, for tests")
+TINY_RUN = ["--strides", "1,2", "--burn-in", "2", "--quiet"]
+TINY_METHODS = ["--methods", "legs", "--ckpt", f"spaam={SPAAM}"]
+
+
+@pytest.fixture(scope="module")
+def tiny_folder(tmp_path_factory):
+    """TINY's recordings, made by crowdsim-generate as a user would (a folder outside the cache)."""
+    from crowdsim.generate import generate
+
+    root = tmp_path_factory.mktemp("mine") / "scenes"
+    generate(root, TINY.config(), progress=False)
+    return root
+
+
+def test_suite_folder_is_scored_exactly_like_the_builtin_suite(tiny_folder, tmp_path, capsys, monkeypatch,
+                                                              one_torch_thread):
+    """The built-in path and --suite on the same recordings (a user's folder: its root, or its split folder):
+    the same scans, streams, ground truth, scores and intervals (DR-SPAAM: its template across the stream)."""
+    monkeypatch.setitem(bench.SUITES, "default", TINY)
+    results = {}
+    for key, suite, methods in (("builtin", [], TINY_METHODS), ("root", ["--suite", str(tiny_folder)], TINY_METHODS),
+                                ("split", ["--suite", str(tiny_folder / "test")], ["--methods", "legs"])):
+        capsys.readouterr()
+        assert bench.main([*TINY_RUN, *methods, *suite, "--cache", str(tmp_path / "cache"),
+                           "--out", str(tmp_path / key)]) == 0
+        out, err = capsys.readouterr()
+        results[key] = json.loads((tmp_path / key / "results.json").read_text())
+        header = out.splitlines()[0]
+        assert re.search(r"^time \(wall\): data \d+\.\d s; legs \d+\.\d s(, spaam \d+\.\d s)?; .* \d+\.\d s in all$",
+                         out, re.M), out
+        if key == "builtin":
+            assert f"; suite default v{bench.SUITE_VERSION} (2 recordings, 8 scans, 4 scored, " in header
+            assert "warning" not in err
+        else:
+            assert f"; suite {suite[1]} (2 recordings, 8 scans, 4 scored, " in header
+            assert f"warning: suite {suite[1]} has 2 recordings, fewer than 12" in err
+    cached = bench.suite_dir(tmp_path / "cache")
+    assert [p.read_bytes() for p in sorted((cached / "test").iterdir())] == \
+        [p.read_bytes() for p in sorted((tiny_folder / "test").iterdir())]       # the same data
+    strip = lambda rows: [{k: v for k, v in r.items() if k not in ("fps", "suite")} for r in rows]  # noqa: E731
+    base = results["builtin"]
+    assert base["suite"] == {"name": "default", "builtin": True, "root": str(cached), "version": bench.SUITE_VERSION,
+                             "recordings": 2}
+    assert {r["suite"] for r in base["results"]} == {"default"}
+    for key in ("root", "split"):
+        res = results[key]
+        rows = [r for r in base["results"] if key == "root" or r["method"] == "legs"]
+        assert strip(res["results"]) == strip(rows)                             # every score and interval
+        assert res["differences"] == [d for d in base["differences"] if key == "root"
+                                                   or d["difference"].startswith("legs:")]
+        assert res["datasets"] == base["datasets"]
+        assert res["suite"]["builtin"] is False and res["suite"]["root"] == str(tiny_folder)
+        assert res["suite_version"] is None and {r["suite"] for r in res["results"]} == {res["suite"]["name"]}
+    with open(tmp_path / "root" / "results.csv") as f:
+        assert {r["suite"] for r in csv.DictReader(f)} == {str(tiny_folder)}
+
+
+def test_suite_folder_not_annotate_all_or_damaged_is_refused_in_one_line(tiny_folder, tmp_path, capsys):
+    import shutil
+
+    from crowdsim.generate import generate
+    from detector.manifest import MANIFEST_FILE, PLAN_FILE
+
+    run = [*TINY_RUN, *TINY_METHODS, "--cache", str(tmp_path / "cache"), "--out", str(tmp_path / "out")]
+    sparse = tmp_path / "sparse"
+    generate(sparse, TINY.config().__class__(**{**TINY.config().__dict__, "annotate": "drow"}), progress=False)
+    _one_error_line(capsys, bench.main([*run, "--suite", str(sparse)]), str(sparse), "--annotate drow",
+                    "not --annotate all")
+    plain = tmp_path / "plain" / "test"
+    shutil.copytree(tiny_folder / "test", plain)                                 # the files, no manifest
+    _one_error_line(capsys, bench.main([*run, "--suite", str(plain)]), "not a data set made by crowdsim-generate")
+    _one_error_line(capsys, bench.main([*run, "--suite", "nosuch"]), "neither a built-in suite (default, large, crowd)")
+    damaged = tmp_path / "damaged"
+    shutil.copytree(tiny_folder, damaged)
+    victim = sorted((damaged / "test").glob("*.bag.wp"))[1]
+    victim.write_bytes(victim.read_bytes()[:-5])
+    for path in (damaged, damaged / "test"):
+        _one_error_line(capsys, bench.main([*run, "--suite", str(path)]), "1 recording(s) are missing or damaged",
+                        f"test/{victim.name[:-7]}: .bag.wp differs")
+    unfinished = tmp_path / "unfinished"
+    shutil.copytree(tiny_folder, unfinished)
+    (unfinished / MANIFEST_FILE).rename(unfinished / PLAN_FILE)
+    next((unfinished / "test").glob("*.bag.csv")).unlink()
+    _one_error_line(capsys, bench.main([*run, "--suite", str(unfinished)]), "unfinished crowdsim-generate run")
+    other = tmp_path / "s300"
+    generate(other, TINY.config().__class__(**{**TINY.config().__dict__, "scanner": "s300_full", "scans": 2}),
+             progress=False)
+    _one_error_line(capsys, bench.main([*run, "--suite", str(other)]), "541-beam scanner", "450 beams")
+    _one_error_line(capsys, bench.main([*run, "--suite", "crowd", "--no-sim", "--drow-dir", str(tiny_folder)]),
+                    "--no-sim")
+    assert not (tmp_path / "out").exists() and not (tmp_path / "cache").exists()     # refused before any work

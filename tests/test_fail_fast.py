@@ -81,8 +81,9 @@ def test_bench_and_eval_default_to_float32_and_say_so(suite, tmp_path, capsys, d
     assert bench.main([*TINY_BENCH, "--cache", str(cache), "--out", str(tmp_path / "f"), "--ckpt", f"d={DROW3}"]) == 0
     out = capsys.readouterr().out
     header = out.splitlines()[0]
-    assert header.startswith(f"crowdsim-bench: float32 on cpu, 1 torch thread; suite v{bench.SUITE_VERSION} "
-                             "(6 recordings, 18 scans, 6 scored, ")
+    n = bench.SUITES["default"].recordings
+    assert header.startswith(f"crowdsim-bench: float32 on cpu, 1 torch thread; suite default v{bench.SUITE_VERSION} "
+                             f"({n} recordings, {3 * n} scans, {n} scored, ")
     rows = json.loads((tmp_path / "f" / "results.json").read_text())["results"]
     assert [r["method"] for r in rows] == ["d"] and rows[0]["precision"] == "float32"
 
@@ -446,8 +447,10 @@ def test_bench_header_names_precision_device_threads_suite_and_size(suite, tmp_p
     assert bench.main(["--cache", str(cache), "--out", str(tmp_path), "--no-shipped", "--ckpt", f"d={DROW3}",
                        "--strides", "1", "--max-scans", "21", "--quiet"]) == 0
     header = capsys.readouterr().out.splitlines()[0]
-    m = re.fullmatch(rf"crowdsim-bench: float32 on cpu, 1 torch thread; suite v{bench.SUITE_VERSION} \(6 recordings, 126 scans, "
-                     r"6 scored, (\d+) of (\d+) persons counted; >= 3 beams\); strides 1; 1 methods", header)
+    n = bench.SUITES["default"].recordings
+    m = re.fullmatch(rf"crowdsim-bench: float32 on cpu, 1 torch thread; suite default v{bench.SUITE_VERSION} "
+                     rf"\({n} recordings, {21 * n} scans, {n} scored, (\d+) of (\d+) persons counted; >= 3 beams\); "
+                     r"strides 1; 1 methods", header)
     assert m and 0 < int(m.group(1)) < int(m.group(2)), header
 
 
