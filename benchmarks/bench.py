@@ -105,6 +105,15 @@ class BuiltinSuite:
     seed: int
     about: str
 
+    def __post_init__(self) -> None:
+        from detector._checks import check_int
+
+        if self.scenes not in ("drow-like", "crowd"):
+            raise ValueError(f"BuiltinSuite {self.name!r}: field scenes = {self.scenes!r}: must be 'drow-like' or "
+                             "'crowd'")
+        for f in ("recordings", "scans", "seed"):
+            check_int(f"BuiltinSuite {self.name!r}: field {f}", getattr(self, f), lo=0 if f == "seed" else 1)
+
     def config(self):
         """The suite's :class:`crowdsim.generate.GenerateConfig`."""
         from crowdsim.generate import GenerateConfig, Randomisation
@@ -116,12 +125,11 @@ class BuiltinSuite:
             # speeds, shins and scanner: `crowdsim-generate DIR --split 0,0,1 --annotate all --recordings R
             # --scans S --seed SEED` writes the same files
             return GenerateConfig(**common)
-        if self.scenes == "crowd":
-            return GenerateConfig(**common, scenarios=("hall", "corridor", "crossing", "doorway", "aisle"),
-                                  scanner="drow", robot="mixed", moving_fraction=0.5, min_beams=0, annotate_range=15.0,
-                                  randomisation=Randomisation(density=(1.0, 1.0), speed=(1.0, 1.0), leg_radius=None,
-                                                              noise=None, bias=None, dropout=None))
-        raise ValueError(f"BuiltinSuite {self.name!r}: field scenes = {self.scenes!r}: must be 'drow-like' or 'crowd'")
+        # the crowd presets as suite v2 had them: the robot parked in half the recordings, only the layouts random
+        return GenerateConfig(**common, scenarios=("hall", "corridor", "crossing", "doorway", "aisle"),
+                              scanner="drow", robot="mixed", moving_fraction=0.5, min_beams=0, annotate_range=15.0,
+                              randomisation=Randomisation(density=(1.0, 1.0), speed=(1.0, 1.0), leg_radius=None,
+                                                          noise=None, bias=None, dropout=None))
 
     def describe(self) -> str:
         """``"default (16 DROW-like recordings x 25 scans): ..."``, for ``--help``."""
@@ -754,11 +762,11 @@ def _parse_strides(args) -> list[int]:
 def _suite_help() -> str:
     return ("the simulated recordings to score (every scan after --burn-in, at every stride). A built-in suite, "
             "simulated once into --cache: " + "; ".join(s.describe() for s in SUITES.values())
-            + f". Or a folder made by crowdsim-generate --annotate all (your own scenes): its root (with "
-            "manifest.json) or one split folder, the recordings its manifest lists, streamed and scored exactly "
-            "like a built-in suite; refused if unfinished or altered, not --annotate all, or not the DROW "
-            f"scanner's beams and rate; fewer than {MIN_RECORDINGS} recordings: a warning (wide intervals). "
-            f"Default: {DEFAULT_SUITE}")
+            + ". Or a folder made by crowdsim-generate --annotate all (your own scenes): its root (with "
+            "manifest.json: every recording its manifest lists, all splits) or one split folder (that split's), "
+            "streamed and scored exactly like a built-in suite; refused if unfinished or altered, not --annotate "
+            f"all, or not the DROW scanner's beams and rate; fewer than {MIN_RECORDINGS} recordings: a warning "
+            f"(wide intervals). Default: {DEFAULT_SUITE}")
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -229,6 +229,11 @@ def test_every_builtin_suite_has_at_least_12_recordings_every_scan_annotated():
                 assert getattr(cfg, f) == getattr(defaults, f), (name, f)
         else:
             assert set(cfg.scenarios) == {"hall", "corridor", "crossing", "doorway", "aisle"}
+    from crowdsim.generate import parse_args as generate_args
+
+    d = bench.SUITES["default"]                  # what the docstring promises: crowdsim-generate makes the same
+    assert generate_args(["out", "--split", "0,0,1", "--annotate", "all", "--recordings", str(d.recordings),
+                          "--scans", str(d.scans), "--seed", str(d.seed)])[1] == bench.suite_config("default")
     dirs = {bench.suite_dir(Path("c"), n).name for n in bench.SUITES}
     assert len(dirs) == len(bench.SUITES) and all(f"-v{bench.SUITE_VERSION}-" in d for d in dirs)
 
