@@ -471,6 +471,21 @@ def method_from_checkpoint(name: str, path: Path) -> Method:
     return Method(name, DetectorSpec(name, f"ckpt:{path}"), model)
 
 
+def checkpoint_row_name(path: str) -> str:
+    """A ``--ckpt PATH`` row's name: the checkpoint's ``name`` (``crowdsim-train`` writes it: ``"DR-AM"``,
+    ``"DR-SPAAM (frozen gate)"``), else the file's stem."""
+    from detector._checks import UsageError
+    from detector.checkpoint import CheckpointError, load_checkpoint
+
+    if str(path).endswith(".onnx"):
+        return Path(path).stem
+    try:
+        saved = load_checkpoint(path).get("name")
+    except (CheckpointError, OSError) as e:
+        raise UsageError(f"--ckpt = {path!r}: {e}") from None
+    return saved if isinstance(saved, str) and saved else Path(path).stem
+
+
 def methods_from_options(detectors: Sequence[str], detector_args: Sequence[str]) -> list[Method]:
     """``--detector NAME=TARGET`` rows with their ``--detector-arg NAME:key=value`` keyword arguments."""
     named = [parse_detector_option(d) for d in detectors]
@@ -784,7 +799,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--drow-dir", type=Path, default=None, help="real DROW data set root (its --drow-split is scored)")
     p.add_argument("--drow-split", default="test", help="the split of --drow-dir to score")
     p.add_argument("--no-sim", action="store_true", help="skip the simulated suite (only with --drow-dir)")
-    p.add_argument("--ckpt", action="append", default=[], metavar="NAME=PATH", help="add a checkpoint as a row")
+    p.add_argument("--ckpt", action="append", default=[], metavar="[NAME=]PATH",
+                   help="add a checkpoint as a row (without NAME: the name in its metadata, e.g. DR-AM)")
     p.add_argument("--detector", action="append", default=[], metavar="NAME=TARGET",
                    help="add any detector as a row: TARGET is package.module:factory, an installed "
                         f"'{ENTRY_POINT_GROUP}' entry point or a built-in name (see --list-detectors)")
@@ -864,8 +880,10 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         methods = default_methods(names)
     for spec in args.ckpt:
         name, sep, path = spec.partition("=")
-        if not sep or not name or not path:
-            raise UsageError(f"--ckpt = {spec!r}: expected NAME=PATH")
+        if not sep and spec:                 # PATH alone: the row is named by the checkpoint's metadata
+            name, path = checkpoint_row_name(spec), spec
+        if not name or not path:
+            raise UsageError(f"--ckpt = {spec!r}: expected NAME=PATH or PATH")
         methods.append(method_from_checkpoint(name, Path(path)))
     methods += methods_from_options(args.detector, args.detector_arg)
     if not methods:

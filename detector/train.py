@@ -565,7 +565,7 @@ def train(args: TrainArgs, step_callback: Callable[[int, float], None] | None = 
           + (f"; validating on {root / args.val_split}" if data.val is not None else "; no validation")
           + f"; {steps_per_epoch} steps/epoch, {total_steps} steps -> {out}", file=sys.stderr)
 
-    def save(path: Path = out, model_only: bool = False, half: bool = False, state=None) -> None:
+    def save(path: Path = out, model_only: bool = False, half: bool = False, state=None, step=None) -> None:
         state = net.state_dict() if state is None else state
         bad = next((k for k, v in state.items() if v.is_floating_point() and not torch.isfinite(v).all()), None)
         if bad is not None:   # never write a checkpoint that a later run would refuse to load
@@ -574,7 +574,7 @@ def train(args: TrainArgs, step_callback: Callable[[int, float], None] | None = 
         selected = next((h["global_step"] for h in history if h.get("val_ap_0_5") == best_ap), None)
         save_checkpoint(
             path, state, model=architecture(args), model_config=model_config, epoch=epoch,
-            global_step=global_step, optimizer_state=None if model_only else opt.state_dict(),
+            global_step=global_step if step is None else step, optimizer_state=None if model_only else opt.state_dict(),
             scheduler_state={"kind": "hold-exponential" if args.lr_hold else "exponential", "lr_start": args.lr_start,
                              "lr_end": args.lr_end, "hold": args.lr_hold, "total_steps": total_steps,
                              "global_step": global_step, "gate_lr_scale": args.gate_lr_scale,
@@ -696,7 +696,8 @@ def train(args: TrainArgs, step_callback: Callable[[int, float], None] | None = 
         if global_step >= total_steps:
             save(final_path, model_only=True, half=args.half)
             if best_state is not None:        # the selection log complete in the selected snapshot
-                save(best_path, model_only=True, half=args.half, state=best_state)
+                selected = next((h["global_step"] for h in history if h.get("val_ap_0_5") == best_ap), None)
+                save(best_path, model_only=True, half=args.half, state=best_state, step=selected)
     finally:
         bar.close()
         for s, h in handlers.items():

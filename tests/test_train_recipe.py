@@ -153,7 +153,7 @@ def test_sequence_run_snapshots_select_on_validation(seq_run):
     assert best["history"] == hist                                          # the whole selection log
     aps = [h["val_ap_0_5"] for h in hist]
     assert best["best_val_ap"] == max(aps)
-    assert best["selected_step"] == hist[int(np.argmax(aps))]["global_step"]
+    assert best["selected_step"] == hist[int(np.argmax(aps))]["global_step"] == best["global_step"]
     assert best["name"] == "DR-SPAAM" and best["model_config"]["window_size"] == 5
     assert best.get("gate_init") is None and load_checkpoint(out)["gate_init"]   # model-only files stay small
 
@@ -205,6 +205,9 @@ def test_ablations_are_named_and_load_by_their_metadata(data, tmp_path):
     det = Detector(tmp_path / "am.pt")
     assert det.window_size == 1 and det.checkpoint_info["name"] == "DR-AM"
     det(np.full(450, 5.0, np.float32))
+    from benchmarks.bench import checkpoint_row_name
+
+    assert checkpoint_row_name(str(tmp_path / "am.pt")) == "DR-AM"          # crowdsim-bench --ckpt PATH
 
     torch.manual_seed(2)
     init = gate_parameters(build_model("DR-SPAAM", window_size=5))
