@@ -482,7 +482,7 @@ def checkpoint_row_name(path: str) -> str:
     try:
         saved = load_checkpoint(path).get("name")
     except (CheckpointError, OSError) as e:
-        raise UsageError(f"--ckpt = {path!r}: {e}") from None
+        raise UsageError(f"--ckpt = {path!r}: not NAME=PATH or a readable checkpoint PATH ({e})") from None
     return saved if isinstance(saved, str) and saved else Path(path).stem
 
 

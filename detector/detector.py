@@ -435,14 +435,19 @@ class Detector:
     # --- batched streams (detector.protocol.StreamBatcher; the per-slot state: detector.streams) ------
     @property
     def batched(self) -> bool:
-        """Whether :meth:`detect_streams` runs several streams per network pass: True with torch (passes of up
-        to :data:`MAX_PASS_STREAMS` streams).
+        """Whether runners should feed this detector several streams per call (:meth:`detect_streams`, passes of up
+        to :data:`MAX_PASS_STREAMS` streams): True with torch on CUDA.
+
+        False on the CPU, measured: a 450-beam scan already makes matrix products large enough for two cores,
+        and a batch only adds memory traffic (``benchmarks/perf_detector.py --batched-only``: batched / per-call
+        scans per second 0.71-0.96 for B = 1-16 on the 2-core AMD EPYC), so runners keep the one-stream calls
+        there; :meth:`detect_streams` itself works on every device and gives the same detections.
 
         False with ONNX Runtime: the exported graph takes one stream (DR-SPAAM's template is an input of shape
         ``(N', 256, 14)``), so there :meth:`detect_streams` runs its rows one by one (the same detections, no
         faster), and runners use the one-stream calls instead (:func:`detector.eval_cli.detect_recordings`).
         """
-        return self.backend == "torch"
+        return self.backend == "torch" and self.device.type == "cuda"
 
     def detect_streams(self, ranges: Any, slots: Any, new: Any, scored: Any) -> list:
         """Advance several independent streams by one scan each (:class:`detector.protocol.StreamBatcher`).

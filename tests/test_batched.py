@@ -217,7 +217,8 @@ def test_detect_recordings_batched_scores_equal_the_per_call_scores(detectors, s
     _, det = detectors["DR-SPAAM"]
     per_call, batched = CheckedDetector(det, "DR-SPAAM", len(PHI)), CheckedDetector(det, "DR-SPAAM", len(PHI))
     per_call.batched = False
-    assert batched.batched
+    batched.batched = True            # on the CPU runners keep the one-stream calls (Detector.batched): force it
+    assert not det.batched or det.device.type == "cuda"
     gt = bench.ground_truth_arrays(suite, min_beams=3)
     num_frames = sum(len(s.annotated_rows) for s in suite)
     results = []

@@ -181,7 +181,8 @@ def test_real_drow_split_beside_sim(tmp_path):
 
 @pytest.mark.parametrize("argv, msg", [
     (["--strides", "1,x"], "--strides"),
-    (["--ckpt", "nopath"], "NAME=PATH"),
+    (["--ckpt", "=nopath"], "NAME=PATH"),
+    (["--ckpt", "nopath"], "NAME=PATH or"),                    # PATH alone: named by its metadata, must exist
     (["--no-sim"], "--drow-dir"),
     (["--min-beams", "-1", "--no-sim", "--drow-dir", "x"], "--min-beams"),
 ])
