@@ -145,9 +145,9 @@ SUITES: dict[str, BuiltinSuite] = {s.name: s for s in (
     BuiltinSuite("default", "drow-like", 16, 25, 20270301,
                  "the default, sized to about 4 min for --stride 3 on 2 CPU cores"),
     BuiltinSuite("large", "drow-like", 120, 40, 20270302,
-                 "AP0.5 intervals of the shipped networks within 2 points either side; --stride 3 about N h"),
+                 "meant for AP0.5 intervals within 2 points either side (not yet verified at this size)"),
     BuiltinSuite("crowd", "crowd", 15, 50, 20261213,
-                 "the crowd presets, 3 recordings each (the first 6 are suite v2's); --stride 3 about N min"),
+                 "the crowd presets, 3 recordings each (the first 6 are suite v2's)"),
 )}
 DEFAULT_SUITE = "default"
 
