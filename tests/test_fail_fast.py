@@ -435,8 +435,15 @@ def test_generate_ctrl_c_with_two_workers_stops_at_once(tmp_path, to):
     assert err.rstrip().endswith("crowdsim-generate: interrupted; finished recordings are kept, run the same "
                                  "command again to resume")
     assert waited < 10, waited                         # measured: 0.1-0.2 s; the recordings need minutes
-    ps = subprocess.run(["ps", "-o", "stat=,cmd=", "-g", str(p.pid)], capture_output=True, text=True).stdout
-    alive = [ln for ln in ps.splitlines() if ln.strip() and not ln.strip().startswith("Z")]   # zombies are dead
+    # a worker may still be on its way out (``[python]``: exiting, its command line gone) when ps looks:
+    # give the group a few seconds to be gone, which is still "at once" beside minutes of simulation
+    deadline = time.monotonic() + 5.0
+    while True:
+        ps = subprocess.run(["ps", "-o", "stat=,cmd=", "-g", str(p.pid)], capture_output=True, text=True).stdout
+        alive = [ln for ln in ps.splitlines() if ln.strip() and not ln.strip().startswith("Z")]   # zombies are dead
+        if not alive or time.monotonic() > deadline:
+            break
+        time.sleep(0.1)
     assert alive == []
     assert list(out.glob("*/*.bag.csv")) == []
 
