@@ -27,9 +27,10 @@ the time the process waited for a core).
   truth) steps per second for the ``hall``, ``crossing`` and ``aisle`` presets at 10/50/200 pedestrians
   where the preset can place them; baselines: ``advance`` (the laser's share of a step) and real time.
   ``--baseline REV`` also times ``World.step`` of that git revision (exported with ``git archive`` into a
-  temporary folder and run in a child process), round by round interleaved with this version's, on the
-  same preset, seed and crowd size, and prints the ratio (the scans differ by design where the sensor
-  model changed: no equality check).
+  temporary folder) against this version's, each in a child process of its own, in ``--rounds`` back-to-back
+  rounds (the order alternating) over the same stretches of simulated time from the same preset, seed and
+  crowd size, and prints the median change with its 95 % bootstrap interval over rounds (the scans differ
+  by design where the sensor model changed: no equality check).
 - ``env``: ``CrowdEnv.step`` steps per second (episodes reset as they end), directly, through
   ``gymnasium.make``, and as ``gymnasium.make_vec`` sync and async x2 (total env steps per second; the
   async CPU time includes the workers'); baseline: the direct single env.
@@ -218,18 +219,26 @@ def per_call(fn: Callable[[], object], min_time: float = 0.3, repeats: int = 5) 
 
 
 def per_call_many(fns: Sequence[Callable[[], object]], min_time: float = 0.3,
-                  repeats: int = 5) -> list[tuple[float, float]]:
+                  repeats: int = 5, rounds: list | None = None) -> list[tuple[float, float]]:
     """:func:`per_call` of several functions with their timing runs interleaved, so that a change in the
-    machine's load during the measurement affects them alike (for ratios between them)."""
+    machine's load during the measurement affects them alike (for ratios between them); the order of the
+    functions alternates from one repeat to the next. ``rounds``: a list that gets, per repeat, the CPU
+    seconds per call of every function (for paired ratios, :func:`paired_ratio`)."""
     ns = [_calibrate(fn, min_time) for fn in fns]
     best = [[math.inf, math.inf] for _ in fns]
-    for _ in range(repeats):
-        for k, (fn, n) in enumerate(zip(fns, ns)):
+    for r in range(repeats):
+        cpu = [0.0] * len(fns)
+        order = range(len(fns)) if r % 2 == 0 else reversed(range(len(fns)))
+        for k in order:
+            fn, n = fns[k], ns[k]
             t0, c0 = time.perf_counter(), time.process_time()
             for _ in range(n):
                 fn()
+            cpu[k] = (time.process_time() - c0) / n
             best[k][0] = min(best[k][0], (time.perf_counter() - t0) / n)
-            best[k][1] = min(best[k][1], (time.process_time() - c0) / n)
+            best[k][1] = min(best[k][1], cpu[k])
+        if rounds is not None:
+            rounds.append(cpu)
     return [(w, c) for w, c in best]
 
 
@@ -344,14 +353,17 @@ def _same_scan(a, b) -> bool:
 def bench_laser(quick: bool = False, persons_list: Iterable[int] = (10, 50, 200), *,
                 baseline: str | types.ModuleType | None = None, n_scenes: int | None = None,
                 min_time: float | None = None, repeats: int | None = None,
-                pymunk_skew: bool = True) -> tuple[list[dict], list[str]]:
-    """Scans/s of ``measure`` and of the pymunk oracle (the baseline) against the number of pedestrians."""
+                pymunk_skew: bool = True, rounds: int | None = None) -> tuple[list[dict], list[str]]:
+    """Scans/s of ``measure`` and of the pymunk oracle (the baseline) against the number of pedestrians.
+    With ``baseline``, at least ``rounds`` interleaved timing runs per variant (default 15, --quick 5) and
+    the median speed ratio per round with its 95 % bootstrap interval."""
     rows: list[dict] = []
     notes: list[str] = []
     n_scenes = n_scenes or (3 if quick else 8)
     min_time = (0.1 if quick else 0.3) if min_time is None else min_time
     repeats = (3 if quick else 5) if repeats is None else repeats
     base = load_baseline(baseline) if isinstance(baseline, (str, os.PathLike)) else baseline
+    base_rounds = (5 if quick else 15) if rounds is None else rounds
     drow = ScannerSpec()
     plain = dict(echoes=False, reflectivity_limit=False)
     # (label, this version's spec, the baseline's spec as changes to its default, whether scans must agree):
@@ -385,10 +397,15 @@ def bench_laser(quick: bool = False, persons_list: Iterable[int] = (10, 50, 200)
                                for k, (g, (bs, bg)) in enumerate(zip(scenes, pairs)))
                     notes.append(f"{persons:4d} persons, {label}: scans bitwise equal to the baseline's "
                                  f"({n_scenes} scenes): {'yes' if same else 'NO'}")
-            times = per_call_many(fns, min_time, repeats)
+            per_round: list = []
+            times = per_call_many(fns, min_time, repeats if base is None else max(repeats, base_rounds),
+                                  rounds=per_round)
             rows.append(_row(persons, "numpy measure", label, *times[0]))
             if base is not None:
                 rows.append(_row(persons, f"baseline {base.baseline_ref}", label, *times[1]))
+                # speed ratio per round (the baseline's time over ours), paired: the steadier figure
+                med, lo, hi = paired_ratio([r[1] for r in per_round], [r[0] for r in per_round])
+                rows[-2].update({"vs baseline": med, "vs baseline lo": lo, "vs baseline hi": hi})
         # pymunk oracle, no skew (static shapes), with labels
         lasers = [PymunkLaser(g) for g in scenes[: max(1, min(2, n_scenes), n_scenes // 4)]]
         spec = drow.replace(time_skew=False)
@@ -427,7 +444,9 @@ def _laser_ratios(rows: list[dict]) -> list[str]:
         for (p2, m, v2), b in pick.items():
             if p2 == p and v2 == v and m.startswith("baseline"):
                 out.append(f"{p:4d} persons, {v}: {b['cpu ms/scan'] / r['cpu ms/scan']:.2f}x the scans/s of the "
-                           f"{m} (CPU time; wall {b['ms/scan'] / r['ms/scan']:.2f}x)")
+                           f"{m} (CPU time, best runs; wall {b['ms/scan'] / r['ms/scan']:.2f}x); per round "
+                           f"{r['vs baseline']:.3f}x [{r['vs baseline lo']:.3f}, {r['vs baseline hi']:.3f}] "
+                           f"(median of paired rounds, 95 % bootstrap interval)")
     goal = pick.get((50, "numpy measure", "skew+echoes+refl."))
     if goal is not None:
         ok = goal["cpu scans/s"] >= GOAL_SCANS_PER_S
@@ -460,33 +479,46 @@ for line in sys.stdin:
 """
 
 
-class BaselineWorld:
-    """``World.step`` of another git revision, timed on request in a child process (``git archive``)."""
+class WorldChild:
+    """``World.step`` of one version of crowdsim (a source folder), timed on request in a child process.
 
-    def __init__(self, ref: str) -> None:
+    Each (preset, crowd size, seed) gets one world in the child, built on first use and stepped 3 times; every
+    request then times the next ``calls`` steps. Two children asked the same sequence of requests time the same
+    stretches of simulated time, from the same start: the comparison of two versions is symmetric (same
+    interpreter start-up, same process layout, same simulation state at every round)."""
+
+    def __init__(self, src_dir: str | os.PathLike, label: str, cleanup: bool = False) -> None:
         import json
-        import tarfile
-        import tempfile
 
-        root = Path(__file__).resolve().parents[1]
-        self.ref = ref
-        self.dir = tempfile.mkdtemp(prefix="crowdsim-baseline-")
-        res = subprocess.run(["git", "-C", str(root), "archive", "--format=tar", ref], capture_output=True)
-        if res.returncode != 0:
-            raise ValueError(f"--baseline {ref}: not a git revision of this repository: "
-                             f"{res.stderr.decode(errors='replace').strip()}")
-        import io
-        with tarfile.open(fileobj=io.BytesIO(res.stdout)) as tar:
-            tar.extractall(self.dir, filter="data")
+        self.dir = str(src_dir)
+        self.ref = label
+        self._cleanup = cleanup
         self._json = json
         self.proc = subprocess.Popen([sys.executable, "-c", _WORLD_CHILD, self.dir], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, text=True, cwd=self.dir)
         first = self._json.loads(self.proc.stdout.readline())
         if not first["file"].startswith(self.dir):
-            raise RuntimeError(f"the baseline child imported crowdsim from {first['file']}, not from {self.dir}")
+            raise RuntimeError(f"the {label} child imported crowdsim from {first['file']}, not from {self.dir}")
+
+    @classmethod
+    def from_git(cls, ref: str) -> "WorldChild":
+        """A child running git revision ``ref`` of this repository (exported with ``git archive``)."""
+        import io
+        import tarfile
+        import tempfile
+
+        root = Path(__file__).resolve().parents[1]
+        res = subprocess.run(["git", "-C", str(root), "archive", "--format=tar", ref], capture_output=True)
+        if res.returncode != 0:
+            raise ValueError(f"--baseline {ref}: not a git revision of this repository: "
+                             f"{res.stderr.decode(errors='replace').strip()}")
+        d = tempfile.mkdtemp(prefix="crowdsim-baseline-")
+        with tarfile.open(fileobj=io.BytesIO(res.stdout)) as tar:
+            tar.extractall(d, filter="data")
+        return cls(d, ref, cleanup=True)
 
     def step_cpu(self, name: str, persons: int, seed: int, calls: int) -> float:
-        """CPU seconds per ``World.step`` of the baseline over ``calls`` calls."""
+        """CPU seconds per ``World.step`` over the next ``calls`` steps of that world."""
         self.proc.stdin.write(f"{name} {persons} {seed} {calls}\n")
         self.proc.stdin.flush()
         return float(self._json.loads(self.proc.stdout.readline())["cpu"])
@@ -497,25 +529,44 @@ class BaselineWorld:
         if self.proc.poll() is None:
             self.proc.stdin.close()
             self.proc.wait(timeout=30)
-        shutil.rmtree(self.dir, ignore_errors=True)
+        if self._cleanup:
+            shutil.rmtree(self.dir, ignore_errors=True)
+
+
+def paired_ratio(ours: Sequence[float], theirs: Sequence[float], seed: int = 0,
+                 resamples: int = 2000) -> tuple[float, float, float]:
+    """Median of the per-round ratios ``ours / theirs`` and a 95 % percentile-bootstrap interval of it
+    (rounds resampled with replacement, fixed ``seed``): the change of one version against another from
+    rounds timed back to back, so that a load change on a shared machine hits both alike."""
+    r = np.asarray(ours, dtype=np.float64) / np.asarray(theirs, dtype=np.float64)
+    rng = np.random.default_rng(seed)
+    meds = np.median(r[rng.integers(0, r.size, (resamples, r.size))], axis=1)
+    lo, hi = np.quantile(meds, [0.025, 0.975])
+    return float(np.median(r)), float(lo), float(hi)
 
 
 def bench_world(quick: bool = False, persons_list: Iterable[int] = (10, 50, 200), *,
                 scenarios: Sequence[str] = ("hall", "crossing", "aisle"), min_time: float | None = None,
-                repeats: int | None = None, seed: int = 0,
-                baseline: str | None = None) -> tuple[list[dict], list[str]]:
+                repeats: int | None = None, seed: int = 0, baseline: str | None = None,
+                rounds: int | None = None) -> tuple[list[dict], list[str]]:
     """``World.advance`` and ``World.step`` steps/s per preset and crowd size (presets that cannot place
     that many pedestrians are skipped, with a note); with ``baseline`` (a git revision) also that
-    revision's ``World.step``, interleaved round by round."""
-    base = BaselineWorld(baseline) if baseline else None
+    revision's ``World.step`` against this version's, each in a child process (:class:`WorldChild`), in
+    ``rounds`` back-to-back rounds (the order alternating), with the median change and its 95 % interval."""
+    base = mine = None
     try:
-        return _bench_world(quick, persons_list, scenarios, min_time, repeats, seed, base)
+        if baseline:
+            base = WorldChild.from_git(baseline)
+            mine = WorldChild(Path(__file__).resolve().parents[1], "this version")
+        rounds = (3 if quick else 9) if rounds is None else rounds
+        return _bench_world(quick, persons_list, scenarios, min_time, repeats, seed, base, mine, rounds)
     finally:
-        if base is not None:
-            base.close()
+        for child in (base, mine):
+            if child is not None:
+                child.close()
 
 
-def _bench_world(quick, persons_list, scenarios, min_time, repeats, seed, base):
+def _bench_world(quick, persons_list, scenarios, min_time, repeats, seed, base, mine, rounds):
     from crowdsim.scenario import make_scenario
     from crowdsim.world import World
 
@@ -546,19 +597,27 @@ def _bench_world(quick, persons_list, scenarios, min_time, repeats, seed, base):
             if base is not None:
                 calls = _calibrate(w.step, min_time)
                 ours, theirs = [], []
-                for _ in range(max(repeats, 3)):          # interleaved: a load change hits both alike
-                    c0 = time.process_time()
-                    for _ in range(calls):
-                        w.step()
-                    ours.append((time.process_time() - c0) / calls)
-                    theirs.append(base.step_cpu(name, n, seed, calls))
-                mine, other = float(np.median(ours)), float(np.median(theirs))
-                row.update({"cpu step ms (interleaved)": mine * 1e3,
-                            "baseline cpu step ms": other * 1e3, "vs baseline": other / mine})
-                notes.append(f"{name:9s} {n:4d} pedestrians: World.step {mine * 1e3:.3f} ms (CPU, median of "
-                             f"{len(ours)} interleaved rounds) vs {other * 1e3:.3f} ms at {base.ref}: "
-                             f"{100 * (mine / other - 1):+.1f} %")
+                for k in range(rounds):                  # back to back, the order alternating
+                    pair = (mine, base) if k % 2 == 0 else (base, mine)
+                    got = {id(c): c.step_cpu(name, n, seed, calls) for c in pair}
+                    ours.append(got[id(mine)])
+                    theirs.append(got[id(base)])
+                med, lo, hi = paired_ratio(ours, theirs, seed=seed)
+                row.update({"cpu step ms (child)": float(np.median(ours)) * 1e3,
+                            "baseline cpu step ms": float(np.median(theirs)) * 1e3,
+                            "change %": 100 * (med - 1), "change lo %": 100 * (lo - 1),
+                            "change hi %": 100 * (hi - 1)})
+                notes.append(f"{name:9s} {n:4d} pedestrians: World.step {np.median(ours) * 1e3:.3f} ms vs "
+                             f"{np.median(theirs) * 1e3:.3f} ms at {base.ref} (CPU, {rounds} rounds of {calls} "
+                             f"steps, same simulated stretch): {100 * (med - 1):+.1f} % "
+                             f"[{100 * (lo - 1):+.1f}, {100 * (hi - 1):+.1f}]")
             rows.append(row)
+    if base is not None:
+        worst = max((r for r in rows if "change %" in r), key=lambda r: r["change hi %"], default=None)
+        if worst is not None:
+            notes.append(f"slowest against {base.ref}: {worst['scenario']} {worst['persons']} pedestrians, "
+                         f"{worst['change %']:+.1f} % [{worst['change lo %']:+.1f}, {worst['change hi %']:+.1f}] "
+                         f"(median change of World.step per round, 95 % bootstrap interval over rounds)")
     for r in rows:
         ratio = 1 / (1 - r["laser share"])
         notes.append(f"{r['scenario']:9s} {r['persons']:4d} pedestrians: a step costs {ratio:.2f}x "
@@ -738,6 +797,9 @@ def main(argv: list[str] | None = None) -> dict[str, tuple[list[dict], list[str]
     ap.add_argument("--baseline", default=None, help="laser: also time this version's measure (git revision or "
                                                      "directory with raycast.py and scanner.py); world: also "
                                                      "time this git revision's World.step")
+    ap.add_argument("--rounds", type=int, default=None,
+                    help="with --baseline: paired timing rounds per laser variant (default 15, --quick 5) and per world "
+                         "preset and size (default 9, --quick 3)")
     ap.add_argument("--memory-steps", type=int, default=None, help="World.step calls of the memory section")
     ap.add_argument("--env-steps", type=int, default=None, help="env steps per mode of the env section")
     args = ap.parse_args(argv)
@@ -750,7 +812,7 @@ def main(argv: list[str] | None = None) -> dict[str, tuple[list[dict], list[str]
     world_base = None if args.baseline is None or Path(args.baseline).is_dir() else args.baseline
     if args.baseline is not None and world_base is None and "world" in _sections(args.sections):
         print(f"# note: --baseline {args.baseline} is a directory: the world section runs without a baseline")
-    extra = {"laser": {"baseline": args.baseline}, "world": {"baseline": world_base},
+    extra = {"laser": {"baseline": args.baseline, "rounds": args.rounds}, "world": {"baseline": world_base, "rounds": args.rounds},
              "memory": {"steps": args.memory_steps},
              "env": {"steps": args.env_steps}}
     out = {}

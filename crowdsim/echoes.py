@@ -94,7 +94,7 @@ def resolve_spots(t: np.ndarray, hit: np.ndarray, power: np.ndarray, separation:
     # the label: the ray of the echo with the most power (its nearest such ray when tied: the sort is
     # stable and the rays of an echo come in range order), the first of its echo after sorting by
     # (echo, -power)
-    echo_of_ray = np.cumsum(start)
+    echo_of_ray = start.cumsum()
     by_power = np.lexsort((-ps, echo_of_ray))
     label = np.empty(n, dtype=np.int64)
     label.fill(-1)

@@ -197,7 +197,7 @@ def _walking_tables(q: "GaitParams") -> tuple[np.ndarray, np.ndarray, tuple[floa
     values = np.stack([D, offset, height, G, D_rate, offset_rate, height_rate, G_rate])
     slopes = np.zeros_like(values)
     slopes[:, :-1] = values[:, 1:] - values[:, :-1]
-    table = np.concatenate([values, slopes])                     # one gather finds both
+    table = np.ascontiguousarray(np.concatenate([values, slopes]).T)   # (4097, 16): one row gather finds both
     standing = np.array([float(D_stand), 0.0, a, float(G_stand)]).reshape(4, 1, 1)
     for arr in (table, standing):
         arr.flags.writeable = False
@@ -362,7 +362,7 @@ class Gait:
         _, H, (base, standing) = self._legc
         P = self.phase.shape[0]
         # per person, repeated for both legs: (P, 2) each
-        omega, psi_dot, w, w_dot = np.stack((self.heading_rate, self._f * ~(self.stopped | self.seated), self.stand,
+        omega, psi_dot, w, w_dot = np.array((self.heading_rate, self._f * ~(self.stopped | self.seated), self.stand,
                                              self.stand_rate)).repeat(2, axis=1).reshape(4, P, 2)
         e = self._e.repeat(2).reshape(P, 2)                                # the heading (set by _axes)
         e_dot = (1j * omega) * e
@@ -371,9 +371,9 @@ class Gait:
         # the gait curves (one lookup in the stacked tables: linear interpolation between table phases)
         pos = psi * (_TABLE_SIZE - 1)
         i = pos.astype(np.intp)
-        both = base[:, i]                                                   # (16, P, 2): values, slopes
-        cur = both[:8]
-        cur += (pos - i) * both[8:]                                         # (8, P, 2)
+        both = base[i].transpose(2, 0, 1)                                   # (16, P, 2): values, slopes
+        cur = both[8:] * (pos - i)
+        cur += both[:8]                                                     # (8, P, 2)
         val, rate = cur[:4], cur[4:]                                        # D, offset, height, G
         rate *= (1.0 - w) * psi_dot                                         # phase rates -> time rates
         # blended toward standing (straight knees, flat feet): x + w (x_stand - x)

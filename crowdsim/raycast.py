@@ -221,14 +221,16 @@ def raycast_prepared(o, d, sub, dt, ang, sa, sb, cc, cv, cr, max_range, broad_ph
     cv_any = _any_c(cv)
     if N == 0 or S + C == 0:
         beams = prims = _EMPTY_I
+        n_seg = 0
     elif broad_phase:
         if hint is None:
             hint = _sweep_hint(o, np.angle(d) if ang is None else ang, dt)
-        beams, prims = _candidate_pairs(hint, halfwidth, dt, sa, sb, cc, cv, cr, max_range, cv_any)
+        beams, prims, n_seg = _candidate_pairs(hint, halfwidth, dt, sa, sb, cc, cv, cr, max_range, cv_any)
     else:
         beams = np.tile(np.arange(N, dtype=np.int64), S + C)
         prims = np.repeat(np.arange(S + C, dtype=np.int64), N)
-    out = _narrow(o, np.conj(d), dt, beams, prims, sa, sb, cc, cv, cr, max_range, sub, N,
+        n_seg = N * S
+    out = _narrow(o, np.conj(d), dt, beams, prims, n_seg, sa, sb, cc, cv, cr, max_range, sub, N,
                   cv_any and bool(dt.any()), incidence)
     # (K, N) layout, returned as (N, K) views: reductions over each beam's sub-rays run along
     # contiguous memory
@@ -240,9 +242,9 @@ def _any_c(z: np.ndarray) -> bool:
     return bool(z.view(np.float64).any()) if z.shape[0] else False
 
 
-def _narrow(o, cd, dt, beams, prims, sa, sb, cc, cv, cr, max_range, sub, N, moving, incidence=False):
+def _narrow(o, cd, dt, beams, prims, n_seg, sa, sb, cc, cv, cr, max_range, sub, N, moving, incidence=False):
     """Narrow phase and reduction over candidate pairs: flat (K N,) ``t`` and ``hit`` (and with ``incidence``
-    ``cos``), ray k of beam j at k N + j. ``cd``: conjugated unit directions (multiplying by them turns into
+    ``cos``), ray k of beam j at k N + j; the first ``n_seg`` pairs are those of segments. ``cd``: conjugated unit directions (multiplying by them turns into
     the beam's frame). ``moving``: whether any circle moves and any ray time is not zero (computed when None).
 
     Incidence comes from what the narrow phase has anyway: for a segment ``|cross(d, b - a)| / |b - a|``,
@@ -269,7 +271,6 @@ def _narrow(o, cd, dt, beams, prims, sa, sb, cc, cv, cr, max_range, sub, N, movi
     # Distances and hit flags go to flat buffers: the segments' (K, n_seg) block first, then the circles'
     # (K, n_c), both contiguous; within each ray the pairs stay in increasing primitive order (the
     # candidate pairs are primitive-major, segments first), which the reduction's tie rule relies on.
-    n_seg = int(np.searchsorted(prims, S))
     n_c = n - n_seg
     cut = K * n_seg
     dist = np.empty(K * n)
@@ -338,11 +339,11 @@ def _reduce(t_out, hit_out, ok, dist, ray, prim, max_range, geo=None, cos_out=No
     (``geo`` as :func:`_narrow` fills it; primitives from ``S`` on are circles)."""
     # Non-hits become inf and take part (cheaper than compacting the hits first): they never beat a hit,
     # and a ray left at inf is reset to "no hit" below whatever they wrote.
-    np.copyto(dist, np.inf, where=~ok)
+    np.putmask(dist, ~ok, np.inf)                       # (putmask: a third of copyto's cost here)
     np.minimum.at(t_out, ray, dist)
     # Among exact ties the lowest primitive comes first in each ray's run: write the winners in reverse
     # so that it is the last write (numpy keeps the last of repeated indices).
-    w = np.flatnonzero(dist == t_out[ray])[::-1]
+    w = (dist == t_out[ray]).nonzero()[0][::-1]
     rw = ray[w]
     hit_out[rw] = prim[w]
     if cos_out is not None:
@@ -376,8 +377,9 @@ def _candidate_pairs(hint, halfwidth, dt, sa, sb, cc, cv, cr, max_range, cv_any)
     """Broad phase: (beam, primitive) pairs that may hit, primitive-major (segments first, then circles).
 
     ``hint`` as :func:`_sweep_hint` returns it; ``halfwidth``: largest angle of a beam's sub-rays from
-    its direction. Returns ``(beams, prims)``, two int64 arrays of equal length; ``prims`` is
-    non-decreasing, segments ``0..S-1``, circles ``S..S+C-1``. Every actual hit is among them.
+    its direction. Returns ``(beams, prims, n_seg)``: two int64 arrays of equal length, ``prims``
+    non-decreasing (segments ``0..S-1``, circles ``S..S+C-1``), and how many of the pairs are segments'.
+    Every actual hit is among them.
     ``cv_any``: whether any circle moves (computed when None).
     """
     o_ref, d_o, a_ref, rel, perm, dt_lo, dt_hi = hint
@@ -424,23 +426,26 @@ def _candidate_pairs(hint, halfwidth, dt, sa, sb, cc, cv, cr, max_range, cv_any)
 
     # Shift each interval to start in [-pi, pi): it then ends below 3 pi, inside `ext`.
     shift = TWO_PI * np.floor((lo + math.pi) * (1.0 / TWO_PI))
-    start = np.searchsorted(ext, lo - shift, side="left")
-    count = np.minimum(np.searchsorted(ext, hi - shift, side="right") - start, N)
+    # (array methods rather than np.* functions: a microsecond less dispatch each, and a scan makes many calls)
+    start = ext.searchsorted(lo - shift, "left")
+    count = np.minimum(ext.searchsorted(hi - shift, "right") - start, N)
     full = dist <= rho                                   # o_ref inside the capsule: every beam
     if full.any():
         start = np.where(full, 0, start)
         count = np.where(full, N, count)
-    count = np.where(dist - rho <= max_range, count, 0)
+    count *= dist - rho <= max_range                     # beyond the range: no beam
 
-    total = int(count.sum())
+    ends = count.cumsum()
+    total = int(ends[-1])
     if total == 0:
-        return _EMPTY_I, _EMPTY_I
-    prims = np.repeat(_arange(M), count)
-    first = np.cumsum(count) - count                     # where each primitive's run begins in the pair list
-    pos = _arange(total) + np.repeat(start - first, count)
+        return _EMPTY_I, _EMPTY_I, 0
+    n_seg = int(ends[S - 1]) if S else 0
+    prims = _arange(M).repeat(count)
+    first = ends - count                                 # where each primitive's run begins in the pair list
+    pos = _arange(total) + (start - first).repeat(count)
     if perm is None:
-        return _twice_arange(N)[pos], prims
-    return np.concatenate([perm, perm])[pos], prims
+        return _twice_arange(N)[pos], prims, n_seg
+    return np.concatenate([perm, perm])[pos], prims, n_seg
 
 
 _ARANGE = np.arange(1 << 14, dtype=np.int64)

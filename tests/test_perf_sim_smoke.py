@@ -60,6 +60,25 @@ def test_world_section_tiny_and_skips_what_a_preset_cannot_place():
     assert rows == [] and "skipped" in notes[0]
 
 
+def test_world_baseline_is_timed_in_children_over_the_same_stretch():
+    rows, notes = perf_sim.bench_world(persons_list=(2,), scenarios=("crossing",), min_time=0.002, repeats=1,
+                                       baseline="HEAD", rounds=2)
+    r = rows[0]
+    _numbers([r], ["cpu step ms (child)", "baseline cpu step ms"])
+    assert r["change lo %"] <= r["change %"] <= r["change hi %"]
+    assert any("at HEAD (CPU, 2 rounds" in n for n in notes)
+    assert any(n.startswith("slowest against HEAD: crossing 2 pedestrians") for n in notes)
+    with pytest.raises(ValueError, match="not a git revision"):
+        perf_sim.WorldChild.from_git("no-such-revision-xyz")
+
+
+def test_paired_ratio_median_and_interval():
+    assert perf_sim.paired_ratio([2.0, 4.0, 6.0], [2.0, 4.0, 6.0]) == (1.0, 1.0, 1.0)
+    med, lo, hi = perf_sim.paired_ratio([1.0, 1.1, 1.2, 1.3, 1.4], [1.0] * 5)
+    assert med == pytest.approx(1.2) and 1.0 <= lo < med < hi <= 1.4
+    assert perf_sim.paired_ratio([1.0, 1.1, 1.2, 1.3, 1.4], [1.0] * 5) == (med, lo, hi)   # fixed seed
+
+
 def test_env_section_tiny_all_modes():
     rows, notes = perf_sim.bench_env(persons=2, steps=6, num_envs=2)
     _numbers(rows, ["steps/s", "cpu ms/step", "x real time", "env steps"])
