@@ -46,7 +46,7 @@ GEN_ARGS    ?= --recordings 100 --scans 100 --split 0.8,0.2,0 --annotate all --s
 TRAIN       := OMP_NUM_THREADS=1 $(VENV)/bin/crowdsim-train $(DATA) --device $(DEVICE) \
                --init-from detector/weights/drow3_warm_start.pt --crop-points 224 --freeze-blocks 2 \
                --steps $(STEPS) --lr-start 3e-4 --lr-end 1e-5 --lr-hold 0.5 --val-every 30 --val-scans 30 \
-               --val-burn-in 10 --checkpoint-every 10 --resume --seed 0 --no-progress
+               --val-burn-in 10 --val-min-beams 3 --checkpoint-every 10 --resume --seed 0 --no-progress
 SEQ         := --sequence 8 --burn-in 2 --batch-size 4
 EXPORT      := $(PY) -m detector.checkpoint export
 

@@ -61,14 +61,13 @@ import numpy as np
 from crowdsim.ground_truth import AgentClass
 from crowdsim.scanner import get_scanner
 from detector import drow
-from detector.evaluation import evaluate
+from detector.evaluation import DEFAULT_MIN_BEAMS, evaluate
 from detector.jsonio import write_json_atomic
 from detector.protocol import (BUILTIN, ENTRY_POINT_GROUP, CheckedDetector, DetectorError, DetectorSpec, is_stateless,
                                installed_detectors, parse_detector_arg, parse_detector_option, resolve)
 
 PROG = "crowdsim-bench"
 RADII = (0.3, 0.5)
-DEFAULT_MIN_BEAMS = 3
 
 
 # ----------------------------------------------------------------------------------------------

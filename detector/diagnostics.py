@@ -92,10 +92,38 @@ def _beam_objects(rec: Recording) -> np.ndarray | None:
     return np.asarray(obj, dtype=np.int64)
 
 
+def _person_beams(rec: Recording) -> list[np.ndarray] | None:
+    """How many beams hit each annotated person, ``[(P_a,) int64 per annotated scan a]``, from the sidecar
+    (its ``agent_*`` fields, matched to the ``.wp`` persons by their exact ``(r, phi)``), or None where the
+    recording has no sidecar or one that does not describe every person."""
+    if rec.path is None:
+        return None
+    try:
+        side = read_sidecar(rec.path, BEAM_LABELS_SUFFIX)
+    except DrowFormatError:
+        return None
+    need = ("agent_seq", "agent_rphi", "agent_beams")
+    if any(k not in side for k in need):
+        return None
+    a_seq = np.asarray(side["agent_seq"], dtype=np.int64)
+    a_rphi = np.asarray(side["agent_rphi"], dtype=np.float64).reshape(-1, 2)
+    a_beams = np.asarray(side["agent_beams"], dtype=np.int64)
+    out = []
+    for a, s in enumerate(rec.annotated_seqs):
+        m = a_seq == int(s)
+        table = {r.tobytes(): b for r, b in zip(a_rphi[m], a_beams[m])}
+        persons = np.asarray(rec.persons[a], dtype=np.float64).reshape(-1, 2)
+        got = [table.get(p.tobytes()) for p in persons]
+        if any(g is None for g in got):
+            return None
+        out.append(np.asarray(got, dtype=np.int64))
+    return out
+
+
 @torch.no_grad()
 def stream_validate(net: torch.nn.Module, recordings: Sequence[Recording], device: torch.device,
                     precision: str = "fp32", *, burn_in: int = 10, max_scans: int | None = None,
-                    batch: int = 16) -> dict[str, Any]:
+                    batch: int = 16, min_beams: int = 0) -> dict[str, Any]:
     """AP0.3 / AP0.5 of a single-scan network (DR-SPAAM streamed, DROW3 scan by scan) over whole recordings.
 
     Args:
@@ -105,6 +133,8 @@ def stream_validate(net: torch.nn.Module, recordings: Sequence[Recording], devic
             the bench).
         max_scans: at most this many scans of each recording (None: all).
         batch: recordings run in lockstep per network call.
+        min_beams: persons hit by fewer beams are don't-care, as in the bench (``--min-beams``), where the
+            sidecar says how many beams hit each (0: every person counts, the plain DROW rule).
 
     Returns:
         ``{"0.3": {...}, "0.5": {...}}`` (:meth:`detector.evaluation.EvalResult.to_dict`), plus
@@ -134,6 +164,7 @@ def stream_validate(net: torch.nn.Module, recordings: Sequence[Recording], devic
                 objects = [_beam_objects(r) for r in recs] if spaam else [None]
                 have_objects = all(o is not None for o in objects) and spaam
                 ann = [{int(s): a for a, s in enumerate(r.annotated_seqs)} for r in recs]
+                hits = [_person_beams(r) if min_beams > 0 else None for r in recs]
                 if spaam:
                     net.reset()
                 scans = torch.from_numpy(np.stack([r.scans[:S] for r in recs]))       # (B, S, N)
@@ -154,12 +185,14 @@ def stream_validate(net: torch.nn.Module, recordings: Sequence[Recording], devic
                         if a is None:
                             continue
                         dets = postprocess(r.scans[t], phi, cls[b], reg[b])
-                        frames.append((dets[0], dets[1], np.asarray(r.persons[a])))
+                        ignore = None if hits[b] is None else hits[b][a] < min_beams
+                        frames.append((dets[0], dets[1], np.asarray(r.persons[a]), ignore))
         if spaam:
             net.reset()
     net.train(was_training)
     res = evaluate_frames(frames).to_dict()
     res["scored"] = len(frames)
+    res["dont_care"] = int(sum(int(f[3].sum()) for f in frames if f[3] is not None))
     res["attention_share"] = learned / counted if counted else None
     res["uniform_share"] = uniform / counted if counted else None
     return res

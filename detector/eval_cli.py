@@ -55,11 +55,14 @@ def rphi_to_xy(rphi: np.ndarray) -> np.ndarray:
     return np.stack([rphi[:, 0] * np.cos(rphi[:, 1]), rphi[:, 0] * np.sin(rphi[:, 1])], axis=1)
 
 
-def evaluate_frames(frames: Iterable[tuple[np.ndarray, np.ndarray, np.ndarray]],
+def evaluate_frames(frames: Iterable[tuple[np.ndarray, ...]],
                     radii: Sequence[float] = (0.3, 0.5)) -> EvalResult:
-    """DROW evaluation of ``[(dets_xy (K, 2), dets_cls (K,), persons (P, 2) as (r, phi)), ...]``, one per frame."""
-    dxy, dsc, dfr, gxy, gfr = [], [], [], [], []
-    for f, (xy, cls, persons) in enumerate(frames):
+    """DROW evaluation of ``[(dets_xy (K, 2), dets_cls (K,), persons (P, 2) as (r, phi)[, ignore (P,) bool]),
+    ...]``, one per frame; ``ignore`` marks don't-care persons (:func:`detector.evaluation.evaluate`'s
+    ``gt_ignore``; a frame without it counts every person)."""
+    dxy, dsc, dfr, gxy, gfr, gig = [], [], [], [], [], []
+    any_ignore = False
+    for f, (xy, cls, persons, *rest) in enumerate(frames):
         xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
         dxy.append(xy)
         dsc.append(np.asarray(cls, dtype=np.float64).reshape(-1))
@@ -67,12 +70,18 @@ def evaluate_frames(frames: Iterable[tuple[np.ndarray, np.ndarray, np.ndarray]],
         g = rphi_to_xy(persons)
         gxy.append(g)
         gfr.append(np.full(len(g), f, dtype=np.int64))
+        ig = np.zeros(len(g), dtype=bool) if not rest or rest[0] is None else np.asarray(rest[0], dtype=bool)
+        if ig.shape != (len(g),):
+            raise ValueError(f"evaluate_frames: frame {f}: ignore mask of shape {ig.shape} for {len(g)} persons")
+        any_ignore |= bool(ig.any())
+        gig.append(ig)
 
-    def cat(parts, shape):
-        return np.concatenate(parts) if parts else np.zeros(shape)
+    def cat(parts, shape, dtype=np.float64):
+        return np.concatenate(parts) if parts else np.zeros(shape, dtype=dtype)
 
     return evaluate(cat(dxy, (0, 2)), cat(dsc, (0,)), cat(dfr, (0,)).astype(np.int64),
-                    cat(gxy, (0, 2)), cat(gfr, (0,)).astype(np.int64), radii=radii)
+                    cat(gxy, (0, 2)), cat(gfr, (0,)).astype(np.int64), radii=radii,
+                    gt_ignore=cat(gig, (0,), bool) if any_ignore else None)
 
 
 # --------------------------------------------------------------------------------------------

@@ -43,7 +43,12 @@ from typing import Any, Sequence
 
 import numpy as np
 
-__all__ = ["EvalResult", "PRCurve", "RadiusResult", "ap_f1_eer", "curve_from_outcomes", "evaluate",
+#: crowdsim's don't-care rule for simulated ground truth: a person hit by fewer laser beams than this is
+#: neither a target nor a miss (``gt_ignore``); the bench (``--min-beams``) and the trainer's validation
+#: (``--val-min-beams``) share it. 0 is the plain DROW rule (everyone counts).
+DEFAULT_MIN_BEAMS = 3
+
+__all__ = ["DEFAULT_MIN_BEAMS", "EvalResult", "PRCurve", "RadiusResult", "ap_f1_eer", "curve_from_outcomes", "evaluate",
            "precision_recall"]
 
 # ---------------------------------------------------------------------------------------------

@@ -150,6 +150,8 @@ class TrainArgs:
     val_scans: int | None = _opt(None, "streamed validation: at most this many scans of each recording (default: "
                                        "all)", type=int)
     val_burn_in: int = _opt(10, "streamed validation: scans of each recording fed before the first scored one")
+    val_min_beams: int = _opt(0, "streamed validation: persons hit by fewer beams (per the sidecar) are don't-care, "
+                                 "as in crowdsim-bench --min-beams (0: everyone counts, the plain DROW rule)")
 
     def __post_init__(self) -> None:
         from detector._checks import UsageError
@@ -205,7 +207,7 @@ def check_args(a: TrainArgs) -> None:
 
     for name, low in (("num_scans", 1), ("scan_stride", 1), ("epochs", 1), ("batch_size", 1), ("crop_points", 0),
                       ("workers", 0), ("checkpoint_every", 1), ("window_size", 1), ("seed", 0), ("sequence", 0),
-                      ("burn_in", 0), ("val_burn_in", 0)):
+                      ("burn_in", 0), ("val_burn_in", 0), ("val_min_beams", 0)):
         check_int(opt(name), getattr(a, name), lo=low)
     check_int("--freeze-blocks", a.freeze_blocks, lo=0, hi=4)
     for name in ("steps", "freeze_steps", "val_every", "val_scans"):
@@ -454,9 +456,9 @@ def _run_validation(net, data: _Data, args: TrainArgs, device, gate_init) -> dic
         res = validate(net, data.val, device, args.precision, args.val_max_samples, args.progress)
     else:
         res = stream_validate(net, data.val, device, args.precision, burn_in=args.val_burn_in,
-                              max_scans=args.val_scans)
+                              max_scans=args.val_scans, min_beams=args.val_min_beams)
     rec = {"val_ap_0_3": res["0.3"]["ap"], "val_ap_0_5": res["0.5"]["ap"]}
-    for k in ("scored", "attention_share", "uniform_share"):
+    for k in ("scored", "dont_care", "attention_share", "uniform_share"):
         if k in res:
             rec[k] = res[k]
     dist = gate_distance(net, gate_init) if gate_init else None

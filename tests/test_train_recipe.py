@@ -280,3 +280,31 @@ def test_published_recipe_runs_two_steps_on_the_cpu(tmp_path, capsys):
     timing = json.loads(out.with_name("pub.timing.json").read_text())
     assert timing["steps_run"] == 2 and timing["total_steps"] == 40 * math.ceil(30 / 8)
     assert "published recipe: crowdsim-train" in capsys.readouterr().err
+
+
+def test_streamed_validation_applies_the_benchs_dont_care_rule(tmp_path):
+    """--val-min-beams: persons hit by fewer beams (the sidecar's exact count) are don't-care, exactly as the
+    bench's --min-beams makes them; 0 counts everyone."""
+    from crowdsim.generate import GenerateConfig, generate
+    from detector.diagnostics import _person_beams, read_validation, stream_validate
+    from detector.eval_cli import evaluate_frames
+
+    root = tmp_path / "gen"
+    generate(root, GenerateConfig(recordings=1, scans=16, scenarios=("hall",), split=(0, 1, 0), annotate="all",
+                                  seed=5), progress=False)
+    recs = read_validation(root, "val")
+    beams = _person_beams(recs[0])
+    assert beams is not None and len(beams) == recs[0].num_annotated
+    few = sum(int((b < 3).sum()) for b in beams[4:])
+    assert few > 0                                     # some persons are barely seen: the rule matters
+    torch.manual_seed(0)
+    net = build_model("DROW3")
+    every = stream_validate(net, recs, torch.device("cpu"), burn_in=4)
+    rule = stream_validate(net, recs, torch.device("cpu"), burn_in=4, min_beams=3)
+    assert every["dont_care"] == 0 and rule["dont_care"] == few
+    assert rule["0.5"]["num_gt"] == every["0.5"]["num_gt"] - few
+    # evaluate_frames: a frame's ignore mask is evaluate()'s gt_ignore
+    frames = [(np.zeros((0, 2)), np.zeros(0), np.array([[2.0, 0.1], [3.0, -0.2]]), np.array([True, False]))]
+    assert evaluate_frames(frames).results[0].num_gt == 1
+    with pytest.raises(ValueError, match="ignore mask"):
+        evaluate_frames([(np.zeros((0, 2)), np.zeros(0), np.array([[2.0, 0.1]]), np.array([True, False]))])
