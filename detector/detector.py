@@ -394,7 +394,7 @@ class Detector:
     def name(self) -> str:
         """The run's name from the checkpoint's metadata (``crowdsim-train`` writes it: ``"DR-AM"``,
         ``"DR-SPAAM (frozen gate)"``, ...), else the model's (``"DROW (T=5)"`` for DROW)."""
-        saved = self.checkpoint_info.get("name")
+        saved = self.checkpoint_info.get("name", self.checkpoint_info.get("crowdsim.name"))   # (ONNX: its metadata)
         if isinstance(saved, str) and saved:
             return saved
         return f"DROW (T={self.num_scans})" if self.model_name == "DROW" else self.model_name

@@ -26,7 +26,7 @@ name                shape                  meaning
 Detections then come from :func:`detector.postprocess.postprocess` (numpy only: distance NMS 0.5 m by default).
 The model's ``metadata_props`` hold ``crowdsim.model``, ``crowdsim.num_scans``, ``crowdsim.window_size``,
 ``crowdsim.cutout_fixed`` and ``crowdsim.quantization`` (``none`` or ``int8``), so :class:`Detector` needs nothing
-else.
+else, and ``crowdsim.name`` (the checkpoint's run name, :attr:`Detector.name`: ``"DR-AM"``, ...).
 
 int8 (:func:`quantize_int8`): static quantization with ``onnxruntime.quantization`` of the convolutions (the
 backbone's cost; DR-SPAAM's attention products stay float32), per-channel int8 weights with ``reduce_range`` (7-bit
@@ -136,8 +136,9 @@ def export_onnx(ckpt_path: str | Path, dst: str | Path, *, model: str | None = N
     proto = program.model_proto
     meta = {"crowdsim.model": det.model_name, "crowdsim.num_scans": str(det.num_scans),
             "crowdsim.window_size": str(det.window_size), "crowdsim.cutout_fixed": str(det.cutout_config.fixed),
-            "crowdsim.quantization": "none", "crowdsim.source": Path(ckpt_path).name,
-            "crowdsim.checkpoint": json.dumps({k: det.checkpoint_info.get(k) for k in ("global_step", "epoch", "seed")})}
+            "crowdsim.quantization": "none", "crowdsim.source": Path(ckpt_path).name, "crowdsim.name": det.name,
+            "crowdsim.checkpoint": json.dumps({k: det.checkpoint_info.get(k)
+                                               for k in ("global_step", "epoch", "seed", "selected_step")})}
     _set_metadata(proto, meta)
     onnx.checker.check_model(proto)
     _save_atomic(proto, dst)

@@ -144,6 +144,7 @@ def test_shipped_model_onnx_equals_pytorch(name, g, tmp_path):
     ort = Detector(dst)
     pt = Detector(pretrained_path(name))
     assert (ort.model_name, ort.num_scans, ort.window_size) == (pt.model_name, pt.num_scans, pt.window_size)
+    assert ort.name == pt.name == {"DROW": "DROW (T=5)"}.get(name, name)      # the run's name travels along
     assert_streams_agree(pt, ort, g["scans"])
     xy1, cls1, _ = pt(g["scans"][0])
     xy2, cls2, _ = ort(g["scans"][0])

@@ -208,6 +208,11 @@ def test_ablations_are_named_and_load_by_their_metadata(data, tmp_path):
     from benchmarks.bench import checkpoint_row_name
 
     assert checkpoint_row_name(str(tmp_path / "am.pt")) == "DR-AM"          # crowdsim-bench --ckpt PATH
+    pytest.importorskip("onnxruntime")
+    from detector.onnx import export_onnx, read_metadata
+
+    onnx_path = export_onnx(tmp_path / "am.pt", tmp_path / "am.onnx", num_beams=450)
+    assert read_metadata(onnx_path)["crowdsim.name"] == "DR-AM" and Detector(onnx_path).name == "DR-AM"
 
     torch.manual_seed(2)
     init = gate_parameters(build_model("DR-SPAAM", window_size=5))
