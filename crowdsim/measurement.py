@@ -403,13 +403,13 @@ def measure(spec: ScannerSpec, geometry: SweepGeometry, time: float,
 
     # why each beam that reports nothing does so
     cause = np.zeros(N, dtype=np.int8)
-    if not ok.all():
-        any_hit = hk.max(axis=0) >= 0
+    if np.count_nonzero(ok) < N:                           # (count_nonzero: cheaper than .all())
+        any_hit = np.maximum.reduce(hk, axis=0) >= 0          # (the ufunc's reduce: less overhead than .max)
         found = np.isfinite(echo)
         cause[~found & any_hit] = ReturnCause.TOO_DARK
         empty = ~found & ~any_hit
         cause[empty] = ReturnCause.OUT_OF_RANGE
-        if g.glass_a.shape[0] and empty.any():
+        if g.glass_a.shape[0] and np.count_nonzero(empty):
             e = np.flatnonzero(empty)
             tg, _ = cast_rays(o[e].view(np.float64).reshape(-1, 2), d[e].view(np.float64).reshape(-1, 2), dt[e],
                               g.glass_a, g.glass_b, _NO_CIRCLES, _NO_CIRCLES, _NO_RADII, spec.max_range,

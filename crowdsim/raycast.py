@@ -231,15 +231,18 @@ def raycast_prepared(o, d, sub, dt, ang, sa, sb, cc, cv, cr, max_range, broad_ph
         prims = np.repeat(np.arange(S + C, dtype=np.int64), N)
         n_seg = N * S
     out = _narrow(o, np.conj(d), dt, beams, prims, n_seg, sa, sb, cc, cv, cr, max_range, sub, N,
-                  cv_any and bool(dt.any()), incidence)
+                  cv_any and np.count_nonzero(dt) > 0, incidence)
     # (K, N) layout, returned as (N, K) views: reductions over each beam's sub-rays run along
     # contiguous memory
     return tuple(a.reshape(K, N).T for a in out)
 
 
 def _any_c(z: np.ndarray) -> bool:
-    """``np.any`` of a contiguous complex array, through its float64 view (twice as fast as on complex)."""
-    return bool(z.view(np.float64).any()) if z.shape[0] else False
+    """``np.any`` of a contiguous complex array, through its float64 view.
+
+    (``np.count_nonzero`` rather than ``.any()`` here and below: numpy's reductions cost about 2 us a call on
+    small arrays, ``count_nonzero`` a quarter of that, and a scan makes several such tests.)"""
+    return np.count_nonzero(z.view(np.float64)) > 0
 
 
 def _narrow(o, cd, dt, beams, prims, n_seg, sa, sb, cc, cv, cr, max_range, sub, N, moving, incidence=False):
@@ -349,7 +352,7 @@ def _reduce(t_out, hit_out, ok, dist, ray, prim, max_range, geo=None, cos_out=No
     if cos_out is not None:
         cos_out[rw] = geo[w]                            # the same reversed order: each ray keeps its winner's
     far = t_out > max_range                             # the nearest hit is out of range: none in range
-    if far.any():
+    if np.count_nonzero(far):
         t_out[far] = np.inf
         hit_out[far] = -1
         if cos_out is not None:
@@ -410,15 +413,15 @@ def _candidate_pairs(hint, halfwidth, dt, sa, sb, cc, cv, cr, max_range, cv_any)
                 pc += cv * (0.5 * (dt_lo + dt_hi))
             rho_c += np.abs(cv) * (0.5 * (dt_hi - dt_lo))
         pb[S:] = pc
-    e = pb - pa
+    e = pa - pb                                          # (this way round, u needs no negation)
     ee = np.abs(e) ** 2
-    u = (pa * np.conj(e)).real / -(ee + 1e-300)
+    u = (pa * np.conj(e)).real / (ee + 1e-300)           # the point of the segment nearest o_ref: pa - u e
     np.maximum(u, 0.0, out=u)                            # clip to [0, 1] (nan cannot occur: ee + 1e-300 > 0)
     np.minimum(u, 1.0, out=u)
-    dist = np.abs(pa + u * e)                           # distance from o_ref to the segment
-    ang_a = np.arctan2(pa.imag, pa.real)
-    beta = ang_a - a_ref
-    delta = _wrap(np.arctan2(pb.imag, pb.real) - ang_a)  # the segment's own extent, less than pi
+    dist = np.abs(pa - u * e)                           # distance from o_ref to the segment
+    beta = np.arctan2(pa.imag, pa.real) - a_ref
+    q = pb * np.conj(pa)                                # pb's direction relative to pa's: the segment's own
+    delta = np.arctan2(q.imag, q.real)                  # extent, in (-pi, pi] (0 for circles, pa == pb)
     # half-width of the end discs' tangents; dist <= |pa|, |pb| makes it conservative for both ends
     hw = np.arcsin(np.minimum(rho / dist, 1.0)) + (halfwidth + _ANGLE_MARGIN)
     lo = beta + np.minimum(delta, 0.0) - hw
@@ -430,7 +433,7 @@ def _candidate_pairs(hint, halfwidth, dt, sa, sb, cc, cv, cr, max_range, cv_any)
     start = ext.searchsorted(lo - shift, "left")
     count = np.minimum(ext.searchsorted(hi - shift, "right") - start, N)
     full = dist <= rho                                   # o_ref inside the capsule: every beam
-    if full.any():
+    if np.count_nonzero(full):
         start = np.where(full, 0, start)
         count = np.where(full, N, count)
     count *= dist - rho <= max_range                     # beyond the range: no beam
