@@ -247,13 +247,15 @@ def _sweep(spec: ScannerSpec, geometry: SweepGeometry, plan: _Plan | None = None
     vx, vy, om = geometry.scanner_twist.tolist()
     dt = plan.dt
     N = dt.shape[0]
-    o = np.empty(N, dtype=np.complex128)
     moving = spec.time_skew and (vx != 0.0 or vy != 0.0)
     if moving:
-        o.real = x + vx * dt
-        o.imag = y + vy * dt
+        # (x + vx dt) + i (y + vy dt) in two complex operations (the same numbers: dt's zero imaginary part
+        # adds only zeros)
+        o = dt * complex(vx, vy)
+        o += complex(x, y)
     else:
-        o[:] = complex(x, y)
+        o = np.empty(N, dtype=np.complex128)
+        o.fill(complex(x, y))
     turning = spec.time_skew and om != 0.0
     world = ((th + om * dt) + plan.angles) if turning else (th + plan.angles)
     d = np.empty(N, dtype=np.complex128)
