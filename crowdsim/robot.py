@@ -47,19 +47,29 @@ def _wrap(a):
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
+def _stack3(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """``np.stack([a, b, c], axis=-1)`` for three arrays of one shape, without np.stack's Python wrapper (a
+    single pose, 0-d parts, is the common case: one ``np.array`` call)."""
+    if np.ndim(a) == 0:
+        return np.array((a, b, c))
+    out = np.empty(np.shape(a) + (3,), dtype=np.result_type(a, b, c))
+    out[..., 0], out[..., 1], out[..., 2] = a, b, c
+    return out
+
+
 def compose(pose: np.ndarray, delta: np.ndarray) -> np.ndarray:
     """``pose (+) delta``: a local increment (dx, dy, dtheta) applied to poses (..., 3)."""
     x, y, t = pose[..., 0], pose[..., 1], pose[..., 2]
     c, s = np.cos(t), np.sin(t)
-    return np.stack([x + c * delta[..., 0] - s * delta[..., 1], y + s * delta[..., 0] + c * delta[..., 1],
-                     _wrap(t + delta[..., 2])], axis=-1)
+    return _stack3(x + c * delta[..., 0] - s * delta[..., 1], y + s * delta[..., 0] + c * delta[..., 1],
+                   _wrap(t + delta[..., 2]))
 
 
 def relative(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The increment from pose ``a`` to pose ``b`` in ``a``'s frame, (..., 3): ``a (+) relative(a, b) = b``."""
     c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
     dx, dy = b[..., 0] - a[..., 0], b[..., 1] - a[..., 1]
-    return np.stack([c * dx + s * dy, -s * dx + c * dy, _wrap(b[..., 2] - a[..., 2])], axis=-1)
+    return _stack3(c * dx + s * dy, -s * dx + c * dy, _wrap(b[..., 2] - a[..., 2]))
 
 
 def noisy_increment(delta: np.ndarray, noise: OdometryNoise, rng: np.random.Generator) -> np.ndarray:
@@ -69,7 +79,7 @@ def noisy_increment(delta: np.ndarray, noise: OdometryNoise, rng: np.random.Gene
     e_t = rng.standard_normal(d.shape) * np.sqrt(noise.sigma_per_radian ** 2 * np.abs(delta[..., 2])
                                                  + noise.sigma_heading_per_metre ** 2 * d)
     scale = np.where(d > 0, (d + e_d) / np.where(d > 0, d, 1.0), 1.0)
-    return np.stack([delta[..., 0] * scale, delta[..., 1] * scale, delta[..., 2] + e_t], axis=-1)
+    return _stack3(delta[..., 0] * scale, delta[..., 1] * scale, delta[..., 2] + e_t)
 
 
 def _robot_velocity_func(body, gravity, damping, dt):

@@ -73,6 +73,7 @@ WHEEL_BEAD_RADIUS, WHEEL_BEAD_SPACING = 0.015, 0.02
 CHAIR_TUBES = np.array([[0.28, 0.22], [0.28, -0.22]])
 CHAIR_TUBE_RADIUS = 0.012
 SEATED_SHINS = np.array([[0.42, 0.10], [0.42, -0.10]])   # left, right
+_PERP = np.array([-1.0, 1.0])    # (x, y)[::-1] * _PERP = (-y, x): a vector turned by +90 degrees
 
 
 def aid_circles(cls: AgentClass, height: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -170,6 +171,7 @@ class World:
         self.time = 0.0
         self.robot_collided = False
         self._nav: Navigator | None = None
+        self._vmax_of = None              # the SocialForceParams that _vmax_walk was computed for
 
         space = pymunk.Space()
         space.collision_slop = 0.002
@@ -201,6 +203,9 @@ class World:
             members = np.flatnonzero((self._group == k) & self._walking)
             if len(members):
                 self._leader[members] = members[0]
+        # constants (the leaders never change): who leads, and whether anybody follows
+        self._is_leader = self._leader == np.arange(P)
+        self._has_followers = bool((~self._is_leader).any())
 
         # routes
         self._targets = self._pos.copy()
@@ -247,6 +252,11 @@ class World:
         native = np.frombuffer(buf.int_buf(), dtype=np.uintp).tolist()
         row = {bid: k for k, bid in enumerate(native)}
         self._rows = np.array([row[b.id] for b in self._bodies], dtype=np.int64)
+        # pymunk lists the pedestrians' bodies in the order they were added, one block after the robot: a
+        # slice then reads (a view) and writes them without numpy's fancy-indexing copies
+        r0 = int(self._rows[0]) if P else 0
+        self._sel = slice(r0, r0 + P) if np.array_equal(self._rows, np.arange(r0, r0 + P)) else self._rows
+        self._mass_col = self._mass[:, None]
         self._robot_row = row[self.robot.body.id]
         self._nbodies = len(native)
         self._read_buf = pmb.Buffer()
@@ -287,6 +297,9 @@ class World:
         self._aid_reflectivity = np.concatenate(refl) if refl else np.zeros(0)
         self._aid_owner = np.concatenate(own) if own else np.zeros(0, dtype=np.int64)
         self._aid_local = self._aid_local.reshape(-1, 2)
+        # constant: whose centre is the collider's (aid users)
+        self._aid_user = (self.classes != int(AgentClass.PERSON))[:, None]
+        self._any_aid_user = bool(self._aid_user.any())
         self.robot.sync_from_body()
         self.robot.update_odometry()
 
@@ -370,27 +383,30 @@ class World:
         self._set_final(i, np.asarray(route[k], dtype=np.float64))
 
     def _sync_group_targets(self) -> None:
-        follow = (self._leader != np.arange(self.num_agents)) & self._walking
+        if not self._has_followers:                  # nobody follows a leader (the leaders are fixed)
+            return
+        follow = ~self._is_leader & self._walking
         if follow.any():
             self._targets[follow] = self._targets[self._leader[follow]]
 
     def _update_routes(self) -> None:
         if not self.num_agents:
             return
-        lead = self._walking & (self._leader == np.arange(self.num_agents))
+        lead = self._walking & self._is_leader
         d = np.hypot(*(self._targets - self._pos).T)
         improved = d < self._best - 0.5
-        self._best = np.where(improved, d, self._best)
-        self._best_time = np.where(improved, self.time, self._best_time)
+        np.putmask(self._best, improved, d)                # in place: nothing else holds these arrays
+        np.putmask(self._best_time, improved, self.time)
         done = lead & ((d < self.social.arrival_radius) | (self.time - self._best_time > self.social.stuck_time))
         for i in np.flatnonzero(done):
             self._advance(int(i))
-        # a group whose leader stopped walking stops too, each member where it is
-        stop = self._walking & ~self._walking[self._leader]
-        if stop.any():
-            self._walking[stop] = False
-            self._targets[stop] = self._pos[stop]
-        self._sync_group_targets()
+        # a group whose leader stopped walking stops too, each member where it is (without followers nobody)
+        if self._has_followers:
+            stop = self._walking & ~self._walking[self._leader]
+            if stop.any():
+                self._walking[stop] = False
+                self._targets[stop] = self._pos[stop]
+            self._sync_group_targets()
 
     # --- physics -------------------------------------------------------------------------------------
     def _read_bodies(self) -> np.ndarray:
@@ -413,21 +429,27 @@ class World:
         self._interaction = interaction_accelerations(
             p, self._pos, self._vel, e, self._walking, self._excess, self._group, self.map.seg_a,
             self.map.seg_b, self.map.circles, rob.pose[:2], rob.twist[:2], max(rob.radius - p.nominal_radius, 0.0))
-        self._vmax = np.where(self._walking, p.vmax_factor * self._speed, p.vmax_factor * p.standing_speed)
+        if self._vmax_of is not p:        # the speed limits only change with the parameters (``social``)
+            self._vmax_of, self._vmax_walk = p, p.vmax_factor * self._speed
+        self._vmax = np.where(self._walking, self._vmax_walk, p.vmax_factor * p.standing_speed)
 
     def _substep(self, command: tuple[float, float]) -> None:
         dt = self.physics_dt
         if self.num_agents:
             st = self._read_bodies()
-            vel = st[self._rows, 2:]
+            vel = st[self._sel, 2:]
             # v + a dt with a = (v_des - v) / tau + interactions, clipped to the speed limit; chipmunk's own
             # velocity integration reaches it from the force m (v_target - v) / dt (see the module docstring)
             vt = vel + dt * ((self._v_des - vel) / self.social.tau + self._interaction)
-            n = np.sqrt(vt[:, 0] * vt[:, 0] + vt[:, 1] * vt[:, 1])
+            sq = vt * vt                                   # |vt|: the same sums as x*x + y*y, in fewer calls
+            n = np.sqrt(sq[:, 0] + sq[:, 1])
             over = n > self._vmax
             if over.any():
                 vt[over] *= (self._vmax[over] / n[over])[:, None]
-            self._force_view[self._rows] = self._mass[:, None] * (vt - vel) / dt
+            if isinstance(self._sel, slice):               # written in place into the force buffer
+                np.divide(self._mass_col * (vt - vel), dt, out=self._force_view[self._sel])
+            else:
+                self._force_view[self._sel] = self._mass_col * (vt - vel) / dt
             pmb.set_space_bodies(self.space, pmb.BodyFields.FORCE, self._force_buf)
         self.robot.actuate(command, dt)
         self.space.step(dt)
@@ -462,8 +484,8 @@ class World:
         self._steps += 1
         self.time = self._steps * self.scanner.scan_period
         st = self._read_bodies()
-        self._pos = st[self._rows, :2].copy()
-        self._vel = st[self._rows, 2:].copy()
+        self._pos = st[self._sel, :2].copy()     # copies: the read buffer is refilled by the next read
+        self._vel = st[self._sel, 2:].copy()
         self.robot.sync_from_body()
         self.robot.update_odometry()
         self.gait.update(self.scanner.scan_period, self._pos, self._vel)
@@ -476,11 +498,14 @@ class World:
         o = self._aid_owner
         h = self.gait.heading[o]
         c, s = np.cos(h), np.sin(h)
-        lx, ly = self._aid_local[:, 0], self._aid_local[:, 1]
-        off = np.stack([c * lx - s * ly, s * lx + c * ly], axis=1)
-        w = self.gait.heading_rate[o]
-        vel = self._vel[o] + np.stack([-off[:, 1], off[:, 0]], axis=1) * w[:, None]
-        return self._pos[o] + off, vel
+        # the rotation R(h) local = (c lx - s ly, s lx + c ly) as c local + (-s ly, s lx), and omega x off =
+        # omega (-off_y, off_x): the same products and sums as component by component, in fewer calls
+        loc = self._aid_local
+        off = c[:, None] * loc
+        off += (s[:, None] * loc)[:, ::-1] * _PERP
+        rot = off[:, ::-1] * _PERP
+        rot *= self.gait.heading_rate[o][:, None]
+        return self._pos[o] + off, self._vel[o] + rot
 
     @property
     def leg_radii(self) -> np.ndarray:
@@ -544,9 +569,9 @@ class World:
 
     def centers_world(self) -> np.ndarray:
         """Each agent's ground-truth centre: midpoint of the legs, or the footprint centre for aid users, (P,2)."""
-        mid = self.gait.legs.mean(axis=1)
-        aid = self.classes != int(AgentClass.PERSON)
-        return np.where(aid[:, None], self._pos, mid)
+        legs = self.gait.legs
+        mid = (legs[:, 0] + legs[:, 1]) / 2                 # what legs.mean(axis=1) computes, in two calls
+        return np.where(self._aid_user, self._pos, mid) if self._any_aid_user else mid
 
     def sense(self) -> tuple[Scan, GroundTruth]:
         """The scan centred on the current time and its ground truth, without advancing."""
