@@ -274,8 +274,8 @@ class Gait:
         self.anchor = rest + back[..., None] * h[:, None, :]
         self.feet = self.anchor.copy()
         self.foot_velocity = np.zeros((P, 2, 2))
-        self._swing_update(pelvis, velocity, h, lat, f, psi, ~in_stance)
-        self._update_seated(centre, velocity)
+        self._swing_update(self._landing_frame(pelvis, speed, f, h, lat), velocity, h, f, psi, ~in_stance)
+        self._update_seated(centre, velocity, (h, lat))
         self._pelvis, self._pelvis_velocity, self._f = pelvis, velocity, f
         self._shanks()
 
@@ -295,34 +295,42 @@ class Gait:
         a = q.toe_off_foot_angle
         return (self.body_height * (q.ball_ratio * (1.0 - math.cos(a)) + q.ankle_ratio * math.sin(a)))[:, None, None]
 
-    def _landing(self, pelvis, velocity, h, lat, f, t_remaining) -> np.ndarray:
-        """Landing points of both legs (P,2,2) if they land ``t_remaining`` (P,2) from now."""
-        speed = np.hypot(velocity[:, 0], velocity[:, 1])
+    def _landing_frame(self, pelvis, speed, f, h, lat) -> tuple[np.ndarray, np.ndarray]:
+        """What the landing points of one update share: the pelvis's forward point (P, 2), ``beta/2`` of a
+        stride ahead (``speed`` (P,) = |velocity|), and the legs' lateral offsets in the world (P, 2, 2)
+        (computed once per update: the landings of both legs, the lift-off and the rest test use them)."""
         dfwd = 0.5 * self.params.stance_fraction * speed / f
+        return pelvis + dfwd[:, None] * h, self._side[..., None] * lat[:, None, :]
+
+    @staticmethod
+    def _landing(frame, velocity, t_remaining) -> np.ndarray:
+        """Landing points of both legs (P,2,2) if they land ``t_remaining`` (P,2) from now (``frame``: from
+        :meth:`_landing_frame`)."""
         # the pelvis's forward point and the legs' sides, then the motion until landing
-        ahead = pelvis + dfwd[:, None] * h                                   # (P, 2)
-        base = self._side[..., None] * lat[:, None, :]                       # (P, 2, 2)
-        base += ahead[:, None, :]
+        ahead, side = frame
+        base = side + ahead[:, None, :]                                      # (P, 2, 2)
         base += velocity[:, None, :] * t_remaining[..., None]
         return base
 
-    def _swing_update(self, pelvis, velocity, h, lat, f, psi, swing) -> None:
+    def _swing_update(self, frame, velocity, h, f, psi, swing) -> None:
         beta, a = self.params.stance_fraction, self.params.swing_ease
         u = np.minimum(np.maximum((psi - beta) * (1.0 / (1.0 - beta)), 0.0), 1.0)
         t_rem = (1.0 - u) * (1.0 - beta) / f[:, None]
-        target = self._landing(pelvis, velocity, h, lat, f, t_rem)
-        s = u - a * np.sin(2 * np.pi * u) / (2 * np.pi)
-        ds = (1.0 - a * np.cos(2 * np.pi * u)) * (f[:, None] / (1.0 - beta))
+        target = self._landing(frame, velocity, t_rem)
+        arg = 2 * np.pi * u                                                   # the swing's angle, once
+        s = u - a * np.sin(arg) / (2 * np.pi)
+        ds = (1.0 - a * np.cos(arg)) * (f[:, None] / (1.0 - beta))
         # the swing starts where the rolled-off ankle is at toe-off, ahead of the planted floor point
         start = self.anchor + self._toe_off * h[:, None, :]
         span = target - start
         self.feet = np.where(swing[..., None], start + s[..., None] * span, self.anchor)
         self.foot_velocity = np.where(swing[..., None], ds[..., None] * span, 0.0)
 
-    def _update_seated(self, centre, velocity) -> None:
+    def _update_seated(self, centre, velocity, axes: tuple[np.ndarray, np.ndarray]) -> None:
+        """Seated people's legs, fixed in the body frame; ``axes``: :meth:`_axes` of the current heading."""
         if not self.seated.any():
             return
-        h, lat = self._axes()
+        h, lat = axes
         off = self.seated_legs
         world_off = off[..., 0:1] * h[:, None, :] + off[..., 1:2] * lat[:, None, :]
         legs = centre[:, None, :] + world_off
@@ -458,15 +466,16 @@ class Gait:
         fmax = float(f.max()) if len(speed) else 0.0
         n = max(1, int(math.ceil(fmax * dt / 0.1)))
         for _ in range(n):
-            self._update(dt / n, centre, velocity, speed, f)
+            pelvis = self._update(dt / n, centre, velocity, speed, f)
         self.time += dt
-        h, _ = self._axes()
-        self._pelvis = centre + self.pelvis_offset[:, None] * h
+        # the last sub-step's pelvis and heading (its _axes set ``_e``) are those of the new time
+        self._pelvis = pelvis
         self._pelvis_velocity = velocity
         self._f = f
         self._shanks()
 
-    def _update(self, dt: float, centre, velocity, speed, f) -> None:
+    def _update(self, dt: float, centre, velocity, speed, f) -> np.ndarray:
+        """One sub-step of the foot model; returns the pelvis at the new heading, (P, 2)."""
         p = self.params
         beta = p.stance_fraction
         # heading follows the direction of motion
@@ -479,9 +488,10 @@ class Gait:
         self.heading_rate = dh / dt
         h, lat = self._axes()
         pelvis = centre + self.pelvis_offset[:, None] * h
+        frame = self._landing_frame(pelvis, speed, f, h, lat)
         # stop when slow and both feet are near their rest positions
         off = self.feet - pelvis[:, None, :]
-        off -= self._side[..., None] * lat[:, None, :]
+        off -= frame[1]
         off *= off
         near = (off.sum(axis=2) < p.restep_distance ** 2).all(axis=1)
         stopping = (speed < p.stop_speed) & near
@@ -504,13 +514,14 @@ class Gait:
         if landed.any():
             # the landing point as it was when the leg touched down (t_since ago), extrapolated back
             t_since = (psi_raw - 1.0) / f[:, None]
-            land = self._landing(pelvis, velocity, h, lat, f, -t_since)
+            land = self._landing(frame, velocity, -t_since)
             self.anchor = np.where(landed[..., None], land, self.anchor)
         swing = psi >= beta
-        self._swing_update(pelvis, velocity, h, lat, f, psi, swing)
-        self._update_seated(centre, velocity)
+        self._swing_update(frame, velocity, h, f, psi, swing)
+        self._update_seated(centre, velocity, (h, lat))
         # the posture relaxes toward standing while stopped, toward walking otherwise
         target = (self.stopped | self.seated).astype(np.float64)
         decay = math.exp(-dt / p.stand_tau)
         self.stand = target + (self.stand - target) * decay
         self.stand_rate = (target - self.stand) / p.stand_tau
+        return pelvis
