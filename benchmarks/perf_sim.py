@@ -21,8 +21,10 @@ the time the process waited for a core).
   the laser ShapeFilter plus the label lookup, without skew (pymunk sees one state of the world at a
   time); with skew pymunk needs the legs moved and reindexed before each beam (one scan: it is slow).
   ``--baseline REV|DIR`` also times the ``measure`` of another version (a git revision of this repository,
-  or a directory holding its ``raycast.py`` and ``scanner.py``) on the same scenes, and checks that both
-  give bitwise-equal scans.
+  or a directory holding its ``raycast.py`` and ``scanner.py``) on the same scenes, in ``--rounds`` timing
+  runs interleaved with this version's (the order alternating), prints the median speed ratio of the
+  paired rounds with its 95 % bootstrap interval (the steadier figure on a shared machine), and checks that
+  both give bitwise-equal scans where the model did not change.
 - ``world``: ``World.advance`` (physics, crowd, gait) and ``World.step`` (plus the scan and its ground
   truth) steps per second for the ``hall``, ``crossing`` and ``aisle`` presets at 10/50/200 pedestrians
   where the preset can place them; baselines: ``advance`` (the laser's share of a step) and real time.
