@@ -160,7 +160,8 @@ def _walking_tables(q: "GaitParams") -> tuple[np.ndarray, np.ndarray, tuple[floa
     then their phase derivatives in the same order) and rows 8-15 the slopes, ``slopes[:, i]`` the step to
     column ``i + 1`` (0 in the last): linear interpolation between table phases is ``values[:, i] + frac *
     slopes[:, i]``; ``standing`` is ``(4, 1, 1)``: D, offset, height and G of a standing person. Cached per
-    parameter set."""
+    parameter set. (``table.take(i, axis=1)`` gathers all 16 rows at the phases ``i`` in one call, already
+    in the ``(16, ...)`` layout the arithmetic wants: C-contiguous, with no transposed views.)"""
     t = _TABLES.get(q)
     if t is not None:
         return t
@@ -197,7 +198,7 @@ def _walking_tables(q: "GaitParams") -> tuple[np.ndarray, np.ndarray, tuple[floa
     values = np.stack([D, offset, height, G, D_rate, offset_rate, height_rate, G_rate])
     slopes = np.zeros_like(values)
     slopes[:, :-1] = values[:, 1:] - values[:, :-1]
-    table = np.ascontiguousarray(np.concatenate([values, slopes]).T)   # (4097, 16): one row gather finds both
+    table = np.concatenate([values, slopes])                           # (16, 4097), C-contiguous
     standing = np.array([float(D_stand), 0.0, a, float(G_stand)]).reshape(4, 1, 1)
     for arr in (table, standing):
         arr.flags.writeable = False
@@ -365,13 +366,19 @@ class Gait:
         Horizontal positions are complex numbers ``x + iy``; ``e`` is the heading's unit vector. The knee
         angle, the foot roll's forward offset and the ankle height are functions of the leg's phase alone
         (per unit body height), tabulated with their derivatives once (:func:`_walking_tables`).
+
+        Where a value and its rate take the same operation they are kept stacked, ``(2, ...)``, and take it in
+        one numpy call (the arrays are tiny: the call, not the arithmetic, is the cost); each element still
+        sees the same operations in the same order, and every complex product keeps its operand order (with
+        FMA, ``a * b`` and ``b * a`` can round differently).
         """
         q = self.params
         _, H, (base, standing) = self._legc
         P = self.phase.shape[0]
-        # per person, repeated for both legs: (P, 2) each
-        omega, psi_dot, w, w_dot = np.array((self.heading_rate, self._f * ~(self.stopped | self.seated), self.stand,
-                                             self.stand_rate)).repeat(2, axis=1).reshape(4, P, 2)
+        # per person, repeated for both legs: (4, P, 2)
+        per = np.array((self.heading_rate, self._f * ~(self.stopped | self.seated), self.stand,
+                        self.stand_rate)).repeat(2, axis=1).reshape(4, P, 2)
+        omega, psi_dot, w, w_dot = per
         e = self._e.repeat(2).reshape(P, 2)                                # the heading (set by _axes)
         e_dot = (1j * omega) * e
         psi = self.phase[:, None] + _LEG_OFFSET
@@ -379,63 +386,72 @@ class Gait:
         # the gait curves (one lookup in the stacked tables: linear interpolation between table phases)
         pos = psi * (_TABLE_SIZE - 1)
         i = pos.astype(np.intp)
-        both = base[i].transpose(2, 0, 1)                                   # (16, P, 2): values, slopes
+        both = base.take(i, axis=1)                                         # (16, P, 2): values, slopes
         cur = both[8:] * (pos - i)
         cur += both[:8]                                                     # (8, P, 2)
-        val, rate = cur[:4], cur[4:]                                        # D, offset, height, G
+        pair = cur.reshape(2, 4, P, 2)                                      # a view: (value, rate) of each
+        val, rate = pair                                                    # D, offset, height, G
         rate *= (1.0 - w) * psi_dot                                         # phase rates -> time rates
-        # blended toward standing (straight knees, flat feet): x + w (x_stand - x)
-        to = standing - val
-        rate += w_dot * to
-        val += w * to
-        val[:3] *= H                                                        # lengths per unit height -> m
-        rate[:3] *= H
+        # blended toward standing (straight knees, flat feet): x + w (x_stand - x), and its rate
+        # x_dot + w_dot (x_stand - x), both at once (the rate with the unblended x, as it must)
+        pair += per[2:, None] * (standing - val)
+        lengths = pair[:, :3]                                               # (a named view: ``x[k] *= y``
+        lengths *= H                                                        # writes x[k] back, a 2nd call)
         d, ax, za, G = val
         d_dot, ax_dot, za_dot, G_dot = rate
         # the ankle is its floor point (planted in stance, on its path in swing) rolled ``ax`` forward; how far
-        # the hip (above the walking line at the pelvis) is ahead of it
+        # the hip (above the walking line at the pelvis) is ahead of it. Floor points and pelvis with their
+        # velocities, stacked: (2, P, 2) complex each
         ec = np.conj(e)
-        feet = self.feet.view(np.complex128)[..., 0]
-        feet_dot = self.foot_velocity.view(np.complex128)[..., 0]
-        q_rel = (self._pelvis.view(np.complex128).repeat(2, axis=1) - feet) * ec
-        dx = q_rel.real - ax
-        dx_dot = ((self._pelvis_velocity.view(np.complex128).repeat(2, axis=1) - feet_dot) * ec).real
-        dx_dot += omega * q_rel.imag
-        dx_dot -= ax_dot
+        fv = np.array((self.feet, self.foot_velocity)).view(np.complex128)[..., 0]
+        feet, feet_dot = fv
+        rel = np.array((self._pelvis, self._pelvis_velocity)).view(np.complex128).repeat(2, axis=2)
+        rel -= fv
+        rel *= ec                                   # (pelvis - foot) e*, and its rate but for the turn
+        dxs = rel.real                              # (2, P, 2) view: dx, then dx_dot
+        dx, dx_dot = dxs
+        dx_dot += omega * rel[0].imag               # the turn's part, from the relative position's lateral part
+        dxs -= pair[:, 1]                           # minus the roll's forward offset and its rate
         # the shank's lean from the vertical: the hip-ankle line's, plus the knee's tilt G
         inv_d = 1.0 / d
         u1 = dx * inv_d
         held = np.abs(u1) >= 0.95                    # a hip farther ahead than the leg reaches: held there
-        if held.any():
+        if np.count_nonzero(held):                  # (cheaper than .any() on tiny arrays)
             u1 = np.minimum(np.maximum(u1, -0.95), 0.95)
             dx_dot[held] = 0.0
             d_dot[held] = 0.0
         lean = np.arcsin(u1) + G
         lean_dot = (dx_dot - u1 * d_dot) * inv_d / np.sqrt(1.0 - u1 * u1) + G_dot
-        # where the shank line crosses the scanner's height, ahead of the floor point along the heading
+        # where the shank line crosses the scanner's height, ahead of the floor point along the heading; the
+        # distance and its rate stacked, (2, P, 2), the roll's offset and its rate added to both at once
         hgt = self.scan_height - za
         tl = np.tan(lean)
-        along = hgt * tl + ax
-        along_dot = hgt * (1.0 + tl * tl) * lean_dot - za_dot * tl + ax_dot
-        legs = feet + along * e
-        vel = feet_dot + along_dot * e + along * e_dot
+        al = np.empty((2, P, 2))
+        along, along_dot = al
+        np.multiply(hgt, tl, out=along)
+        np.multiply(hgt * (1.0 + tl * tl), lean_dot, out=along_dot)
+        along_dot -= za_dot * tl
+        al += pair[:, 1]
+        lv = al * e                                 # (2, P, 2) complex: along e, along_dot e
+        lv += fv                                    # legs = feet + along e, vel = feet_dot + along_dot e ...
+        legs, vel = lv
+        vel += along * e_dot                        # ... + along e_dot
         # postural sway of a standing person, both shins together
-        if q.sway_amplitude > 0 and self.stand.any():
+        if q.sway_amplitude > 0 and np.count_nonzero(self.stand):
             arg = self._sway_w * self.time + self._sway_phase                      # (P, 2): along, across
-            # (P, 2) float viewed as (P, 1) complex: along + i across, in the heading's frame; both legs alike
-            sway = np.sin(arg).view(np.complex128).repeat(2, axis=1)
-            sway_dot = (self._sway_w * np.cos(arg)).view(np.complex128).repeat(2, axis=1)
-            amp, amp_dot = q.sway_amplitude * w, q.sway_amplitude * w_dot
-            sway_dot = amp * sway_dot + amp_dot * sway
-            sway = amp * sway
-            legs = legs + sway * e
-            vel = vel + sway_dot * e + sway * e_dot
-        if self.seated.any():
-            m = self.seated.repeat(2).reshape(-1, 2)
-            legs = np.where(m, feet, legs)
-            vel = np.where(m, feet_dot, vel)
-        self.legs = legs[..., None].view(np.float64)
-        self.leg_velocity = vel[..., None].view(np.float64)
+            # per person: the sway and its rate without the amplitude, each (P, 2) float viewed as (P,)
+            # complex (along + i across, in the heading's frame), stacked: (2, P)
+            raw = np.array((np.sin(arg), self._sway_w * np.cos(arg))).view(np.complex128)[..., 0]
+            amp, amp_dot = q.sway_amplitude * np.array((self.stand, self.stand_rate))
+            sw = amp * raw                          # amp sway, amp sway_dot
+            sway_dot = sw[1]
+            sway_dot += amp_dot * raw[0]            # sway_dot = amp sway_dot + amp_dot sway
+            sw = sw.repeat(2, axis=1).reshape(2, P, 2)                             # both legs alike
+            lv += sw * e                            # legs + sway e, vel + sway_dot e ...
+            vel += sw[0] * e_dot                    # ... + sway e_dot
+        if np.count_nonzero(self.seated):
+            lv = np.where(self.seated.repeat(2).reshape(-1, 2), fv, lv)
+        self.legs, self.leg_velocity = lv[..., None].view(np.float64)
         self._joints = (feet, ax, za, lean, d, u1, e)        # for joints()
 
     def joints(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
