@@ -329,7 +329,7 @@ class Gait:
 
     def _update_seated(self, centre, velocity, axes: tuple[np.ndarray, np.ndarray]) -> None:
         """Seated people's legs, fixed in the body frame; ``axes``: :meth:`_axes` of the current heading."""
-        if not self.seated.any():
+        if not np.count_nonzero(self.seated):
             return
         h, lat = axes
         off = self.seated_legs
@@ -506,28 +506,34 @@ class Gait:
         pelvis = centre + self.pelvis_offset[:, None] * h
         frame = self._landing_frame(pelvis, speed, f, h, lat)
         # stop when slow and both feet are near their rest positions
-        off = self.feet - pelvis[:, None, :]
-        off -= frame[1]
-        off *= off
-        near = (off.sum(axis=2) < p.restep_distance ** 2).all(axis=1)
-        stopping = (speed < p.stop_speed) & near
-        in_double = (self.phase < beta - 0.5) | ((self.phase >= 0.5) & (self.phase < beta))
-        self.stopped = stopping & (self.stopped | in_double)
+        slow = speed < p.stop_speed
+        any_slow = np.count_nonzero(slow) > 0        # else nobody stops: the rest test and freeze are skipped
+        if any_slow:
+            off = self.feet - pelvis[:, None, :]
+            off -= frame[1]
+            off *= off
+            near = (off.sum(axis=2) < p.restep_distance ** 2).all(axis=1)
+            stopping = slow & near
+            in_double = (self.phase < beta - 0.5) | ((self.phase >= 0.5) & (self.phase < beta))
+            self.stopped = stopping & (self.stopped | in_double)
+        else:
+            self.stopped = slow                      # all False, as ``stopping & ...`` would be
         dphi = np.where(self.stopped | self.seated, 0.0, f * dt)
         old = self.phase
         new = old + dphi
-        # a stopping person freezes at the start of the next double support (phase 0.5 or 1 = 0)
-        cross_half = stopping & (old < 0.5) & (new >= 0.5)
-        cross_one = stopping & (new >= 1.0)
-        new = np.where(cross_half, 0.5, np.where(cross_one, 1.0, new))
-        dphi = new - old
+        if any_slow:
+            # a stopping person freezes at the start of the next double support (phase 0.5 or 1 = 0)
+            cross_half = stopping & (old < 0.5) & (new >= 0.5)
+            cross_one = stopping & (new >= 1.0)
+            new = np.where(cross_half, 0.5, np.where(cross_one, 1.0, new))
+            self.stopped |= cross_half | cross_one
+        dphi = new - old                             # (not the dphi above where new was not frozen: rounding)
         psi_old = (old[:, None] + _LEG_OFFSET[None, :]) % 1.0
         psi_raw = psi_old + dphi[:, None]                  # unwrapped
         landed = (psi_old >= beta) & (psi_raw >= 1.0)
         self.phase = new % 1.0
-        self.stopped |= cross_half | cross_one
         psi = psi_raw % 1.0
-        if landed.any():
+        if np.count_nonzero(landed):                 # (cheaper than .any() on tiny arrays)
             # the landing point as it was when the leg touched down (t_since ago), extrapolated back
             t_since = (psi_raw - 1.0) / f[:, None]
             land = self._landing(frame, velocity, -t_since)
