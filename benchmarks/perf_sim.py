@@ -615,7 +615,7 @@ def _bench_world(quick, persons_list, scenarios, min_time, repeats, seed, base, 
                              f"[{100 * (lo - 1):+.1f}, {100 * (hi - 1):+.1f}]")
             rows.append(row)
     if base is not None:
-        worst = max((r for r in rows if "change %" in r), key=lambda r: r["change hi %"], default=None)
+        worst = max((r for r in rows if "change %" in r), key=lambda r: r["change %"], default=None)
         if worst is not None:
             notes.append(f"slowest against {base.ref}: {worst['scenario']} {worst['persons']} pedestrians, "
                          f"{worst['change %']:+.1f} % [{worst['change lo %']:+.1f}, {worst['change hi %']:+.1f}] "
