@@ -66,49 +66,40 @@ class SocialForceParams:
             raise ValueError(f"social.fov_deg = {self.fov_deg!r}: must be at most 360")
 
 
-def _pair_repulsion(p: SocialForceParams, pos_t: np.ndarray, other_t: np.ndarray, other_vel_t: np.ndarray, extra,
-                    geometry: list | None = None) -> np.ndarray:
-    """Acceleration on each of P agents from each of Q others, x and y parts stacked, (2, P, Q): ``-grad V(b)``.
+def _pair_repulsion(p: SocialForceParams, px, py, ox, oy, ovx, ovy, extra, geometry: list | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Acceleration on each of P agents from each of Q others, x and y parts (P,Q): ``-grad V(b)``.
 
-    pos_t (2, P) positions (x row, y row); other_t, other_vel_t (2, Q) positions and velocities of the others;
-    extra (P,Q) size excess of the pair (subtracted from the centre distance, floored at 5 cm). The x and y
-    parts of every vector travel stacked in one (2, P, Q) array: one numpy call does both (per-call overhead
-    dominates at crowd sizes), each element the same arithmetic as component by component. ``geometry``: a
-    list that receives ``(rx, ry, |r|)`` (P,Q), for callers that need them too.
+    px, py (P,); ox, oy, ovx, ovy (Q,) positions and velocities of the others; extra (P,Q) size excess
+    of the pair (subtracted from the centre distance, floored at 5 cm). Components rather than (P,Q,2)
+    arrays: this is the hot loop of the crowd (about half the cost per element). ``geometry``: a list that
+    receives ``(rx, ry, |r|)`` (P,Q), for callers that need them too.
     """
-    # (2, P, Q): from the other to me. C order whatever the inputs' (pos.T is a transposed view): every later
-    # array is then laid out as component by component, which the einsum sums and exp are sensitive to
-    r = np.subtract(pos_t[:, :, None], other_t[:, None, :], order="C")
-    rr = r * r
-    rn = np.sqrt(rr[0] + rr[1])
+    rx = px[:, None] - ox[None, :]                      # from the other to me
+    ry = py[:, None] - oy[None, :]
+    rn = np.sqrt(rx * rx + ry * ry)
     if geometry is not None:
-        geometry[:] = (r[0], r[1], rn)
+        geometry[:] = (rx, ry, rn)
     inv = 1.0 / np.maximum(rn, 1e-12)
     a = np.maximum(rn - extra, 0.05)
     sc = a * inv
-    q = other_vel_t * p.step_time                       # (2, Q): the other's step s e_b
-    qq = q * q
-    s2 = (qq[0] + qq[1])[None, :]
-    rq = r * sc
-    rq -= q[:, None, :]
-    rq2 = rq * rq
-    c = np.sqrt(rq2[0] + rq2[1])
+    qx = ovx * p.step_time                              # the other's step s e_b
+    qy = ovy * p.step_time
+    s2 = (qx * qx + qy * qy)[None, :]
+    rqx = rx * sc - qx[None, :]
+    rqy = ry * sc - qy[None, :]
+    c = np.sqrt(rqx * rqx + rqy * rqy)
     ac = a + c
     b = 0.5 * np.sqrt(np.maximum(ac * ac - s2, 1e-12))
     coef = (p.v0 / p.sigma) * np.exp(-b / p.sigma) * ac / (4.0 * b)   # |dV/db| * (a + c) / (4 b)
     invc = 1.0 / np.maximum(c, 1e-12)
-    u = r * inv                                         # r^
-    g = rq * invc
-    g += u                                              # (4 b / (a + c)) d b / d r_eff
+    ux, uy = rx * inv, ry * inv                         # r^
+    gx, gy = ux + rqx * invc, uy + rqy * invc           # (4 b / (a + c)) d b / d r_eff
     # chain rule through r_eff = r^ (|r| - extra): the radial part passes, the tangential part scales by sc
-    gu = g * u
-    gr = gu[0] + gu[1]
-    radial = gr * u
-    g -= radial
-    g *= sc
-    g += radial
-    g *= coef
-    return g
+    gr = gx * ux + gy * uy
+    gx = gr * ux + sc * (gx - gr * ux)
+    gy = gr * uy + sc * (gy - gr * uy)
+    return coef * gx, coef * gy
 
 
 def driving_accelerations(p: SocialForceParams, pos: np.ndarray, vel: np.ndarray, target: np.ndarray,
@@ -118,41 +109,13 @@ def driving_accelerations(p: SocialForceParams, pos: np.ndarray, vel: np.ndarray
     Walking: ``v_desired = speed * e`` toward the target; standing: toward the anchor at
     ``min(standing_speed, distance / tau)``, so a standing person settles on the anchor.
     """
-    t = target - pos                                    # (P, 2): x and y in one call each step
-    tt = t * t
-    dist = np.sqrt(tt[:, 0] + tt[:, 1])
+    tx, ty = target[:, 0] - pos[:, 0], target[:, 1] - pos[:, 1]
+    dist = np.sqrt(tx * tx + ty * ty)
     inv = 1.0 / np.maximum(dist, 1e-12)
-    e = t * inv[:, None]
+    ex, ey = tx * inv, ty * inv
     vd = np.where(walking, speed, np.minimum(p.standing_speed, dist / p.tau))
-    acc = e * vd[:, None]
-    acc -= vel
-    acc /= p.tau
-    return acc, e
-
-
-_WALLS: dict = {}
-
-
-def _wall_constants(seg_a: np.ndarray, seg_b: np.ndarray) -> tuple:
-    """The segments' start points and directions, stacked (2, 1, S), and the inverse squared lengths (0 for a
-    degenerate segment), (S,). A map's segments are read-only arrays: theirs are cached (by identity, the
-    arrays kept alive so that the key stays theirs); writeable ones are computed every call."""
-    cacheable = not seg_a.flags.writeable and not seg_b.flags.writeable
-    if cacheable:
-        hit = _WALLS.get((id(seg_a), id(seg_b)))
-        if hit is not None and hit[0] is seg_a and hit[1] is seg_b:
-            return hit[2]
-    sa = np.ascontiguousarray(seg_a.T)[:, None, :]
-    d = np.ascontiguousarray((seg_b - seg_a).T)[:, None, :]
-    dx, dy = d[0, 0], d[1, 0]
-    dd = dx * dx + dy * dy
-    idd = np.where(dd > 0, 1.0 / np.where(dd > 0, dd, 1.0), 0.0)
-    out = (sa, d, idd)
-    if cacheable:
-        if len(_WALLS) > 32:
-            _WALLS.clear()
-        _WALLS[(id(seg_a), id(seg_b))] = (seg_a, seg_b, out)
-    return out
+    acc = np.stack([(ex * vd - vel[:, 0]) / p.tau, (ey * vd - vel[:, 1]) / p.tau], axis=1)
+    return acc, np.stack([ex, ey], axis=1)
 
 
 def social_accelerations(p: SocialForceParams, pos: np.ndarray, vel: np.ndarray, target: np.ndarray,
@@ -188,22 +151,20 @@ def interaction_accelerations(p: SocialForceParams, pos: np.ndarray, vel: np.nda
         return np.zeros((0, 2))
     px, py = pos[:, 0], pos[:, 1]
     ex, ey = e[:, 0], e[:, 1]
-    pos_t = pos.T                                       # (2, P): x row, y row
-    acc = np.zeros((P, 2))
-    ax, ay = acc[:, 0], acc[:, 1]                       # accumulated in place, in acc
+    ax = np.zeros(P)
+    ay = np.zeros(P)
     cos_half = math.cos(math.radians(p.fov_deg) / 2.0)
 
     # pedestrian-pedestrian repulsion (standing people do not feel it)
     if P > 1:
         extra = size_excess[:, None] + size_excess[None, :]
         geo: list = []
-        fx, fy = _pair_repulsion(p, pos_t, pos_t, vel.T, extra, geo)
+        fx, fy = _pair_repulsion(p, px, py, px, py, vel[:, 0], vel[:, 1], extra, geo)
         # the other is in view when the direction to it (-r) is within fov/2 of e
         rx, ry, rn = geo
-        er = e.T[:, :, None] * np.array((rx, ry))      # (2, P, P): ex rx, ey ry
-        in_view = -(er[0] + er[1]) >= cos_half * rn
+        in_view = -(ex[:, None] * rx + ey[:, None] * ry) >= cos_half * rn
         w = np.where(in_view, 1.0, p.outside_weight)
-        w.reshape(-1)[::P + 1] = 0.0                   # the diagonal (np.fill_diagonal without its wrapper)
+        np.fill_diagonal(w, 0.0)
         w *= walking[:, None]
         ax += np.einsum("pq,pq->p", w, fx)
         ay += np.einsum("pq,pq->p", w, fy)
@@ -211,8 +172,8 @@ def interaction_accelerations(p: SocialForceParams, pos: np.ndarray, vel: np.nda
     # the robot
     if robot_pos is not None and p.robot_weight > 0:
         rpx, rpy = float(robot_pos[0]), float(robot_pos[1])
-        rob = np.array(((rpx,), (rpy,), (float(robot_vel[0]),), (float(robot_vel[1]),)))   # (4, 1)
-        fx, fy = _pair_repulsion(p, pos_t, rob[:2], rob[2:], (size_excess + robot_excess)[:, None])
+        fx, fy = _pair_repulsion(p, px, py, np.array([rpx]), np.array([rpy]), np.array([float(robot_vel[0])]),
+                                 np.array([float(robot_vel[1])]), (size_excess + robot_excess)[:, None])
         dx, dy = rpx - px, rpy - py
         in_view = ex * dx + ey * dy >= cos_half * np.sqrt(dx * dx + dy * dy)
         w = np.where(in_view | ~walking, 1.0, p.outside_weight) * p.robot_weight
@@ -222,14 +183,16 @@ def interaction_accelerations(p: SocialForceParams, pos: np.ndarray, vel: np.nda
     # walls: the nearest point of every segment, and every pillar surface
     k = p.u0 / p.r
     if len(seg_a):
-        sa, d, idd = _wall_constants(seg_a, seg_b)      # (2, 1, S), (2, 1, S), (S,)
-        rel = np.subtract(pos_t[:, :, None], sa, order="C")   # (2, P, S): from the segment's start to me
-        rd = rel * d
-        t = ((rd[0] + rd[1]) * idd).clip(0.0, 1.0)      # the method: what np.clip calls, minus its wrapper
-        n = rel - t * d                                 # from the nearest wall point to me
-        nx, ny = n
-        nn = n * n
-        dw = np.sqrt(nn[0] + nn[1])
+        sax, say = seg_a[:, 0], seg_a[:, 1]
+        dx, dy = seg_b[:, 0] - sax, seg_b[:, 1] - say
+        dd = dx * dx + dy * dy
+        idd = np.where(dd > 0, 1.0 / np.where(dd > 0, dd, 1.0), 0.0)
+        relx = px[:, None] - sax[None, :]
+        rely = py[:, None] - say[None, :]
+        t = np.clip((relx * dx + rely * dy) * idd, 0.0, 1.0)
+        nx = relx - t * dx                              # from the nearest wall point to me
+        ny = rely - t * dy
+        dw = np.sqrt(nx * nx + ny * ny)
         gap = np.maximum(dw - size_excess[:, None], 0.0)
         mag = k * np.exp(-gap / p.r) / np.maximum(dw, 1e-12)
         ax += np.einsum("ps,ps->p", mag, nx)
@@ -242,18 +205,17 @@ def interaction_accelerations(p: SocialForceParams, pos: np.ndarray, vel: np.nda
         mag = k * np.exp(-gap / p.r) / np.maximum(dc, 1e-12)
         ax += np.einsum("ps,ps->p", mag, nx)
         ay += np.einsum("ps,ps->p", mag, ny)
+    acc = np.stack([ax, ay], axis=1)
 
     # group cohesion (walking members only)
-    grouped = group >= 0
-    if p.group_strength > 0 and grouped.any():
-        member = grouped & walking
-        if member.any():
+    if p.group_strength > 0 and np.any(group >= 0):
+        member = (group >= 0) & walking
+        if np.any(member):
             g = np.where(member, group, 0)
             ng = int(g.max()) + 1
-            gm = g[member]
-            cnt = np.bincount(gm, minlength=ng).astype(np.float64)
-            cx = np.bincount(gm, weights=px[member], minlength=ng) / np.maximum(cnt, 1.0)
-            cy = np.bincount(gm, weights=py[member], minlength=ng) / np.maximum(cnt, 1.0)
+            cnt = np.bincount(g[member], minlength=ng).astype(np.float64)
+            cx = np.bincount(g[member], weights=px[member], minlength=ng) / np.maximum(cnt, 1.0)
+            cy = np.bincount(g[member], weights=py[member], minlength=ng) / np.maximum(cnt, 1.0)
             gx, gy = cx[g] - px, cy[g] - py
             dc = np.sqrt(gx * gx + gy * gy)
             pull = p.group_strength * np.maximum(dc - p.group_radius, 0.0) / np.maximum(dc, 1e-12)
