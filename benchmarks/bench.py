@@ -73,7 +73,8 @@ RADII = (0.3, 0.5)
 # ----------------------------------------------------------------------------------------------
 # the suites: built-in (simulated once, cached) or a user's folder
 # ----------------------------------------------------------------------------------------------
-SUITE_VERSION = 3          # 3: named suites (default and large DROW-like, crowd), at least 12 recordings each
+SUITE_VERSION = 4          # 3: named suites (default and large DROW-like, crowd), at least 12 recordings each;
+                           # 4: the default 12 recordings (16 x 25 scans took 6.5 min for --stride 3 on 2 cores)
 #: the first scans of every suite recording are streamed but never scored, at any stride, so that each
 #: scored scan has a full context (DROW's five scans, four earlier templates for DR-SPAAM) up to stride 5
 BURN_IN = 20
@@ -131,7 +132,7 @@ class BuiltinSuite:
                                                           noise=None, bias=None, dropout=None))
 
     def describe(self) -> str:
-        """``"default (16 DROW-like recordings x 25 scans): ..."``, for ``--help``."""
+        """``"default (12 DROW-like recordings x 25 scans): ..."``, for ``--help``."""
         scenes = {"drow-like": "DROW-like", "crowd": "crowd"}.get(self.scenes, self.scenes)
         return f"{self.name} ({self.recordings} {scenes} recordings x {self.scans} scans): {self.about}"
 
@@ -141,8 +142,8 @@ class BuiltinSuite:
 #: ``crowdsim-bench --stride 3 --suite NAME`` from an empty cache, the four shipped detectors, float32, on
 #: the project's 2-core AMD EPYC with other jobs beside it (README).
 SUITES: dict[str, BuiltinSuite] = {s.name: s for s in (
-    BuiltinSuite("default", "drow-like", 16, 25, 20270301,
-                 "the default, sized to about 4 min for --stride 3 on 2 CPU cores"),
+    BuiltinSuite("default", "drow-like", 12, 25, 20270301,
+                 "the default, sized to the 5-minute budget of --stride 3 on 2 CPU cores (README)"),
     BuiltinSuite("large", "drow-like", 120, 40, 20270302,
                  "meant for AP0.5 intervals within 2 points either side (not yet verified at this size)"),
     BuiltinSuite("crowd", "crowd", 15, 50, 20261213,
