@@ -78,13 +78,20 @@ def attention_share(band: np.ndarray, now: np.ndarray, before: np.ndarray, windo
     return float(learned.sum()), float(uniform.sum()), int(hit.sum())
 
 
-def _beam_objects(rec: Recording) -> np.ndarray | None:
-    """``(S, N)`` agent ids of a recording's beams from its sidecar, or None without one."""
+def _sidecar(rec: Recording) -> dict | None:
+    """The recording's label sidecar (``crowdsim-generate``'s ``labels.npz``), or None without a readable one."""
     if rec.path is None:
         return None
     try:
-        side = read_sidecar(rec.path, BEAM_LABELS_SUFFIX)
+        return read_sidecar(rec.path, BEAM_LABELS_SUFFIX)
     except DrowFormatError:
+        return None
+
+
+def _beam_objects(rec: Recording) -> np.ndarray | None:
+    """``(S, N)`` agent ids of a recording's beams from its sidecar, or None without one."""
+    side = _sidecar(rec)
+    if side is None:
         return None
     obj = side.get("beam_object")
     if obj is None or obj.shape != rec.scans.shape:
@@ -96,14 +103,8 @@ def _person_beams(rec: Recording) -> list[np.ndarray] | None:
     """How many beams hit each annotated person, ``[(P_a,) int64 per annotated scan a]``, from the sidecar
     (its ``agent_*`` fields, matched to the ``.wp`` persons by their exact ``(r, phi)``), or None where the
     recording has no sidecar or one that does not describe every person."""
-    if rec.path is None:
-        return None
-    try:
-        side = read_sidecar(rec.path, BEAM_LABELS_SUFFIX)
-    except DrowFormatError:
-        return None
-    need = ("agent_seq", "agent_rphi", "agent_beams")
-    if any(k not in side for k in need):
+    side = _sidecar(rec)
+    if side is None or any(k not in side for k in ("agent_seq", "agent_rphi", "agent_beams")):
         return None
     a_seq = np.asarray(side["agent_seq"], dtype=np.int64)
     a_rphi = np.asarray(side["agent_rphi"], dtype=np.float64).reshape(-1, 2)
