@@ -390,12 +390,11 @@ def load_sequences(split_dir: Path, with_beams: bool, max_scans: int | None = No
         if with_beams:
             side = drow.read_sidecar(drow.recording_prefix(csv_path), SIDECAR_SUFFIX)
             m = side["agent_written"] & (side["agent_class"] == int(AgentClass.PERSON))
-            a_seq, a_beams = side["agent_seq"][m], side["agent_beams"][m]
-            a_rphi = side["agent_rphi"][m]
-            beams = [a_beams[a_seq == s] for s in rec.annotated_seqs]
-            for p, s in zip(persons, rec.annotated_seqs):
-                if not np.array_equal(a_rphi[a_seq == s], np.asarray(p).reshape(-1, 2)):
+            for s, p in zip(rec.annotated_seqs, persons):        # the same persons, in the same order
+                mine = side["agent_rphi"][m & (side["agent_seq"] == s)]
+                if not np.array_equal(mine, np.asarray(p).reshape(-1, 2)):
                     raise ValueError(f"{csv_path}: the sidecar's persons of seq {s} differ from the .wp file's")
+            beams = drow.person_beams(side, rec.annotated_seqs, persons)
         end = rec.num_scans if max_scans is None else max_scans
         keep = (rows >= burn_in) & (rows < end)
         rows, persons = rows[keep], [p for p, k in zip(persons, keep) if k]

@@ -27,7 +27,7 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-from detector.drow import DrowFormatError, Recording, laser_phi, read_sidecar
+from detector.drow import DrowFormatError, Recording, laser_phi, person_beams, read_sidecar
 
 __all__ = ["gate_parameters", "gate_distance", "stream_validate", "attention_share", "BEAM_LABELS_SUFFIX"]
 
@@ -100,25 +100,11 @@ def _beam_objects(rec: Recording) -> np.ndarray | None:
 
 
 def _person_beams(rec: Recording) -> list[np.ndarray] | None:
-    """How many beams hit each annotated person, ``[(P_a,) int64 per annotated scan a]``, from the sidecar
-    (its ``agent_*`` fields, matched to the ``.wp`` persons by their exact ``(r, phi)``), or None where the
-    recording has no sidecar or one that does not describe every person."""
+    """How many beams hit each annotated person (:func:`detector.drow.person_beams`), or None without a
+    sidecar that describes every person."""
     side = _sidecar(rec)
-    if side is None or any(k not in side for k in ("agent_seq", "agent_rphi", "agent_beams")):
-        return None
-    a_seq = np.asarray(side["agent_seq"], dtype=np.int64)
-    a_rphi = np.asarray(side["agent_rphi"], dtype=np.float64).reshape(-1, 2)
-    a_beams = np.asarray(side["agent_beams"], dtype=np.int64)
-    out = []
-    for a, s in enumerate(rec.annotated_seqs):
-        m = a_seq == int(s)
-        table = {r.tobytes(): b for r, b in zip(a_rphi[m], a_beams[m])}
-        persons = np.asarray(rec.persons[a], dtype=np.float64).reshape(-1, 2)
-        got = [table.get(p.tobytes()) for p in persons]
-        if any(g is None for g in got):
-            return None
-        out.append(np.asarray(got, dtype=np.int64))
-    return out
+    return None if side is None else person_beams(side, rec.annotated_seqs,
+                                                       [rec.persons[a] for a in range(rec.num_annotated)])
 
 
 @torch.no_grad()

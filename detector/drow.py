@@ -42,7 +42,7 @@ import numpy as np
 from detector.targets import flip_targets, regression_targets
 
 __all__ = [
-    "PointLists", "Recording", "DrowSample", "DrowSamples", "ANNOTATION_SUFFIXES", "RESERVED_SUFFIXES",
+    "person_beams", "PointLists", "Recording", "DrowSample", "DrowSamples", "ANNOTATION_SUFFIXES", "RESERVED_SUFFIXES",
     "laser_phi", "write_recording", "read_recording", "read_annotations", "read_odometry", "list_recordings",
     "read_split", "read_sidecar", "npz_bytes", "recording_prefix", "flip_sample", "DrowFormatError",
 ]
@@ -742,6 +742,28 @@ def read_sidecar(prefix: str | Path, suffix: str, *, raw: bool = False):
             return {k: z[k] for k in z.files}
     except Exception as e:  # noqa: BLE001 - any decoding failure is a bad file
         raise DrowFormatError(f"{p}: not a valid .npz: {e}") from None
+
+
+def person_beams(side: Mapping[str, np.ndarray], annotated_seqs: Sequence[int],
+                 persons: Sequence[np.ndarray]) -> list[np.ndarray] | None:
+    """How many beams hit each annotated person: ``[(P_a,) int64 per annotated scan a]`` from a
+    ``crowdsim-generate`` label sidecar (:func:`read_sidecar`), whose ``agent_*`` fields are matched to the
+    persons of each scan (``(P_a, 2)`` ``(r, phi)``, as the ``.wp`` file holds them) by their exact ``(r, phi)``.
+    None if the sidecar has no ``agent_*`` fields or does not describe every person (a foreign or altered file)."""
+    if any(k not in side for k in ("agent_seq", "agent_rphi", "agent_beams")):
+        return None
+    a_seq = np.asarray(side["agent_seq"], dtype=np.int64)
+    a_rphi = np.asarray(side["agent_rphi"], dtype=np.float64).reshape(-1, 2)
+    a_beams = np.asarray(side["agent_beams"], dtype=np.int64)
+    out = []
+    for s, ps in zip(annotated_seqs, persons):
+        m = a_seq == int(s)
+        table = {r.tobytes(): b for r, b in zip(a_rphi[m], a_beams[m])}
+        got = [table.get(p.tobytes()) for p in np.asarray(ps, dtype=np.float64).reshape(-1, 2)]
+        if any(g is None for g in got):
+            return None
+        out.append(np.asarray(got, dtype=np.int64))
+    return out
 
 
 # ----------------------------------------------------------------------------------------------

@@ -48,8 +48,8 @@ import numpy as np
 #: (``--val-min-beams``) share it. 0 is the plain DROW rule (everyone counts).
 DEFAULT_MIN_BEAMS = 3
 
-__all__ = ["DEFAULT_MIN_BEAMS", "EvalResult", "PRCurve", "RadiusResult", "ap_f1_eer", "curve_from_outcomes", "evaluate",
-           "precision_recall"]
+__all__ = ["DEFAULT_MIN_BEAMS", "EvalResult", "PRCurve", "RadiusResult", "ap_f1_eer", "curve_from_outcomes",
+           "evaluate", "precision_recall"]
 
 # ---------------------------------------------------------------------------------------------
 # results
