@@ -559,9 +559,11 @@ def train(args: TrainArgs, step_callback: Callable[[int, float], None] | None = 
             best_state = load_checkpoint(best_path)["model_state"]
         print(f"{PROG}: resumed {out} at epoch {epoch}, step {global_step}/{total_steps}", file=sys.stderr)
     cut = cut_windows(args.crop_points, 450, args.window_size) if architecture(args) == "DR-SPAAM" else 0.0
-    print(f"{PROG}: {run_name(args)} (" + (f"sequences of {args.sequence} scans, burn-in {args.burn_in}"
-                                          if args.sequence else f"T={args.num_scans}")
-          + f") in {args.precision} on {torch_summary(device)}; {root / args.train_split}: {data.num_recordings} "
+    detail = (f"sequences of {args.sequence} scans, burn-in {args.burn_in}" if args.sequence
+              else f"T={args.num_scans}")
+    name = run_name(args)
+    print(f"{PROG}: {name}" + (f" ({detail})" if detail not in name else "")
+          + f" in {args.precision} on {torch_summary(device)}; {root / args.train_split}: {data.num_recordings} "
           f"recordings, {len(data.items)} items"
           + (f"; crops of {args.crop_points} cut {100 * cut:.1f} % of the attention windows" if cut else "")
           + (f"; validating on {root / args.val_split}" if data.val is not None else "; no validation")

@@ -1,0 +1,245 @@
+"""How many recordings a bench suite needs for AP0.5 intervals of a given width, and what the bench costs then.
+
+Run: ``python -m benchmarks.suite_size [--suite large] [--methods DROW3,legs] [--target 2] [--bootstrap 400]
+[--seed 0] [--cost-methods DR-SPAAM,DROW3,DROW,legs] [--cost-recordings 2] [--strides 1,2,3,4,5] [--json out.json]``
+
+Why: the bench's intervals are a cluster bootstrap over recordings (:mod:`detector.intervals`), and on
+DROW-like scenes (about one person a scan) they are wide. The issue asks for a suite whose AP0.5 intervals
+lie within 2 points either side; this script measures how large that suite is, instead of guessing.
+
+Method:
+
+* Every ``--methods`` detector runs once on ``--suite`` at stride 1, exactly as in ``crowdsim-bench``
+  (:func:`benchmarks.bench.run_method`, :func:`benchmarks.bench.score`; persons hit by fewer than
+  ``--min-beams`` beams are don't-care).
+* The spread of a suite of ``n`` recordings of the same kind of scenes is estimated by the m-out-of-n
+  bootstrap: ``n`` of the suite's ``G`` recordings drawn with replacement (``n`` may exceed ``G``), every
+  draw scored exactly as the bench scores a resample (:func:`detector.intervals.bootstrap_scores`). The
+  half-width "either side" is ``max(AP - lo, hi - AP)`` of the 95 % percentile interval.
+* Sizes are tried by doubling from ``G / 4`` until every sizing method is within ``--target`` points, then
+  bisected to 5 %. Beside each measured half-width the script prints the square-root law's
+  ``c / sqrt(n)`` fitted to all sizes tried, a check that the search is not chasing bootstrap noise.
+* The estimate is only as good as the ``G`` recordings it resamples: their mix of scenes stands for the
+  suite's. With ``G = 120`` (the large suite) the spread between recordings is well sampled.
+
+Cost: every ``--cost-methods`` detector streams the first ``--cost-recordings`` recordings at stride 1
+(wall time, the scans it is fed and the ones scored). A detector that depends on the current scan alone
+is scored once for all strides; any other once per stride (at stride s its streams still cover every
+scan). The bench on ``n`` recordings at ``--strides`` then costs about ``n / cost-recordings`` times the
+measured walls, summed. The printout says so, with the figures it used.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from benchmarks import bench
+
+PROG = "benchmarks.suite_size"
+
+
+def half_width(est: float, samples: np.ndarray) -> float:
+    """``max(est - lo, hi - est)`` of the 95 % percentile interval of ``samples``, in the same units."""
+    s = samples[np.isfinite(samples)]
+    if not s.size:
+        return math.nan
+    lo, hi = np.quantile(s, [0.025, 0.975])
+    return float(max(est - lo, hi - est))
+
+
+def draws(num_recordings: int, n: int, num_resamples: int, seed: int) -> np.ndarray:
+    """``(B, G)`` counts: ``n`` recordings drawn with replacement from ``G`` in each of ``B`` resamples."""
+    rng = np.random.default_rng([seed, n])            # the same draws for a size, whatever was tried before
+    return rng.multinomial(n, np.full(num_recordings, 1.0 / num_recordings), size=num_resamples).astype(np.int64)
+
+
+class Sizer:
+    """The AP0.5 half-width of a suite of ``n`` recordings, for one method's detections on the suite."""
+
+    def __init__(self, res, dets: bench.Detections, seqs: Sequence[bench.BenchSequence], min_beams: int):
+        frames = np.array([len(s.annotated_rows) for s in seqs])
+        rec_of_frame = np.repeat(np.arange(len(seqs)), frames)
+        _, gt_frames, ignore = bench.ground_truth_arrays(seqs, min_beams)
+        self.counted = np.bincount(rec_of_frame[gt_frames[~ignore]], minlength=len(seqs))
+        det_frames = np.repeat(np.arange(len(dets.xy)), [len(x) for x in dets.xy])
+        self.group = rec_of_frame[det_frames]
+        self.curve = res[0.5].curve
+        self.ap = float(res[0.5].ap)
+        self.num_recordings = len(seqs)
+
+    def __call__(self, n: int, num_resamples: int, seed: int) -> float:
+        from detector.intervals import bootstrap_scores
+
+        counts = draws(self.num_recordings, n, num_resamples, seed)
+        return 100.0 * half_width(self.ap, bootstrap_scores(self.curve, self.group, self.counted, counts)[:, 0])
+
+
+def search(width, num_recordings: int, target: float) -> tuple[int | None, dict[int, float]]:
+    """The smallest tried ``n`` whose ``width(n) <= target`` (doubling from ``G / 4``, then bisection to 5 %),
+    and every width measured. ``width`` is the largest half-width over the sizing methods."""
+    tried: dict[int, float] = {}
+    n, limit = max(2, num_recordings // 4), 1 << 20
+    while True:
+        tried[n] = width(n)
+        if tried[n] <= target:
+            break
+        if n >= limit:
+            return None, tried
+        n *= 2
+    hi = n
+    lo = max((k for k in tried if tried[k] > target), default=1)
+    while hi - lo > max(1, round(0.05 * hi)):
+        mid = (lo + hi) // 2
+        tried[mid] = width(mid)
+        lo, hi = (lo, mid) if tried[mid] <= target else (mid, hi)
+    return hi, dict(sorted(tried.items()))
+
+
+def sqrt_law(tried: dict[int, float]) -> float:
+    """``c`` of the least-squares fit ``width = c / sqrt(n)`` over the sizes tried."""
+    n = np.array(list(tried), float)
+    w = np.array(list(tried.values()))
+    x = 1.0 / np.sqrt(n)
+    return float((x @ w) / (x @ x))
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=f"python -m {PROG}", description=__doc__.split("\n\n")[0])
+    p.add_argument("--suite", default="large", help="a built-in suite or a crowdsim-generate --annotate all folder")
+    p.add_argument("--methods", default="DROW3,legs", help="shipped detectors whose intervals size the suite")
+    p.add_argument("--cost-methods", default="DR-SPAAM,DROW3,DROW,legs",
+                   help="shipped detectors whose bench cost is measured ('' for none)")
+    p.add_argument("--cost-recordings", type=int, default=2, help="recordings streamed to measure the cost")
+    p.add_argument("--strides", default="1,2,3,4,5", help="the strides of the bench whose cost is estimated")
+    p.add_argument("--target", type=float, default=2.0, help="AP0.5 points either side of the estimate")
+    p.add_argument("--bootstrap", type=int, default=400, help="resamples per size tried")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--min-beams", type=int, default=bench.DEFAULT_MIN_BEAMS)
+    p.add_argument("--burn-in", type=int, default=bench.BURN_IN)
+    p.add_argument("--cache", type=Path, default=None, help="the bench's suite cache (default: its own)")
+    p.add_argument("--json", type=Path, default=None, help="write the figures here too")
+    return p
+
+
+def _names(text: str) -> list[str]:
+    return [m.strip() for m in text.split(",") if m.strip()]
+
+
+def _run_one(m: bench.Method, seqs, beam_angles, scan_period, min_beams: int):
+    det = m.build("float32", "cpu", beam_angles, scan_period)
+    dets = bench.Detections()
+    t0 = time.perf_counter()
+    bench.run_method(det, seqs, 1, 0, dets, lambda k: None)
+    wall = time.perf_counter() - t0
+    gt = bench.ground_truth_arrays(seqs, min_beams)
+    res = bench.score(dets, *gt, num_frames=sum(len(s.annotated_rows) for s in seqs))
+    return det, dets, res, wall
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from detector._checks import UsageError, check_int, check_output_file
+    from detector._cli import run_main
+
+    def body(argv) -> int:
+        args = _parser().parse_args(argv)
+        for opt in ("cost_recordings", "bootstrap", "seed", "min_beams", "burn_in"):
+            check_int("--" + opt.replace("_", "-"), getattr(args, opt), lo=1 if opt in ("cost_recordings",
+                                                                                     "bootstrap") else 0)
+        if not (args.target > 0):
+            raise UsageError(f"--target = {args.target}: must be > 0 (AP0.5 points)")
+        try:
+            strides = sorted({int(s) for s in _names(args.strides)})
+        except ValueError:
+            strides = []
+        if not strides or strides[0] < 1:
+            raise UsageError(f"--strides = {args.strides!r}: positive integers, e.g. 1,2,3,4,5")
+        if args.json is not None:
+            check_output_file("--json", args.json, suffix=".json")
+        sizing = bench.default_methods(_names(args.methods))
+        costing = bench.default_methods(_names(args.cost_methods)) if args.cost_methods else []
+        suite, seqs = bench.suite_sequences(bench.open_suite(args.suite), args.cache or bench.default_cache_dir(),
+                                            max_scans=None, burn_in=args.burn_in, progress=False)
+        scanner = bench.get_scanner("drow")
+        angles, period = scanner.beam_angles(), scanner.scan_period
+        G = len(seqs)
+        scored = sum(len(s.annotated_rows) for s in seqs)
+        print(f"{PROG}: {suite.label()}: {G} recordings, {scored} scored scans; sizing on "
+              f"{', '.join(m.name for m in sizing)} at stride 1 (>= {args.min_beams} beams counted), "
+              f"{args.bootstrap} resamples a size, seed {args.seed}; target AP0.5 +-{args.target:g} points", flush=True)
+
+        sizers, out = {}, {"suite": suite.label(), "recordings": G, "scored_scans": scored, "target": args.target,
+                           "bootstrap": args.bootstrap, "seed": args.seed, "min_beams": args.min_beams,
+                           "methods": {}, "cost": {}}
+        for m in sizing:
+            _, dets, res, wall = _run_one(m, seqs, angles, period, args.min_beams)
+            sizers[m.name] = Sizer(res, dets, seqs, args.min_beams)
+            full = sizers[m.name](G, args.bootstrap, args.seed)
+            print(f"  {m.name}: AP0.5 {100 * sizers[m.name].ap:.1f} on the suite, +-{full:.1f} at its {G} "
+                  f"recordings ({wall:.0f} s)", flush=True)
+            out["methods"][m.name] = {"ap_0.5": sizers[m.name].ap, "half_width_at_suite": full, "wall_s": wall}
+
+        per_method: dict[str, dict[int, float]] = {name: {} for name in sizers}
+
+        def width(n: int) -> float:
+            for name, s in sizers.items():
+                per_method[name][n] = s(n, args.bootstrap, args.seed)
+            return max(per_method[name][n] for name in sizers)
+
+        n_star, tried = search(width, G, args.target)
+        print("\nrecordings  " + "  ".join(f"{name:>22}" for name in sizers))
+        fits = {name: sqrt_law(per_method[name]) for name in sizers}
+        for n in tried:
+            print(f"{n:10d}  " + "  ".join(f"{'+-%.2f (law %.2f)' % (per_method[name][n], fits[name] / math.sqrt(n)):>22}"
+                                          for name in sizers))
+        for name in sizers:
+            out["methods"][name]["half_width"] = {str(n): w for n, w in per_method[name].items()}
+            out["methods"][name]["sqrt_law_c"] = fits[name]
+        out["recordings_needed"] = n_star
+        law = {name: math.ceil((fits[name] / args.target) ** 2) for name in sizers}
+        out["recordings_needed_by_sqrt_law"] = law
+        print("the square-root law fitted to the sizes tried: " + ", ".join(
+            f"{name} c = {fits[name]:.1f} -> {law[name]} recordings" for name in sizers))
+        if n_star is None:
+            print(f"\nno size up to {max(tried)} recordings reaches +-{args.target:g}")
+        else:
+            print(f"\n{n_star} recordings of {scored / G:.0f} scored scans each reach AP0.5 +-{args.target:g} points "
+                  f"for every sizing method ({n_star / G:.1f}x this suite)")
+
+        if costing:
+            sub = seqs[:args.cost_recordings]
+            print(f"\ncost, measured on {len(sub)} recordings at stride 1 (float32, cpu, "
+                  f"{__import__('torch').get_num_threads()} torch threads):")
+            total = 0.0
+            for m in costing:
+                det, _, _, wall = _run_one(m, sub, angles, period, args.min_beams)
+                once = bench.is_stateless(det)
+                per_rec = wall / len(sub)
+                runs = 1 if once else len(strides)
+                est = None if n_star is None else per_rec * n_star * runs
+                total += est or 0.0
+                out["cost"][m.name] = {"wall_s_per_recording_per_stride": per_rec, "stateless": once,
+                                       "estimate_s": est}
+                print(f"  {m.name}: {per_rec:.2f} s a recording" + (" (scored once for all strides)" if once else
+                                                                       f" per stride, x{runs} strides")
+                      + ("" if est is None else f" -> {est / 3600:.2f} h on {n_star} recordings"))
+            if n_star is not None:
+                out["cost"]["total_s"] = total
+                print(f"  the bench at strides {','.join(map(str, strides))} on {n_star} recordings: about "
+                      f"{total / 3600:.1f} h (simulating the suite not included)")
+        if args.json is not None:
+            from detector.jsonio import write_json_atomic
+
+            write_json_atomic(args.json, out)
+        return 0
+
+    return run_main(PROG, body, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
