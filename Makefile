@@ -34,31 +34,37 @@ test: $(STAMP)
 # warm start, seed, steps and snapshot rule: DR-SPAAM, its two ablations (DR-AM; the gate frozen at its
 # initialisation), DROW3 and DROW (T=5), each from DROW3's weights of crowdsim 0.2 (drow3_warm_start.pt,
 # 700 steps on the crowd presets), blocks 1-2 frozen, sequence training for the single-scan networks. The
-# snapshot with the best validation AP0.5 is exported (half precision) into detector/weights/. Two runs
-# at a time, one thread each (the results depend on the thread count). Every run resumes: an interrupted
-# `make models` continues where it stopped. On a GPU, benchmarks/train_published.py runs the published
-# recipe instead.
+# snapshot with the best validation AP0.5 (every annotated person counted, as the shipped runs were
+# selected; --val-min-beams 3 would apply the bench's don't-care rule) is exported (half precision) into
+# detector/weights/. All five run at once (the results depend on the thread count): one thread each, and
+# two for DROW (T=5), whose steps see five scans' cutouts and cost about four times the others'; the
+# two cores are shared by all, where two lanes of three and two runs would leave one core idle. Each run logs to $(RUNS)/NAME.log and resumes: an interrupted `make models` continues where
+# it stopped. On a GPU, benchmarks/train_published.py runs the published recipe instead.
 DATA        ?= data/train
 RUNS        ?= runs
 DEVICE      ?= cpu
 STEPS       ?= 60
 GEN_ARGS    ?= --recordings 100 --scans 100 --split 0.8,0.2,0 --annotate all --seed 11 --workers 1
-TRAIN       := OMP_NUM_THREADS=1 $(VENV)/bin/crowdsim-train $(DATA) --device $(DEVICE) \
+TRAIN_ARGS  := $(VENV)/bin/crowdsim-train $(DATA) --device $(DEVICE) \
                --init-from detector/weights/drow3_warm_start.pt --crop-points 224 --freeze-blocks 2 \
                --steps $(STEPS) --lr-start 3e-4 --lr-end 1e-5 --lr-hold 0.5 --val-every 30 --val-scans 30 \
-               --val-burn-in 10 --val-min-beams 3 --checkpoint-every 10 --resume --seed 0 --no-progress
+               --val-burn-in 10 --val-min-beams 0 --checkpoint-every 10 --resume --seed 0 --no-progress
+TRAIN       := OMP_NUM_THREADS=1 $(TRAIN_ARGS)
 SEQ         := --sequence 8 --burn-in 2 --batch-size 4
+SPAAM       := $(SEQ) --model DR-SPAAM --window-size 11 --gate-lr-scale 5
 EXPORT      := $(PY) -m detector.checkpoint export
 
 models: $(STAMP)
 	$(VENV)/bin/crowdsim-generate $(DATA) $(GEN_ARGS)
-	( $(TRAIN) $(SEQ) --model DR-SPAAM --window-size 11 --gate-lr-scale 5 --out $(RUNS)/dr_spaam.pt && \
-	  $(TRAIN) $(SEQ) --model DR-AM --gate-lr-scale 5 --out $(RUNS)/dr_am.pt && \
-	  $(TRAIN) --model DROW --num-scans 5 --batch-size 24 --out $(RUNS)/drow5.pt ) & p1=$$!; \
-	( $(TRAIN) $(SEQ) --model DR-SPAAM --window-size 11 --gate-lr-scale 5 --freeze-gate \
-	      --out $(RUNS)/frozen_gate.pt && \
-	  $(TRAIN) $(SEQ) --model DROW3 --out $(RUNS)/drow3.pt ) & p2=$$!; \
-	wait $$p1 && wait $$p2
+	mkdir -p $(RUNS)
+	@echo "make models: five runs at once; follow them with: tail -f $(RUNS)/*.log"
+	$(TRAIN) $(SPAAM) --out $(RUNS)/dr_spaam.pt > $(RUNS)/dr_spaam.log 2>&1 & p1=$$!; \
+	$(TRAIN) $(SPAAM) --freeze-gate --out $(RUNS)/frozen_gate.pt > $(RUNS)/frozen_gate.log 2>&1 & p2=$$!; \
+	$(TRAIN) $(SEQ) --model DR-AM --gate-lr-scale 5 --out $(RUNS)/dr_am.pt > $(RUNS)/dr_am.log 2>&1 & p3=$$!; \
+	$(TRAIN) $(SEQ) --model DROW3 --out $(RUNS)/drow3.pt > $(RUNS)/drow3.log 2>&1 & p4=$$!; \
+	OMP_NUM_THREADS=2 $(TRAIN_ARGS) --model DROW --num-scans 5 --batch-size 24 --out $(RUNS)/drow5.pt > $(RUNS)/drow5.log 2>&1 & p5=$$!; \
+	rc=0; for p in $$p1 $$p2 $$p3 $$p4 $$p5; do wait $$p || rc=1; done; \
+	if [ $$rc != 0 ]; then tail -n 3 $(RUNS)/*.log; echo "make models: a run failed (its log above)"; exit 1; fi
 	$(EXPORT) $(RUNS)/dr_spaam.best.pt detector/weights/dr_spaam_crowdsim.pt
 	$(EXPORT) $(RUNS)/dr_am.best.pt detector/weights/dr_am_crowdsim.pt
 	$(EXPORT) $(RUNS)/frozen_gate.best.pt detector/weights/dr_spaam_frozen_gate_crowdsim.pt

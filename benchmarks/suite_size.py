@@ -132,6 +132,7 @@ def _names(text: str) -> list[str]:
 
 
 def _run_one(m: bench.Method, seqs, beam_angles, scan_period, min_beams: int):
+    """``m`` streamed over ``seqs`` at stride 1 as the bench does: (detector, detections, scores, wall s)."""
     det = m.build("float32", "cpu", beam_angles, scan_period)
     dets = bench.Detections()
     t0 = time.perf_counter()
@@ -142,99 +143,118 @@ def _run_one(m: bench.Method, seqs, beam_angles, scan_period, min_beams: int):
     return det, dets, res, wall
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """Every option checked (one line naming the option and value otherwise); adds ``strides`` (sorted ints)
+    and the shipped ``sizing`` and ``costing`` methods."""
     from detector._checks import UsageError, check_int, check_output_file
+
+    args = _parser().parse_args(argv)
+    for opt in ("cost_recordings", "bootstrap", "seed", "min_beams", "burn_in"):
+        check_int("--" + opt.replace("_", "-"), getattr(args, opt), lo=1 if opt in ("cost_recordings",
+                                                                                 "bootstrap") else 0)
+    if not (args.target > 0):
+        raise UsageError(f"--target = {args.target}: must be > 0 (AP0.5 points)")
+    text = args.strides
+    try:
+        args.strides = sorted({int(s) for s in _names(text)})
+    except ValueError:
+        args.strides = []
+    if not args.strides or args.strides[0] < 1:
+        raise UsageError(f"--strides = {text!r}: positive integers, e.g. 1,2,3,4,5")
+    if args.json is not None:
+        check_output_file("--json", args.json, suffix=".json")
+    args.sizing = bench.default_methods(_names(args.methods))
+    args.costing = bench.default_methods(_names(args.cost_methods)) if args.cost_methods else []
+    return args
+
+
+def measure_widths(seqs, args, beam_angles, scan_period) -> dict:
+    """Each sizing method run once, then the size search: ``{"methods": {name: figures}, "recordings_needed":
+    n or None, "recordings_needed_by_sqrt_law": {name: n}}``, printed as it goes."""
+    G = len(seqs)
+    sizers, out = {}, {"methods": {}}
+    for m in args.sizing:
+        _, dets, res, wall = _run_one(m, seqs, beam_angles, scan_period, args.min_beams)
+        sizers[m.name] = Sizer(res, dets, seqs, args.min_beams)
+        full = sizers[m.name](G, args.bootstrap, args.seed)
+        print(f"  {m.name}: AP0.5 {100 * sizers[m.name].ap:.1f} on the suite, +-{full:.1f} at its {G} "
+              f"recordings ({wall:.0f} s)", flush=True)
+        out["methods"][m.name] = {"ap_0.5": sizers[m.name].ap, "half_width_at_suite": full, "wall_s": wall}
+    per_method: dict[str, dict[int, float]] = {name: {} for name in sizers}
+
+    def width(n: int) -> float:
+        for name, sizer in sizers.items():
+            per_method[name][n] = sizer(n, args.bootstrap, args.seed)
+        return max(per_method[name][n] for name in sizers)
+
+    n_star, tried = search(width, G, args.target)
+    fits = {name: sqrt_law(per_method[name]) for name in sizers}
+    law = {name: math.ceil((fits[name] / args.target) ** 2) for name in sizers}
+    print("\nrecordings  " + "  ".join(f"{name:>22}" for name in sizers))
+    for n in tried:
+        cells = [f"+-{per_method[name][n]:.2f} (law {fits[name] / math.sqrt(n):.2f})" for name in sizers]
+        print(f"{n:10d}  " + "  ".join(f"{c:>22}" for c in cells))
+    print("the square-root law fitted to the sizes tried: " + ", ".join(
+        f"{name} c = {fits[name]:.1f} -> {law[name]} recordings" for name in sizers))
+    for name in sizers:
+        out["methods"][name]["half_width"] = {str(n): w for n, w in per_method[name].items()}
+        out["methods"][name]["sqrt_law_c"] = fits[name]
+    out["recordings_needed"], out["recordings_needed_by_sqrt_law"] = n_star, law
+    scored = sum(len(s.annotated_rows) for s in seqs)
+    if n_star is None:
+        print(f"\nno size up to {max(tried)} recordings reaches +-{args.target:g}")
+    else:
+        print(f"\n{n_star} recordings of {scored / G:.0f} scored scans each reach AP0.5 +-{args.target:g} points "
+              f"for every sizing method ({n_star / G:.1f}x this suite)")
+    return out
+
+
+def measure_cost(seqs, args, n_star: int | None, beam_angles, scan_period) -> dict:
+    """Each costing method streamed over the first ``--cost-recordings`` recordings; the bench's cost on
+    ``n_star`` recordings at ``--strides`` from it, printed."""
+    import torch
+
+    sub = seqs[:args.cost_recordings]
+    print(f"\ncost, measured on {len(sub)} recordings at stride 1 (float32, cpu, {torch.get_num_threads()} "
+          "torch threads):")
+    out, total = {}, 0.0
+    for m in args.costing:
+        det, _, _, wall = _run_one(m, sub, beam_angles, scan_period, args.min_beams)
+        once = bench.is_stateless(det)
+        per_rec, runs = wall / len(sub), 1 if once else len(args.strides)
+        est = None if n_star is None else per_rec * n_star * runs
+        total += est or 0.0
+        out[m.name] = {"wall_s_per_recording_per_stride": per_rec, "stateless": once, "estimate_s": est}
+        print(f"  {m.name}: {per_rec:.2f} s a recording"
+              + (" (scored once for all strides)" if once else f" per stride, x{runs} strides")
+              + ("" if est is None else f" -> {est / 3600:.2f} h on {n_star} recordings"))
+    if n_star is not None:
+        out["total_s"] = total
+        print(f"  the bench at strides {','.join(map(str, args.strides))} on {n_star} recordings: about "
+              f"{total / 3600:.1f} h (simulating the suite not included)")
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
     from detector._cli import run_main
+    from detector.jsonio import write_json_atomic
 
     def body(argv) -> int:
-        args = _parser().parse_args(argv)
-        for opt in ("cost_recordings", "bootstrap", "seed", "min_beams", "burn_in"):
-            check_int("--" + opt.replace("_", "-"), getattr(args, opt), lo=1 if opt in ("cost_recordings",
-                                                                                     "bootstrap") else 0)
-        if not (args.target > 0):
-            raise UsageError(f"--target = {args.target}: must be > 0 (AP0.5 points)")
-        try:
-            strides = sorted({int(s) for s in _names(args.strides)})
-        except ValueError:
-            strides = []
-        if not strides or strides[0] < 1:
-            raise UsageError(f"--strides = {args.strides!r}: positive integers, e.g. 1,2,3,4,5")
-        if args.json is not None:
-            check_output_file("--json", args.json, suffix=".json")
-        sizing = bench.default_methods(_names(args.methods))
-        costing = bench.default_methods(_names(args.cost_methods)) if args.cost_methods else []
+        args = parse_args(argv)
         suite, seqs = bench.suite_sequences(bench.open_suite(args.suite), args.cache or bench.default_cache_dir(),
                                             max_scans=None, burn_in=args.burn_in, progress=False)
         scanner = bench.get_scanner("drow")
         angles, period = scanner.beam_angles(), scanner.scan_period
-        G = len(seqs)
         scored = sum(len(s.annotated_rows) for s in seqs)
-        print(f"{PROG}: {suite.label()}: {G} recordings, {scored} scored scans; sizing on "
-              f"{', '.join(m.name for m in sizing)} at stride 1 (>= {args.min_beams} beams counted), "
-              f"{args.bootstrap} resamples a size, seed {args.seed}; target AP0.5 +-{args.target:g} points", flush=True)
-
-        sizers, out = {}, {"suite": suite.label(), "recordings": G, "scored_scans": scored, "target": args.target,
-                           "bootstrap": args.bootstrap, "seed": args.seed, "min_beams": args.min_beams,
-                           "methods": {}, "cost": {}}
-        for m in sizing:
-            _, dets, res, wall = _run_one(m, seqs, angles, period, args.min_beams)
-            sizers[m.name] = Sizer(res, dets, seqs, args.min_beams)
-            full = sizers[m.name](G, args.bootstrap, args.seed)
-            print(f"  {m.name}: AP0.5 {100 * sizers[m.name].ap:.1f} on the suite, +-{full:.1f} at its {G} "
-                  f"recordings ({wall:.0f} s)", flush=True)
-            out["methods"][m.name] = {"ap_0.5": sizers[m.name].ap, "half_width_at_suite": full, "wall_s": wall}
-
-        per_method: dict[str, dict[int, float]] = {name: {} for name in sizers}
-
-        def width(n: int) -> float:
-            for name, s in sizers.items():
-                per_method[name][n] = s(n, args.bootstrap, args.seed)
-            return max(per_method[name][n] for name in sizers)
-
-        n_star, tried = search(width, G, args.target)
-        print("\nrecordings  " + "  ".join(f"{name:>22}" for name in sizers))
-        fits = {name: sqrt_law(per_method[name]) for name in sizers}
-        for n in tried:
-            print(f"{n:10d}  " + "  ".join(f"{'+-%.2f (law %.2f)' % (per_method[name][n], fits[name] / math.sqrt(n)):>22}"
-                                          for name in sizers))
-        for name in sizers:
-            out["methods"][name]["half_width"] = {str(n): w for n, w in per_method[name].items()}
-            out["methods"][name]["sqrt_law_c"] = fits[name]
-        out["recordings_needed"] = n_star
-        law = {name: math.ceil((fits[name] / args.target) ** 2) for name in sizers}
-        out["recordings_needed_by_sqrt_law"] = law
-        print("the square-root law fitted to the sizes tried: " + ", ".join(
-            f"{name} c = {fits[name]:.1f} -> {law[name]} recordings" for name in sizers))
-        if n_star is None:
-            print(f"\nno size up to {max(tried)} recordings reaches +-{args.target:g}")
-        else:
-            print(f"\n{n_star} recordings of {scored / G:.0f} scored scans each reach AP0.5 +-{args.target:g} points "
-                  f"for every sizing method ({n_star / G:.1f}x this suite)")
-
-        if costing:
-            sub = seqs[:args.cost_recordings]
-            print(f"\ncost, measured on {len(sub)} recordings at stride 1 (float32, cpu, "
-                  f"{__import__('torch').get_num_threads()} torch threads):")
-            total = 0.0
-            for m in costing:
-                det, _, _, wall = _run_one(m, sub, angles, period, args.min_beams)
-                once = bench.is_stateless(det)
-                per_rec = wall / len(sub)
-                runs = 1 if once else len(strides)
-                est = None if n_star is None else per_rec * n_star * runs
-                total += est or 0.0
-                out["cost"][m.name] = {"wall_s_per_recording_per_stride": per_rec, "stateless": once,
-                                       "estimate_s": est}
-                print(f"  {m.name}: {per_rec:.2f} s a recording" + (" (scored once for all strides)" if once else
-                                                                       f" per stride, x{runs} strides")
-                      + ("" if est is None else f" -> {est / 3600:.2f} h on {n_star} recordings"))
-            if n_star is not None:
-                out["cost"]["total_s"] = total
-                print(f"  the bench at strides {','.join(map(str, strides))} on {n_star} recordings: about "
-                      f"{total / 3600:.1f} h (simulating the suite not included)")
+        print(f"{PROG}: {suite.label()}: {len(seqs)} recordings, {scored} scored scans; sizing on "
+              f"{', '.join(m.name for m in args.sizing)} at stride 1 (>= {args.min_beams} beams counted), "
+              f"{args.bootstrap} resamples a size, seed {args.seed}; target AP0.5 +-{args.target:g} points",
+              flush=True)
+        out = {"suite": suite.label(), "recordings": len(seqs), "scored_scans": scored, "target": args.target,
+               "bootstrap": args.bootstrap, "seed": args.seed, "min_beams": args.min_beams,
+               **measure_widths(seqs, args, angles, period)}
+        out["cost"] = measure_cost(seqs, args, out["recordings_needed"], angles, period) if args.costing else {}
         if args.json is not None:
-            from detector.jsonio import write_json_atomic
-
             write_json_atomic(args.json, out)
         return 0
 
