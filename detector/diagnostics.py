@@ -27,6 +27,7 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
+from detector.cutout import CutoutConfig
 from detector.drow import DrowFormatError, Recording, laser_phi, person_beams, read_sidecar
 
 __all__ = ["gate_parameters", "gate_distance", "stream_validate", "attention_share", "BEAM_LABELS_SUFFIX"]
@@ -110,8 +111,12 @@ def _person_beams(rec: Recording) -> list[np.ndarray] | None:
 @torch.no_grad()
 def stream_validate(net: torch.nn.Module, recordings: Sequence[Recording], device: torch.device,
                     precision: str = "fp32", *, burn_in: int = 10, max_scans: int | None = None,
-                    batch: int = 16, min_beams: int = 0) -> dict[str, Any]:
-    """AP0.3 / AP0.5 of a single-scan network (DR-SPAAM streamed, DROW3 scan by scan) over whole recordings.
+                    batch: int = 16, min_beams: int = 0, num_scans: int = 1, scan_stride: int = 1,
+                    cutout: CutoutConfig | None = None) -> dict[str, Any]:
+    """AP0.3 / AP0.5 of a network streamed over whole recordings as the bench runs it at stride 1: DR-SPAAM
+    carrying its template, DROW3 scan by scan, DROW (T = ``num_scans``) on each scored scan with the
+    ``T - 1`` scans before it (every ``scan_stride``-th, as it was trained; a recording's first scan fills
+    the slots before it, as :class:`detector.Detector`'s buffer does).
 
     Args:
         recordings: validation recordings (:func:`detector.drow.read_recording`); the sidecar next to
@@ -122,19 +127,22 @@ def stream_validate(net: torch.nn.Module, recordings: Sequence[Recording], devic
         batch: recordings run in lockstep per network call.
         min_beams: persons hit by fewer beams are don't-care, as in the bench (``--min-beams``), where the
             sidecar says how many beams hit each (0: every person counts, the plain DROW rule).
+        num_scans, scan_stride: DROW's T and the spacing of its scans (1 for DR-SPAAM and DROW3).
+        cutout: the cutout the network was trained with (default: the fixed cutout of DROW3 and
+            DR-SPAAM; DROW's is ``CutoutConfig(fixed=False)``, as :class:`detector.Detector` cuts for it).
 
     Returns:
         ``{"0.3": {...}, "0.5": {...}}`` (:meth:`detector.evaluation.EvalResult.to_dict`), plus
         ``"attention_share"`` and ``"uniform_share"`` (None without sidecars or for DROW3) and ``"scored"``.
     """
-    from detector.cutout import CutoutConfig, scans_to_cutout_torch
+    from detector.cutout import scans_to_cutout_torch
     from detector.eval_cli import evaluate_frames
     from detector.postprocess import postprocess
 
     was_training = net.training
     net.eval()
     spaam = hasattr(net, "gate")
-    cutout = CutoutConfig(fixed=True)
+    cutout = CutoutConfig(fixed=True) if cutout is None else cutout
     frames: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     learned = uniform = 0.0
     counted = 0
@@ -156,7 +164,10 @@ def stream_validate(net: torch.nn.Module, recordings: Sequence[Recording], devic
                     net.reset()
                 scans = torch.from_numpy(np.stack([r.scans[:S] for r in recs]))       # (B, S, N)
                 for t in range(S):
-                    x = scans_to_cutout_torch(scans[:, t:t + 1], phi, cutout).to(device)  # (B, N, 1, M)
+                    if t < burn_in and not spaam:
+                        continue                       # only the template needs the unscored scans
+                    rows = [max(0, t - k * scan_stride) for k in range(num_scans - 1, -1, -1)]  # oldest first
+                    x = scans_to_cutout_torch(scans[:, rows], phi, cutout).to(device)  # (B, N, T, M)
                     out = net(x, inference=True) if spaam else net(x)
                     if spaam and have_objects and t >= burn_in and out[2] is not None:
                         now = np.stack([o[t] for o in objects])

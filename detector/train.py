@@ -43,9 +43,9 @@ the defaults stay the published recipe):
   (``"DR-AM"``, ``"DR-SPAAM (frozen gate)"``), which :class:`detector.Detector`, ``crowdsim-eval`` and the
   bench show.
 
-DR-SPAAM and DROW3 are validated as the bench runs them (:func:`detector.diagnostics.stream_validate`:
-every validation recording streamed scan by scan), with the gate's distance from its initialisation and
-the same-agent attention share logged per snapshot; DROW (T scans) on its samples.
+Every network is validated as the bench runs it (:func:`detector.diagnostics.stream_validate`: every
+validation recording streamed scan by scan, the same scored scans and don't-care rule for every model),
+with the gate's distance from its initialisation and the same-agent attention share logged per snapshot.
 
 Checkpoints (:mod:`detector.checkpoint`, atomic writes): ``--out`` is rewritten every
 ``--checkpoint-every`` steps, at the end of every epoch, when ``--max-steps`` is reached and on
@@ -129,8 +129,8 @@ class TrainArgs:
     flip_prob: float = _opt(0.5, "left-right flip augmentation probability")
     train_split: str = _opt("train", "the split trained on")
     val_split: str = _opt("val", "validated each epoch when DATA_DIR/<split> exists")
-    val_max_samples: int | None = _opt(None, "validate on the first N samples only (0: no validation; "
-                                             "default: all)", type=int)
+    val_max_samples: int | None = _opt(None, "validate on the first N validation recordings only (0: no "
+                                             "validation; default: all)", type=int)
     half: bool = _opt(False, "store the model-only .best/.final copies in float16")
     progress: bool = _opt(True, "no tqdm progress bar", option="--no-progress")
     init_from: str | None = _opt(None, "start from these weights (a fresh optimizer and schedule: fine-tuning, "
@@ -342,31 +342,6 @@ def set_rng_state(st: dict[str, Any], device: torch.device) -> None:
 
 
 @torch.no_grad()
-def validate(net: torch.nn.Module, data: DrowTorchDataset, device: torch.device, precision: str,
-             max_samples: int | None = None, progress: bool = False) -> dict[str, Any]:
-    """AP0.3 / AP0.5 of the network over ``data`` (each sample: its T scans as a fresh sequence, NMS).
-
-    Returns :meth:`detector.evaluation.EvalResult.to_dict`: ``{"0.3": {"ap": ...}, "0.5": {...}}``.
-    """
-    from detector.eval_cli import evaluate_frames
-    from detector.postprocess import postprocess
-
-    was_training = net.training
-    net.eval()
-    frames = []
-    n = len(data) if max_samples is None else min(len(data), max_samples)
-    for i in tqdm(range(n), desc="validate", leave=False, disable=not progress):
-        sample = data.samples[i]
-        x = data.item_from_sample(sample)["input"][None].to(device)
-        with autocast(device, precision):
-            logits, reg = forward(net, x)
-        cls = torch.sigmoid(logits[0, :, 0].float()).cpu().numpy()
-        dets = postprocess(sample.scans[-1], sample.phi, cls, reg[0].float().cpu().numpy())
-        frames.append((dets[0], dets[1], sample.persons))
-    net.train(was_training)
-    return evaluate_frames(frames).to_dict()
-
-
 def _freeze(net: torch.nn.Module, args: TrainArgs, step: int) -> None:
     """The run's frozen parts at ``step``: no gradient, and BatchNorm of frozen backbone blocks in eval mode
     (its statistics kept); call after every ``net.train()``."""
@@ -438,12 +413,7 @@ def _build_data(args: TrainArgs, root: Path, cutout: CutoutConfig) -> _Data:
         items = SampleItems(DrowTorchDataset(samples, cutout), args.seed, args.crop_points, args.flip_prob)
         data = _Data(items, collate_samples, None, 1, len(samples.paths))
     if args.val_max_samples != 0 and (root / args.val_split).is_dir() and list_recordings(root / args.val_split):
-        if args.model == "DROW":
-            val = DrowSamples(root, args.val_split, num_scans=args.num_scans, stride=args.scan_stride)
-            val.read_all()
-            data.val = DrowTorchDataset(val, cutout) if len(val) else None
-        else:
-            data.val = read_validation(root, args.val_split)
+        data.val = read_validation(root, args.val_split)[:args.val_max_samples]
     return data
 
 
@@ -452,11 +422,9 @@ def _run_validation(net, data: _Data, args: TrainArgs, device, gate_init) -> dic
     from detector.diagnostics import gate_distance, stream_validate
 
     t0 = time.perf_counter()
-    if isinstance(data.val, DrowTorchDataset):
-        res = validate(net, data.val, device, args.precision, args.val_max_samples, args.progress)
-    else:
-        res = stream_validate(net, data.val, device, args.precision, burn_in=args.val_burn_in,
-                              max_scans=args.val_scans, min_beams=args.val_min_beams)
+    res = stream_validate(net, data.val, device, args.precision, burn_in=args.val_burn_in, max_scans=args.val_scans,
+                          min_beams=args.val_min_beams, num_scans=args.num_scans if args.model == "DROW" else 1,
+                          scan_stride=args.scan_stride, cutout=CutoutConfig(fixed=args.model != "DROW"))
     rec = {"val_ap_0_3": res["0.3"]["ap"], "val_ap_0_5": res["0.5"]["ap"]}
     for k in ("scored", "dont_care", "attention_share", "uniform_share"):
         if k in res:

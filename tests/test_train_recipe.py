@@ -313,3 +313,40 @@ def test_streamed_validation_applies_the_benchs_dont_care_rule(tmp_path):
     assert evaluate_frames(frames).results[0].num_gt == 1
     with pytest.raises(ValueError, match="ignore mask"):
         evaluate_frames([(np.zeros((0, 2)), np.zeros(0), np.array([[2.0, 0.1]]), np.array([True, False]))])
+
+
+@pytest.mark.parametrize("model, num_scans", [("DROW", 3), ("DROW3", 1)])
+def test_streamed_validation_scores_drow_as_the_detector_streams_it(tmp_path, model, num_scans):
+    """DROW (T scans) is validated on the same scored scans as the single-scan networks: each with the T - 1
+    scans before it, a recording's first scan filling the slots before it, exactly as a streaming
+    Detector over the recording gives (the bench's path). One recording per network call: lockstep batches
+    change the float summation, which reorders a random network's near-equal scores."""
+    from crowdsim.generate import GenerateConfig, generate
+    from detector.checkpoint import save_checkpoint
+    from detector.diagnostics import read_validation, stream_validate
+    from detector.drow import laser_phi
+    from detector.eval_cli import detect_recordings, evaluate_frames
+
+    root = tmp_path / "gen"
+    generate(root, GenerateConfig(recordings=2, scans=12, scenarios=("hall",), split=(0, 1, 0), annotate="all",
+                                  seed=6), progress=False)
+    recs = read_validation(root, "val")
+    torch.manual_seed(1)
+    net = build_model(model)
+    net.eval()
+    burn_in, max_scans = 2, 10
+    res = stream_validate(net, recs, torch.device("cpu"), burn_in=burn_in, max_scans=max_scans,
+                          num_scans=num_scans, cutout=CutoutConfig(fixed=model != "DROW"), batch=1)
+    ckpt = tmp_path / "n.pt"
+    save_checkpoint(ckpt, net.state_dict(), model=model, model_config={"num_scans": num_scans})
+    det = Detector(ckpt, model=model, num_scans=num_scans, beam_angles=laser_phi(recs[0].num_beams))
+    frames = []
+    for rec, dets in zip(recs, detect_recordings(det, recs, stride=1, context=0)):
+        for a, row in enumerate(rec.annotation_index().tolist()):
+            if burn_in <= row < max_scans:
+                frames.append((dets[a][0], dets[a][1], np.asarray(rec.persons[a])))
+    assert res["scored"] == len(frames) == 2 * (max_scans - burn_in)
+    ref = evaluate_frames(frames).to_dict()
+    for r in ("0.3", "0.5"):
+        assert res[r]["num_gt"] == ref[r]["num_gt"] > 0
+        assert res[r]["ap"] == ref[r]["ap"]
