@@ -73,8 +73,9 @@ RADII = (0.3, 0.5)
 # ----------------------------------------------------------------------------------------------
 # the suites: built-in (simulated once, cached) or a user's folder
 # ----------------------------------------------------------------------------------------------
-SUITE_VERSION = 4          # 3: named suites (default and large DROW-like, crowd), at least 12 recordings each;
-                           # 4: the default 12 recordings (16 x 25 scans took 6.5 min for --stride 3 on 2 cores)
+SUITE_VERSION = 5          # 3: named suites (default and large DROW-like, crowd), at least 12 recordings each;
+                           # 4: the default 12 recordings (16 x 25 scans took 6.5 min for --stride 3 on 2 cores);
+                           # 5: large sized to AP0.5 +-2 points (benchmarks.suite_size), 1,620 recordings
 #: the first scans of every suite recording are streamed but never scored, at any stride, so that each
 #: scored scan has a full context (DROW's five scans, four earlier templates for DR-SPAAM) up to stride 5
 BURN_IN = 20
@@ -144,8 +145,9 @@ class BuiltinSuite:
 SUITES: dict[str, BuiltinSuite] = {s.name: s for s in (
     BuiltinSuite("default", "drow-like", 12, 25, 20270301,
                  "the default, sized to the 5-minute budget of --stride 3 on 2 CPU cores (README)"),
-    BuiltinSuite("large", "drow-like", 120, 40, 20270302,
-                 "meant for AP0.5 intervals within 2 points either side (not yet verified at this size)"),
+    BuiltinSuite("large", "drow-like", 1620, 40, 20270302,
+                 "AP0.5 intervals within 2 points either side (sized by benchmarks.suite_size on 120 of its "
+                 "recordings); --strides 1,2,3,4,5 takes about 70 h on 2 CPU cores: a GPU's work"),
     BuiltinSuite("crowd", "crowd", 15, 50, 20261213,
                  "the crowd presets, 3 recordings each (the first 6 are suite v2's)"),
 )}

@@ -1,7 +1,7 @@
 """The shipped detectors (detector/weights/): present, small, self-describing, and they have learned.
 
 The learning check is a user's CI test (crowdsim.testing) on a stream that is not in the benchmark suite:
-untrained networks score an AP0.5 of at most 0.01 there, the shipped ones 0.26-0.36 (199 counted persons),
+untrained networks score an AP0.5 of at most 0.01 there, the shipped ones 0.87-0.92 (192 counted persons),
 so a file that was never trained, or saved without its weights, fails.
 """
 from __future__ import annotations
@@ -42,4 +42,4 @@ def test_shipped_model_has_learned(name, stream, one_torch_thread):
     dets = [det(scan.ranges)[:2] for scan, _ in stream]
     score = score_detections(dets[BURN_IN:], [gt for _, gt in stream][BURN_IN:], radius=0.5, min_beams=3)
     assert score.num_ground_truth > 100
-    assert score.ap > 0.15, f"{name}: AP0.5 {score.ap:.3f} on a crossing stream; has this model learned?"
+    assert score.ap > 0.5, f"{name}: AP0.5 {score.ap:.3f} on a crossing stream; has this model learned?"
