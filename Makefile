@@ -38,8 +38,9 @@ test: $(STAMP)
 # selected; --val-min-beams 3 would apply the bench's don't-care rule) is exported (half precision) into
 # detector/weights/. All five run at once (the results depend on the thread count): one thread each, and
 # two for DROW (T=5), whose steps see five scans' cutouts and cost about four times the others'; the
-# two cores are shared by all, where two lanes of three and two runs would leave one core idle. Each run logs to $(RUNS)/NAME.log and resumes: an interrupted `make models` continues where
-# it stopped. On a GPU, benchmarks/train_published.py runs the published recipe instead.
+# two cores are shared by all, where two lanes of three and two runs would leave one core idle. Each run
+# logs to $(RUNS)/NAME.log and resumes: an interrupted `make models` continues where it stopped. On a
+# GPU, benchmarks/train_published.py runs the published recipe instead.
 DATA        ?= data/train
 RUNS        ?= runs
 DEVICE      ?= cpu

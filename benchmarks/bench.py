@@ -594,6 +594,21 @@ def score(dets: Detections, gt_xy, gt_frames, gt_ignore, num_frames: int):
 # ----------------------------------------------------------------------------------------------
 # uncertainty: bootstrap intervals over recordings (detector.intervals)
 # ----------------------------------------------------------------------------------------------
+def recording_groups(seqs: Sequence[BenchSequence], min_beams: int) -> tuple[np.ndarray, np.ndarray]:
+    """The bootstrap's units: ``(rec_of_frame (F,), counted (G,))``, the recording of every scored scan (in
+    :func:`ground_truth_arrays`' order) and each recording's counted (not don't-care) persons."""
+    frames = np.array([len(s.annotated_rows) for s in seqs], np.int64)
+    rec_of_frame = np.repeat(np.arange(len(seqs)), frames)
+    _, gt_frames, ignore = ground_truth_arrays(seqs, min_beams)
+    return rec_of_frame, np.bincount(rec_of_frame[gt_frames[~ignore]], minlength=len(seqs))
+
+
+def detection_recordings(dets: Detections, rec_of_frame: np.ndarray) -> np.ndarray:
+    """``(D,)`` the recording of every detection, in :func:`score`'s input order."""
+    det_frames = np.repeat(np.arange(len(dets.xy)), [len(x) for x in dets.xy]) if dets.xy else np.zeros(0, np.int64)
+    return rec_of_frame[det_frames]
+
+
 def _intervals(rows: list[dict], results: dict, all_dets: dict, datasets, strides: list[int], methods, label: str,
                args) -> list[dict]:
     """Fill every row's ``*_lo`` / ``*_hi`` (95 % bootstrap over recordings) and return the paired differences
@@ -605,10 +620,7 @@ def _intervals(rows: list[dict], results: dict, all_dets: dict, datasets, stride
     by_key = {(r["data"], r["stride"], r["method"]): r for r in rows}
     out: list[dict] = []
     for data, seqs, simulated in datasets:
-        frames = np.array([len(s.annotated_rows) for s in seqs])
-        rec_of_frame = np.repeat(np.arange(len(seqs)), frames)
-        _, gt_frames, ignore = ground_truth_arrays(seqs, args.min_beams if simulated else 0)
-        counted = np.bincount(rec_of_frame[gt_frames[~ignore]], minlength=len(seqs))
+        rec_of_frame, counted = recording_groups(seqs, args.min_beams if simulated else 0)
         counts = resample_counts(len(seqs), args.bootstrap, args.seed)      # the same resamples for every row
         for stride in strides:
             for m in methods:
@@ -618,9 +630,7 @@ def _intervals(rows: list[dict], results: dict, all_dets: dict, datasets, stride
                 row = by_key[(data, stride, m.name + label)]
                 per_r = by_result.get(id(res))
                 if per_r is None:
-                    xy = all_dets[(data, stride, m.name)].xy       # per scored scan, in frame order (score())
-                    det_frames = np.repeat(np.arange(len(xy)), [len(x) for x in xy]) if xy else np.zeros(0, np.int64)
-                    group = rec_of_frame[det_frames]
+                    group = detection_recordings(all_dets[(data, stride, m.name)], rec_of_frame)
                     per_r = by_result[id(res)] = {r: bootstrap_scores(res[r].curve, group, counted, counts)
                                                   for r in RADII}
                 for r in RADII:

@@ -54,21 +54,19 @@ def half_width(est: float, samples: np.ndarray) -> float:
 
 
 def draws(num_recordings: int, n: int, num_resamples: int, seed: int) -> np.ndarray:
-    """``(B, G)`` counts: ``n`` recordings drawn with replacement from ``G`` in each of ``B`` resamples."""
-    rng = np.random.default_rng([seed, n])            # the same draws for a size, whatever was tried before
-    return rng.multinomial(n, np.full(num_recordings, 1.0 / num_recordings), size=num_resamples).astype(np.int64)
+    """``(B, G)`` counts: ``n`` recordings drawn with replacement from ``G`` in each of ``B`` resamples, seeded
+    by ``(seed, n)``: the same draws for a size, whatever sizes were tried before."""
+    from detector.intervals import resample_counts
+
+    return resample_counts(num_recordings, num_resamples, [seed, n], draws=n)
 
 
 class Sizer:
     """The AP0.5 half-width of a suite of ``n`` recordings, for one method's detections on the suite."""
 
     def __init__(self, res, dets: bench.Detections, seqs: Sequence[bench.BenchSequence], min_beams: int):
-        frames = np.array([len(s.annotated_rows) for s in seqs])
-        rec_of_frame = np.repeat(np.arange(len(seqs)), frames)
-        _, gt_frames, ignore = bench.ground_truth_arrays(seqs, min_beams)
-        self.counted = np.bincount(rec_of_frame[gt_frames[~ignore]], minlength=len(seqs))
-        det_frames = np.repeat(np.arange(len(dets.xy)), [len(x) for x in dets.xy])
-        self.group = rec_of_frame[det_frames]
+        rec_of_frame, self.counted = bench.recording_groups(seqs, min_beams)
+        self.group = bench.detection_recordings(dets, rec_of_frame)
         self.curve = res[0.5].curve
         self.ap = float(res[0.5].ap)
         self.num_recordings = len(seqs)

@@ -55,14 +55,16 @@ class Interval:
         return {"estimate": num(self.estimate), "lo": num(self.lo), "hi": num(self.hi), "level": self.level}
 
 
-def resample_counts(num_groups: int, num_resamples: int, seed: int) -> np.ndarray:
+def resample_counts(num_groups: int, num_resamples: int, seed, draws: int | None = None) -> np.ndarray:
     """``(B, G)`` int64: how often each of ``G`` recordings is drawn in each of ``B`` resamples (each row sums
-    to ``G``), from ``numpy.random.default_rng(seed)``: the same on every machine."""
-    if num_groups < 1 or num_resamples < 1:
-        raise ValueError(f"resample_counts: need at least one recording and one resample, got "
-                         f"{num_groups} and {num_resamples}")
+    to ``draws``, default ``G``: the bootstrap; another ``draws`` is the m-out-of-n bootstrap, a suite of that
+    many recordings), from ``numpy.random.default_rng(seed)``: the same on every machine."""
+    draws = num_groups if draws is None else int(draws)
+    if num_groups < 1 or num_resamples < 1 or draws < 1:
+        raise ValueError(f"resample_counts: need at least one recording, resample and draw, got "
+                         f"{num_groups}, {num_resamples} and {draws}")
     rng = np.random.default_rng(seed)
-    return rng.multinomial(num_groups, np.full(num_groups, 1.0 / num_groups), size=num_resamples).astype(np.int64)
+    return rng.multinomial(draws, np.full(num_groups, 1.0 / num_groups), size=num_resamples).astype(np.int64)
 
 
 def bootstrap_scores(curve: PRCurve, det_group: np.ndarray, counted_per_group: np.ndarray,

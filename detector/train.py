@@ -386,15 +386,17 @@ def _warm_start(net: torch.nn.Module, args: TrainArgs, train_set: dict) -> None:
 class _Data:
     """The run's training items, loader settings and validation data (see :func:`_build_data`)."""
 
-    def __init__(self, items, collate, val, supervised_per_item: int, num_recordings: int) -> None:
+    def __init__(self, items, collate, val, supervised_per_item: int, num_recordings: int,
+                 cutout: CutoutConfig) -> None:
         self.items, self.collate, self.val = items, collate, val
         self.supervised_per_item, self.num_recordings = supervised_per_item, num_recordings
+        self.cutout = cutout            # the network's cutout, for training and validation alike
 
 
 def _build_data(args: TrainArgs, root: Path, cutout: CutoutConfig) -> _Data:
     """Training items (published samples, or chunks with ``--sequence``) and the validation data: whole
-    recordings to stream (DR-SPAAM, DR-AM, DROW3) or samples (DROW). Every recording is read now: a
-    malformed line fails here, naming its file, not an hour into an epoch."""
+    recordings to stream, for every model. Every recording is read now: a malformed line fails here,
+    naming its file, not an hour into an epoch."""
     from detector.diagnostics import read_validation
 
     if args.sequence:
@@ -404,14 +406,14 @@ def _build_data(args: TrainArgs, root: Path, cutout: CutoutConfig) -> _Data:
                            crop_points=args.crop_points, flip_prob=args.flip_prob)
         if len(items) == 0:
             raise ValueError(f"{root / args.train_split}: no recording has --sequence = {args.sequence} scans")
-        data = _Data(items, collate_chunks, None, args.sequence - args.burn_in, len(samples.paths))
+        data = _Data(items, collate_chunks, None, args.sequence - args.burn_in, len(samples.paths), cutout)
     else:
         samples = DrowSamples(root, args.train_split, num_scans=args.num_scans, stride=args.scan_stride)
         if len(samples) == 0:
             raise ValueError(f"no annotated scans in {root / args.train_split}")
         samples.read_all(keep=args.workers == 0)
         items = SampleItems(DrowTorchDataset(samples, cutout), args.seed, args.crop_points, args.flip_prob)
-        data = _Data(items, collate_samples, None, 1, len(samples.paths))
+        data = _Data(items, collate_samples, None, 1, len(samples.paths), cutout)
     if args.val_max_samples != 0 and (root / args.val_split).is_dir() and list_recordings(root / args.val_split):
         data.val = read_validation(root, args.val_split)[:args.val_max_samples]
     return data
@@ -424,7 +426,7 @@ def _run_validation(net, data: _Data, args: TrainArgs, device, gate_init) -> dic
     t0 = time.perf_counter()
     res = stream_validate(net, data.val, device, args.precision, burn_in=args.val_burn_in, max_scans=args.val_scans,
                           min_beams=args.val_min_beams, num_scans=args.num_scans if args.model == "DROW" else 1,
-                          scan_stride=args.scan_stride, cutout=CutoutConfig(fixed=args.model != "DROW"))
+                          scan_stride=args.scan_stride, cutout=data.cutout)
     rec = {"val_ap_0_3": res["0.3"]["ap"], "val_ap_0_5": res["0.5"]["ap"]}
     for k in ("scored", "dont_care", "attention_share", "uniform_share"):
         if k in res:
