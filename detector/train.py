@@ -37,6 +37,9 @@ the defaults stay the published recipe):
 * ``--val-every N``: validation snapshots every ``N`` steps (and at step 0, the starting point); the best
   AP0.5 on the validation split is ``<out>.best.pt``, whose metadata holds the selection log
   (``history``: every snapshot's scores and diagnostics, ``selected_step``).
+* ``--gate-bn-batches N`` (optional, off in ``make models``): before every validation snapshot, the
+  attention gate's BatchNorm statistics are re-estimated with dropout off on ``N`` fixed training batches
+  (:func:`recompute_gate_bn`); training itself is unchanged.
 * the ablations ``--model DR-AM`` (the paper's DR-AM: the template blended at the same beam, i.e.
   DR-SPAAM with an attention window of 1) and ``--freeze-gate`` (DR-SPAAM with its gate frozen at its
   initialisation; BatchNorm's statistics still follow the data). Their checkpoints say so in ``name``
@@ -77,14 +80,15 @@ from detector.torch_data import DrowTorchDataset, collate_samples
 from detector.train_data import ChunkItems, SampleItems, collate_chunks, cut_windows, epoch_batches
 
 __all__ = ["TrainArgs", "build_parser", "parse_args", "check_args", "check_paths", "output_paths", "train", "main",
-           "lr_at", "DEFAULT_NUM_SCANS", "run_name", "MODEL_CHOICES"]
+           "lr_at", "DEFAULT_NUM_SCANS", "run_name", "MODEL_CHOICES", "recompute_gate_bn"]
 
 DEFAULT_NUM_SCANS = {"DR-SPAAM": 10, "DROW3": 1, "DROW": 5, "DR-AM": 10}
 MODEL_CHOICES = ("DR-SPAAM", "DROW3", "DROW", "DR-AM")
 # arguments that change the trajectory: a resumed run must use the same ones
 _RESUME_FIXED = ("model", "num_scans", "scan_stride", "epochs", "batch_size", "crop_points", "precision",
                  "seed", "lr_start", "lr_end", "window_size", "flip_prob", "train_split", "init_from", "sequence",
-                 "burn_in", "gate_lr_scale", "freeze_blocks", "freeze_steps", "freeze_gate", "lr_hold", "steps")
+                 "burn_in", "gate_lr_scale", "freeze_blocks", "freeze_steps", "freeze_gate", "lr_hold", "steps",
+                 "gate_bn_batches")
 
 
 PROG = "crowdsim-train"
@@ -152,6 +156,9 @@ class TrainArgs:
     val_burn_in: int = _opt(10, "streamed validation: scans of each recording fed before the first scored one")
     val_min_beams: int = _opt(0, "streamed validation: persons hit by fewer beams (per the sidecar) are don't-care, "
                                  "as in crowdsim-bench --min-beams (0: everyone counts, the plain DROW rule)")
+    gate_bn_batches: int = _opt(0, "DR-SPAAM: before every validation snapshot, re-estimate the attention gate's "
+                                   "BatchNorm statistics with dropout off on N fixed training batches (0: off, the "
+                                   "published running averages)")
 
     def __post_init__(self) -> None:
         from detector._checks import UsageError
@@ -207,7 +214,7 @@ def check_args(a: TrainArgs) -> None:
 
     for name, low in (("num_scans", 1), ("scan_stride", 1), ("epochs", 1), ("batch_size", 1), ("crop_points", 0),
                       ("workers", 0), ("checkpoint_every", 1), ("window_size", 1), ("seed", 0), ("sequence", 0),
-                      ("burn_in", 0), ("val_burn_in", 0), ("val_min_beams", 0)):
+                      ("burn_in", 0), ("val_burn_in", 0), ("val_min_beams", 0), ("gate_bn_batches", 0)):
         check_int(opt(name), getattr(a, name), lo=low)
     check_int("--freeze-blocks", a.freeze_blocks, lo=0, hi=4)
     for name in ("steps", "freeze_steps", "val_every", "val_scans"):
@@ -219,6 +226,8 @@ def check_args(a: TrainArgs) -> None:
     spaam = a.model in ("DR-SPAAM", "DR-AM")
     if a.freeze_gate and not spaam:
         raise UsageError(f"--freeze-gate: {a.model} has no attention gate")
+    if a.gate_bn_batches and not spaam:
+        raise UsageError(f"--gate-bn-batches = {a.gate_bn_batches}: {a.model} has no attention gate")
     if a.model == "DR-AM" and a.window_size != 1:
         raise UsageError(f"--window-size = {a.window_size}: DR-AM attends to the same beam only (window 1)")
     if a.sequence:
@@ -437,6 +446,63 @@ def _run_validation(net, data: _Data, args: TrainArgs, device, gate_init) -> dic
     return rec, time.perf_counter() - t0     # the time is printed, not logged: the log is reproducible
 
 
+#: the data order of ``--gate-bn-batches``: an epoch no run reaches, so that the batches (their crops and
+#: flips) are fixed by the seed alone, the same at every snapshot
+_BN_EPOCH = 1_000_000
+
+
+def _bn_batches(data: _Data, args: TrainArgs):
+    """The ``--gate-bn-batches`` batches of training items, the same at every snapshot."""
+    keys = epoch_batches(len(data.items), args.batch_size, args.seed, _BN_EPOCH)[:args.gate_bn_batches]
+    # its own generator: the loader would otherwise draw its base seed from torch's global RNG (dropout's)
+    return torch.utils.data.DataLoader(data.items, batch_sampler=keys, num_workers=0, collate_fn=data.collate,
+                                       generator=torch.Generator().manual_seed(args.seed))
+
+
+@torch.no_grad()
+def recompute_gate_bn(net: torch.nn.Module, batches, device, sequence: bool) -> int:
+    """Re-estimate DR-SPAAM's attention-gate BatchNorm statistics as the gate sees its inputs at inference.
+
+    In training the gate embeds block 2's features after dropout (p = 0.5, rescaled by 2), so its running
+    mean and variance are those of dropped-out features; at inference dropout is off and the features'
+    variance is smaller, which puts the attention logits on another scale than the one the gate was
+    trained at. This replaces the gate's running averages by the plain average (BatchNorm's cumulative
+    mode) of the batch statistics over ``batches`` with the rest of the network as at inference: dropout
+    off, every other BatchNorm on its running averages, the frames of a chunk (``sequence``) or of a
+    sample streamed with the template carried over. Training-mode passes never read running averages, so
+    a run that calls this at its snapshots trains exactly as one that does not.
+
+    Args:
+        net: a :class:`~detector.models.DrSpaam`; left in eval mode.
+        batches: training batches (``{"input": (B, N, T, M), ...}``, chunks when ``sequence``).
+
+    Returns:
+        The number of BatchNorm batches averaged (per frame after the first: the new features' map and
+        the templates' map, each ``B N`` cutouts).
+    """
+    bns = [m for m in net.gate.modules() if isinstance(m, torch.nn.BatchNorm1d)]
+    fast, gate_fast, momenta = net.use_fast_path, net.gate.use_fast_path, [bn.momentum for bn in bns]
+    net.eval()
+    # the module path: BatchNorm as a layer, not folded into the weights (forward_frames leaves the gate's
+    # flag as it finds it)
+    net.use_fast_path = net.gate.use_fast_path = False
+    try:
+        for bn in bns:
+            bn.reset_running_stats()
+            bn.momentum = None          # cumulative average over every batch
+            bn.train()
+        for batch in batches:
+            x = batch["input"].to(device).float()
+            net.forward_frames(x) if sequence else forward(net, x)
+    finally:
+        for bn, m in zip(bns, momenta):
+            bn.momentum = m
+        net.eval()
+        net.use_fast_path, net.gate.use_fast_path = fast, gate_fast
+        net.clear_fast_cache()          # the folded weights of the fast path hold the old statistics
+    return int(bns[0].num_batches_tracked) if bns else 0
+
+
 def _step_loss(net, batch: dict, args: TrainArgs, device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int]:
     """Forward and loss of one batch: ``(loss, cls_loss, reg_loss, supervised scans)``."""
     x = batch["input"].to(device, non_blocking=True)
@@ -513,7 +579,10 @@ def train(args: TrainArgs, step_callback: Callable[[int, float], None] | None = 
     if args.resume and out.is_file():
         ck = load_checkpoint(out)
         old = ck.get("args") or {}
-        diff = {k: (old.get(k), getattr(args, k)) for k in _RESUME_FIXED if old.get(k) != getattr(args, k)}
+        # a setting the checkpoint predates had its default then
+        defaults = {f.name: f.default for f in dataclasses.fields(TrainArgs)}
+        diff = {k: (old.get(k, defaults[k]), getattr(args, k)) for k in _RESUME_FIXED
+                if old.get(k, defaults[k]) != getattr(args, k)}
         if diff:
             raise ValueError(f"--resume: {out} was trained with other settings (checkpoint vs now): {diff}")
         if ck.get("optimizer_state") is None or ck.get("rng_state") is None:
@@ -563,6 +632,9 @@ def train(args: TrainArgs, step_callback: Callable[[int, float], None] | None = 
     def snapshot(record: dict[str, Any]) -> None:
         """Validate, log, and keep the best on the validation split (the selection rule)."""
         nonlocal best_ap, best_state
+        if args.gate_bn_batches:
+            record["gate_bn_maps"] = recompute_gate_bn(net, _bn_batches(data, args), device,
+                                                       sequence=bool(args.sequence))
         scores, seconds = _run_validation(net, data, args, device, gate_init)
         record.update(scores)
         ap = record["val_ap_0_5"]

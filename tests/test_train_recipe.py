@@ -225,6 +225,56 @@ def test_ablations_are_named_and_load_by_their_metadata(data, tmp_path):
                            build_model("DR-SPAAM", window_size=5).state_dict()["conv_block_3.0.0.weight"])
 
 
+def test_gate_bn_recompute_averages_the_inference_time_statistics():
+    torch.manual_seed(4)
+    net = build_model("DR-SPAAM", window_size=5).train()
+    with torch.no_grad():                       # training-mode running averages, dropout on
+        for _ in range(3):
+            net.forward_frames(torch.rand(2, 24, 4, 56) * 2 - 1)
+    net.eval()
+    x = torch.rand(2, 24, 4, 56) * 2 - 1
+    before = net(x[:, :, :2])[0]                # the fast path, folded with the old statistics
+    batches = [{"input": torch.rand(2, 24, 4, 56) * 2 - 1} for _ in range(2)]
+    means, variances = [], []
+
+    def record(module, inputs, out):            # the conv's output is what BatchNorm normalises
+        means.append(out.mean(dim=(0, 2)))
+        variances.append(out.var(dim=(0, 2)))
+
+    hook = net.gate.conv[0].register_forward_hook(record)
+    maps = T.recompute_gate_bn(net, batches, "cpu", sequence=True)
+    hook.remove()
+    bn = net.gate.conv[1]
+    assert maps == len(means) == 2 * 3 * 2      # 2 batches x 3 frames after the first x (new, template)
+    torch.testing.assert_close(bn.running_mean, torch.stack(means).mean(0), rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(bn.running_var, torch.stack(variances).mean(0), rtol=1e-5, atol=1e-6)
+    assert bn.momentum == 0.1 and not net.training and net.use_fast_path
+    stats = bn.running_mean.clone(), bn.running_var.clone()
+    torch.manual_seed(99)                       # dropout is off: another RNG state, the same statistics
+    T.recompute_gate_bn(net, batches, "cpu", sequence=True)
+    assert torch.equal(bn.running_mean, stats[0]) and torch.equal(bn.running_var, stats[1])
+    # the fast path was refolded with the new statistics, and agrees with the module path
+    after = net(x[:, :, :2])[0]
+    assert not torch.allclose(after, before)
+    net.use_fast_path = False
+    torch.testing.assert_close(net(x[:, :, :2])[0], after, rtol=1e-4, atol=1e-4)
+
+
+def test_gate_bn_batches_leave_training_unchanged(data, tmp_path, seq_run):
+    res, out_a = seq_run
+    r = run(data, tmp_path / "bn.pt", *SEQ_RUN, "--gate-bn-batches", "2")
+    assert r["losses"] == res["losses"]                                    # bit for bit
+    hist = load_checkpoint(tmp_path / "bn.pt")["history"]
+    # 2 batches of 2 chunks of 6 scans: 5 frames after the first, two maps each
+    assert [h["gate_bn_maps"] for h in hist] == [2 * 5 * 2] * 3
+    a, b = load_checkpoint(out_a)["model_state"], load_checkpoint(tmp_path / "bn.pt")["model_state"]
+    assert torch.equal(a["conv_block_3.0.0.weight"], b["conv_block_3.0.0.weight"])
+    assert not torch.equal(a["gate.conv.1.running_var"], b["gate.conv.1.running_var"])
+    with pytest.raises(ValueError, match="gate-bn-batches = 2: DROW3 has no attention gate"):
+        T.parse_args(["--no-progress", str(data), "--out", str(tmp_path / "x.pt"), "--model", "DROW3",
+                      "--gate-bn-batches", "2"])
+
+
 @pytest.mark.parametrize("extra, needle", [
     (("--model", "DROW", "--sequence", "4"), "--sequence = 4"),
     (("--model", "DR-SPAAM", "--sequence", "4", "--burn-in", "4"), "--burn-in = 4"),
