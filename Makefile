@@ -36,9 +36,10 @@ test: $(STAMP)
 # 700 steps on the crowd presets), blocks 1-2 frozen, sequence training for the single-scan networks. The
 # snapshot with the best validation AP0.5 (every annotated person counted, as the shipped runs were
 # selected; --val-min-beams 3 would apply the bench's don't-care rule) is exported (half precision) into
-# detector/weights/. All five run at once (the results depend on the thread count): one thread each, and
-# two for DROW (T=5), whose steps see five scans' cutouts and cost about four times the others'; the
-# two cores are shared by all, where two lanes of three and two runs would leave one core idle. Each run
+# detector/weights/. All five run at once (the results depend on the thread count, and across CPUs on
+# their float kernels): one thread each, and two for DROW (T=5), whose steps see five scans' cutouts and
+# cost about four times the others'; the two cores are shared by all, where two lanes of three and two
+# runs would leave one core idle. DR-SPAAM and its two ablations alone, at once, took 68 min. Each run
 # logs to $(RUNS)/NAME.log and resumes: an interrupted `make models` continues where it stopped. On a
 # GPU, benchmarks/train_published.py runs the published recipe instead.
 DATA        ?= data/train

@@ -43,3 +43,26 @@ def test_shipped_model_has_learned(name, stream, one_torch_thread):
     score = score_detections(dets[BURN_IN:], [gt for _, gt in stream][BURN_IN:], radius=0.5, min_beams=3)
     assert score.num_ground_truth > 100
     assert score.ap > 0.5, f"{name}: AP0.5 {score.ap:.3f} on a crossing stream; has this model learned?"
+
+
+def test_shipped_ablations_are_what_their_names_say():
+    """The two ablations beside the models: DR-AM attends to the same beam only; the frozen gate's parameters
+    are the seeded initialisation of a fresh DR-SPAAM (the run's seed), exactly (to float16)."""
+    import torch
+
+    from detector import Detector
+    from detector.detector import build_model
+    from detector.diagnostics import gate_parameters
+
+    weights = pretrained_path("DR-SPAAM").parent
+    am = Detector(weights / "dr_am_crowdsim.pt")
+    assert am.name == "DR-AM" and am.window_size == 1
+    ck = load_checkpoint(weights / "dr_spaam_frozen_gate_crowdsim.pt")
+    assert ck["name"] == "DR-SPAAM (frozen gate)" and ck["args"]["freeze_gate"] and ck["half"] is True
+    for f in (weights / "dr_am_crowdsim.pt", weights / "dr_spaam_frozen_gate_crowdsim.pt"):
+        sel = load_checkpoint(f)
+        assert sel["selected_step"] in [h["global_step"] for h in sel["history"]]     # the selection log
+        assert sel["best_val_ap"] == max(h["val_ap_0_5"] for h in sel["history"])
+    torch.manual_seed(ck["args"]["seed"])                  # the trainer seeds, then builds
+    init = gate_parameters(build_model("DR-SPAAM", window_size=ck["model_config"]["window_size"]))
+    assert init and all(torch.equal(ck["model_state"][k], v.half()) for k, v in init.items())

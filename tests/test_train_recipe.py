@@ -162,6 +162,9 @@ def test_sequence_run_resumes_to_the_same_weights(data, tmp_path, seq_run):
     res, out_a = seq_run
     out = tmp_path / "r.pt"
     r1 = run(data, out, *SEQ_RUN, "--max-steps", "3")
+    ck = torch.load(out, weights_only=True)         # as written before --gate-bn-batches existed
+    del ck["args"]["gate_bn_batches"]
+    torch.save(ck, out)
     r2 = run(data, out, *SEQ_RUN, "--resume")
     assert r1["losses"] + r2["losses"] == res["losses"]
     a, b = load_checkpoint(out_a), load_checkpoint(out)
