@@ -80,7 +80,8 @@ from detector.torch_data import DrowTorchDataset, collate_samples
 from detector.train_data import ChunkItems, SampleItems, collate_chunks, cut_windows, epoch_batches
 
 __all__ = ["TrainArgs", "build_parser", "parse_args", "check_args", "check_paths", "output_paths", "train", "main",
-           "lr_at", "DEFAULT_NUM_SCANS", "run_name", "MODEL_CHOICES", "recompute_gate_bn"]
+           "lr_at", "DEFAULT_NUM_SCANS", "run_name", "MODEL_CHOICES", "recompute_gate_bn",
+           "recompute_gate_bn_checkpoint"]
 
 DEFAULT_NUM_SCANS = {"DR-SPAAM": 10, "DROW3": 1, "DROW": 5, "DR-AM": 10}
 MODEL_CHOICES = ("DR-SPAAM", "DROW3", "DROW", "DR-AM")
@@ -402,6 +403,11 @@ class _Data:
         self.cutout = cutout            # the network's cutout, for training and validation alike
 
 
+def _cutout(args: TrainArgs) -> CutoutConfig:
+    """The network's cutout: DROW (T > 1) places every scan's windows by the newest scan (not fixed)."""
+    return CutoutConfig(fixed=args.model != "DROW")
+
+
 def _build_data(args: TrainArgs, root: Path, cutout: CutoutConfig) -> _Data:
     """Training items (published samples, or chunks with ``--sequence``) and the validation data: whole
     recordings to stream, for every model. Every recording is read now: a malformed line fails here,
@@ -503,6 +509,31 @@ def recompute_gate_bn(net: torch.nn.Module, batches, device, sequence: bool) -> 
     return int(bns[0].num_batches_tracked) if bns else 0
 
 
+def recompute_gate_bn_checkpoint(src: str | os.PathLike, dst: str | os.PathLike, num_batches: int,
+                                 data_dir: str | os.PathLike | None = None) -> int:
+    """:func:`recompute_gate_bn` on a finished run's checkpoint ``src``, written to ``dst`` (``name`` + " + gate
+    BN"): the run's own ``--gate-bn-batches num_batches`` batches (its data, seed and batch size, from its
+    metadata; ``data_dir`` where the data has moved), so ``dst`` equals the snapshot at the same step of a
+    run with the option on. Returns the number of BatchNorm batches averaged."""
+    ck = load_checkpoint(src)
+    fields = {f.name for f in dataclasses.fields(TrainArgs)}
+    a = {k: v for k, v in (ck.get("args") or {}).items() if k in fields}
+    if not a:
+        raise ValueError(f"{src}: no training arguments in its metadata (not written by {PROG})")
+    args = TrainArgs(**{**a, "gate_bn_batches": num_batches,
+                        **({"data_dir": str(data_dir)} if data_dir is not None else {})})
+    data = _build_data(args, Path(args.data_dir), _cutout(args))
+    net = build_model(architecture(args), window_size=args.window_size)
+    load_model_state(net, {k: v.float() for k, v in ck["model_state"].items()}, src)
+    maps = recompute_gate_bn(net, _bn_batches(data, args), "cpu", sequence=bool(args.sequence))
+    keys = ("model", "model_config", "epoch", "global_step", "seed", "train_set", "best_val_ap", "scheduler_state")
+    extra = {k: v for k, v in ck.items() if k not in set(keys) | {"model_state", "format", "optimizer_state",
+                                                                   "rng_state", "half"}}
+    extra.update(name=f"{ck.get('name') or run_name(args)} + gate BN", gate_bn_maps=maps)
+    save_checkpoint(dst, net.state_dict(), **{k: ck.get(k) for k in keys}, half=bool(ck.get("half")), extra=extra)
+    return maps
+
+
 def _step_loss(net, batch: dict, args: TrainArgs, device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int]:
     """Forward and loss of one batch: ``(loss, cls_loss, reg_loss, supervised scans)``."""
     x = batch["input"].to(device, non_blocking=True)
@@ -550,7 +581,7 @@ def train(args: TrainArgs, step_callback: Callable[[int, float], None] | None = 
 
     # --- data -------------------------------------------------------------------------------
     root = Path(args.data_dir)
-    cutout = CutoutConfig(fixed=args.model != "DROW")
+    cutout = _cutout(args)
     data = _build_data(args, root, cutout)
     steps_per_epoch = math.ceil(len(data.items) / args.batch_size)
     total_steps = args.steps if args.steps is not None else args.epochs * steps_per_epoch

@@ -273,6 +273,11 @@ def test_gate_bn_batches_leave_training_unchanged(data, tmp_path, seq_run):
     a, b = load_checkpoint(out_a)["model_state"], load_checkpoint(tmp_path / "bn.pt")["model_state"]
     assert torch.equal(a["conv_block_3.0.0.weight"], b["conv_block_3.0.0.weight"])
     assert not torch.equal(a["gate.conv.1.running_var"], b["gate.conv.1.running_var"])
+    # the same on a finished run's file: the seq run's final snapshot becomes the option's, exactly
+    T.recompute_gate_bn_checkpoint(out_a.with_name("s.final.pt"), tmp_path / "post.pt", 2)
+    post, final = (load_checkpoint(p) for p in (tmp_path / "post.pt", tmp_path / "bn.final.pt"))
+    assert post["name"] == "DR-SPAAM + gate BN" and post["gate_bn_maps"] == 2 * 5 * 2
+    assert all(torch.equal(post["model_state"][k], v) for k, v in final["model_state"].items())
     with pytest.raises(ValueError, match="gate-bn-batches = 2: DROW3 has no attention gate"):
         T.parse_args(["--no-progress", str(data), "--out", str(tmp_path / "x.pt"), "--model", "DROW3",
                       "--gate-bn-batches", "2"])
