@@ -27,7 +27,7 @@ demo: $(STAMP)
 	$(VENV)/bin/crowdsim-sim --scenario hall --seconds 30 --rerun demo.rrd
 
 test: $(STAMP)
-	$(PY) -m pytest -n 2 -q
+	$(PY) -m pytest -n 2 --dist loadgroup -q
 
 # Retrain the shipped models: the README's exact recipe. Data: 100 DROW-like recordings (crowdsim-generate's
 # defaults) with every scan annotated, 80 to train on, 20 to validate on. Five runs with the same data,

@@ -42,7 +42,8 @@ Input checking: a scan of the wrong length, or with a NaN, infinite or negative 
 Precision: ``"float32"`` (default) or ``"bfloat16"``: the network runs under
 ``torch.autocast(dtype=torch.bfloat16)`` on CPU or CUDA, cutouts and post-processing stay float32.
 bf16 pays off only with bf16 hardware (CUDA, or CPUs with AVX512-BF16 / AMX); other CPUs emulate it,
-about 4x slower than float32, and the Detector then warns (RuntimeWarning).
+4x (AVX-512 Ice Lake) to 10x or more (AVX2 AMD EPYC) slower than float32, and the Detector then warns
+(RuntimeWarning).
 Measured on the golden scans (random golden weights, 10 frames, CPU): per-point scores within 0.0044
 of float32, regressed centres within a median 5 mm (99th percentile 2 cm, max 8 cm); 74-94 % of the
 float32 NMS detections have a bf16 twin within 5 cm, with scores within 0.01 (the rest move because
@@ -116,7 +117,8 @@ def _parse_precision(precision: str) -> torch.dtype:
 
 def cpu_has_bf16() -> bool:
     """Whether this CPU has bfloat16 arithmetic units (AVX512-BF16 or AMX); without them oneDNN
-    emulates bf16 and a bf16 network runs about 4x *slower* than float32 (measured on AVX-512 Ice Lake)."""
+    emulates bf16 and a bf16 network runs *slower* than float32: about 4x on AVX-512 Ice Lake, 10x or more on
+    an AVX2 AMD EPYC (``benchmarks/perf_detector.py``; the README's "Speed")."""
     try:
         import torch.cpu as tc
 
@@ -207,7 +209,8 @@ class Detector:
                              f"device={str(device)!r}, precision={precision!r} (int8: export with --int8)")
         if self.dtype == torch.bfloat16 and self.device.type == "cpu" and not cpu_has_bf16():
             warnings.warn("Detector: precision='bfloat16' on a CPU without bf16 units (no AVX512-BF16 / AMX): "
-                          "bf16 is emulated and about 4x slower than float32 here", RuntimeWarning, stacklevel=2)
+                          "bf16 is emulated and 4x to 10x or more slower than float32 here", RuntimeWarning,
+                          stacklevel=2)
         if isinstance(stride, bool) or not isinstance(stride, (int, np.integer)) or stride < 1:
             raise ValueError(f"Detector: stride must be an integer >= 1, got {stride!r}")
         self.stride = int(stride)

@@ -15,6 +15,21 @@ def one_torch_thread():
     torch.set_num_threads(n)
 
 
+# --- expensive module fixtures built once under pytest-xdist ------------------------------------------------
+# `make test` runs `pytest -n 2 --dist loadgroup`. Plain `-n 2` may send a module's tests to both workers, and
+# each worker then builds the module's fixtures: a training run or a simulated bench suite, tens of seconds,
+# twice. The tests that use one of the fixtures below (each takes 5 s or more to build; the names are those of
+# their modules' fixtures) are put in their module's group, which one worker runs; every other test still goes
+# wherever a worker is free.
+_EXPENSIVE_MODULE_FIXTURES = {"bench_run", "uninterrupted", "seq_run", "spaam_run", "suite", "trained"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if _EXPENSIVE_MODULE_FIXTURES.intersection(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+
+
 # --- hypothesis profiles -----------------------------------------------------------------------------------
 # "default" keeps `make test` within its budget (tests/README.md records the counts and times); "long" is for
 # an occasional deeper search: HYPOTHESIS_PROFILE=long python -m pytest tests/test_properties.py. Both are

@@ -358,8 +358,11 @@ def test_bfloat16_agrees_with_float32(g, model):
     phi = g["detector_scan_phi"]
     f32 = Detector(STATE[model], model=model, beam_angles=phi)
     b16 = Detector(STATE[model], model=model, beam_angles=phi, precision="bfloat16")
-    # DROW3 is stateless: 4 frames suffice; DR-SPAAM carries its template over all 10
-    for s in g["scans"] if model == "DR-SPAAM" else g["scans"][:4]:
+    # DROW3 is stateless: 2 frames (900 cutouts) suffice. DR-SPAAM carries its template over: with alpha = 0.5
+    # an error made k updates ago weighs 0.5^k in it, so by frame 6 the first frame's error weighs 0.5^5 = 3 %
+    # and the bf16 error has reached its steady level (the limits above hold on all 10 frames; bf16 is
+    # emulated, 10x or more slower than float32, on CPUs without bf16 units)
+    for s in g["scans"][:6] if model == "DR-SPAAM" else g["scans"][:2]:
         p32, p16 = f32.predict(s), b16.predict(s)
         assert p16[0].dtype == np.float32 and p16[1].dtype == np.float32
         assert np.abs(p32[0] - p16[0]).max() < BF16_CLS

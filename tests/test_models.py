@@ -329,7 +329,8 @@ def test_bfloat16_autocast_inference(g, kind, native, monkeypatch):
     # `native` decides which path autocast takes (the fast one needs native bf16 units to pay off)
     import detector.models as dm
     monkeypatch.setattr(dm, "_NATIVE_LOWP", native)
-    x = torch.from_numpy(g["cutouts_per_frame"][:, 9:10])[None]
+    # 150 of the 450 beams: the emulated bf16 GEMMs (CPUs without bf16 units) are slow
+    x = torch.from_numpy(g["cutouts_per_frame"][150:300, 9:10])[None]
     m = _spaam(17) if kind == "spaam" else _drow()
     with torch.inference_mode():
         ref = m(x)

@@ -192,10 +192,11 @@ def test_workers_do_not_change_losses(data, tmp_path, uninterrupted):
 
 
 def test_bf16_training_runs(data, tmp_path, uninterrupted):
-    res = run(data, tmp_path / "bf.pt", *DROW3_RUN, "--precision", "bf16", "--max-steps", "3")
-    assert all(np.isfinite(res["losses"]))
-    assert res["losses"] != uninterrupted[0]["losses"][:3]
-    np.testing.assert_allclose(res["losses"], uninterrupted[0]["losses"][:3], rtol=0.1)
+    # two steps: bf16 is emulated (several times slower than float32) on CPUs without bf16 units
+    res = run(data, tmp_path / "bf.pt", *DROW3_RUN, "--precision", "bf16", "--max-steps", "2")
+    assert len(res["losses"]) == 2 and all(np.isfinite(res["losses"]))
+    assert res["losses"] != uninterrupted[0]["losses"][:2]
+    np.testing.assert_allclose(res["losses"], uninterrupted[0]["losses"][:2], rtol=0.1)
 
 
 # --- checkpoints -------------------------------------------------------------------------------
