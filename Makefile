@@ -39,7 +39,8 @@ test: $(STAMP)
 # detector/weights/. All five run at once (the results depend on the thread count, and across CPUs on
 # their float kernels): one thread each, and two for DROW (T=5), whose steps see five scans' cutouts and
 # cost about four times the others'; the two cores are shared by all, where two lanes of three and two
-# runs would leave one core idle. DR-SPAAM and its two ablations alone, at once, took 68 min. Each run
+# runs would leave one core idle. DR-SPAAM and its two ablations alone, at once, took 68 min; all five at
+# once about 2.35 h with the venv and the data (timed in pieces, docs/models.md). Each run
 # logs to $(RUNS)/NAME.log and resumes: an interrupted `make models` continues where it stopped. On a
 # GPU, benchmarks/train_published.py runs the published recipe instead.
 DATA        ?= data/train
