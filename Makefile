@@ -40,9 +40,9 @@ test: $(STAMP)
 # their float kernels): one thread each, and two for DROW (T=5), whose steps see five scans' cutouts and
 # cost about four times the others'; the two cores are shared by all, where two lanes of three and two
 # runs would leave one core idle. DR-SPAAM and its two ablations alone, at once, took 68 min; all five at
-# once about 2.35 h with the venv and the data (timed in pieces, docs/models.md). Each run
-# logs to $(RUNS)/NAME.log and resumes: an interrupted `make models` continues where it stopped. On a
-# GPU, benchmarks/train_published.py runs the published recipe instead.
+# once about 2.35 h with the venv and the data (timed in pieces, docs/models.md). Each run appends to
+# $(RUNS)/NAME.log (a resumed run keeps its earlier lines) and resumes: an interrupted `make models`
+# continues where it stopped. On a GPU, benchmarks/train_published.py runs the published recipe instead.
 DATA        ?= data/train
 RUNS        ?= runs
 DEVICE      ?= cpu
@@ -61,11 +61,11 @@ models: $(STAMP)
 	$(VENV)/bin/crowdsim-generate $(DATA) $(GEN_ARGS)
 	mkdir -p $(RUNS)
 	@echo "make models: five runs at once; follow them with: tail -f $(RUNS)/*.log"
-	$(TRAIN) $(SPAAM) --out $(RUNS)/dr_spaam.pt > $(RUNS)/dr_spaam.log 2>&1 & p1=$$!; \
-	$(TRAIN) $(SPAAM) --freeze-gate --out $(RUNS)/frozen_gate.pt > $(RUNS)/frozen_gate.log 2>&1 & p2=$$!; \
-	$(TRAIN) $(SEQ) --model DR-AM --gate-lr-scale 5 --out $(RUNS)/dr_am.pt > $(RUNS)/dr_am.log 2>&1 & p3=$$!; \
-	$(TRAIN) $(SEQ) --model DROW3 --out $(RUNS)/drow3.pt > $(RUNS)/drow3.log 2>&1 & p4=$$!; \
-	OMP_NUM_THREADS=2 $(TRAIN_ARGS) --model DROW --num-scans 5 --batch-size 24 --out $(RUNS)/drow5.pt > $(RUNS)/drow5.log 2>&1 & p5=$$!; \
+	$(TRAIN) $(SPAAM) --out $(RUNS)/dr_spaam.pt >> $(RUNS)/dr_spaam.log 2>&1 & p1=$$!; \
+	$(TRAIN) $(SPAAM) --freeze-gate --out $(RUNS)/frozen_gate.pt >> $(RUNS)/frozen_gate.log 2>&1 & p2=$$!; \
+	$(TRAIN) $(SEQ) --model DR-AM --gate-lr-scale 5 --out $(RUNS)/dr_am.pt >> $(RUNS)/dr_am.log 2>&1 & p3=$$!; \
+	$(TRAIN) $(SEQ) --model DROW3 --out $(RUNS)/drow3.pt >> $(RUNS)/drow3.log 2>&1 & p4=$$!; \
+	OMP_NUM_THREADS=2 $(TRAIN_ARGS) --model DROW --num-scans 5 --batch-size 24 --out $(RUNS)/drow5.pt >> $(RUNS)/drow5.log 2>&1 & p5=$$!; \
 	rc=0; for p in $$p1 $$p2 $$p3 $$p4 $$p5; do wait $$p || rc=1; done; \
 	if [ $$rc != 0 ]; then tail -n 3 $(RUNS)/*.log; echo "make models: a run failed (its log above)"; exit 1; fi
 	$(EXPORT) $(RUNS)/dr_spaam.best.pt detector/weights/dr_spaam_crowdsim.pt
