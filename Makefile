@@ -55,7 +55,7 @@ TRAIN_ARGS  := $(VENV)/bin/crowdsim-train $(DATA) --device $(DEVICE) \
 TRAIN       := OMP_NUM_THREADS=1 $(TRAIN_ARGS)
 SEQ         := --sequence 8 --burn-in 2 --batch-size 4
 SPAAM       := $(SEQ) --model DR-SPAAM --window-size 11 --gate-lr-scale 5
-EXPORT      := $(PY) -m detector.checkpoint export
+EXPORT      := $(PY) -m detector.runtime.export
 
 models: $(STAMP)
 	$(VENV)/bin/crowdsim-generate $(DATA) $(GEN_ARGS)

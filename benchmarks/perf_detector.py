@@ -3,7 +3,7 @@
 Run: ``.venv/bin/python -m benchmarks.perf_detector [--rounds 30] [--threads 2] [--no-bf16] [--no-onnx]
 [--calib DATA] [--json out.json] [--batch-sizes 1,4,8,16] [--batch-rounds 5] [--no-batched | --batched-only]``
 
-For DROW3 and DR-SPAAM (w17), PyTorch float32 and bfloat16 and ONNX Runtime float32 and int8 (:mod:`detector.onnx`:
+For DROW3 and DR-SPAAM (w17), PyTorch float32 and bfloat16 and ONNX Runtime float32 and int8 (:mod:`detector.runtime.onnx`:
 exported from the same weights at the start of the run; int8 calibrated on ``--calib``, a ``crowdsim-generate``
 folder's val split, by default two small recordings generated here), on the CPU (and CUDA when available), it times,
 per call on the golden 450-beam scans (fed in order, again and again, so DR-SPAAM's template stays warm):
@@ -23,7 +23,7 @@ another machine (with AMX), so they compare only roughly. Goals (2 cores): DR-SP
 1.3x faster than 161.85 ms, bf16 under 50 ms; on a CPU without bf16 units, the int8 ONNX network at least 1.5x
 faster than PyTorch float32 (the network stage, the same run).
 
-Batched streams (``Detector.detect_streams``, :class:`detector.protocol.StreamBatcher`): for B = 1, 4, 8, 16
+Batched streams (``Detector.detect_streams``, :class:`detector.runtime.protocol.StreamBatcher`): for B = 1, 4, 8, 16
 independent streams of the golden scans (stream b starts at scan b), scans per second of B one-stream Detectors
 called in turn (the per-call path: ``det(scan)``, each with its own template or scan buffer) against one Detector
 advancing all B streams in one ``detect_streams`` call, every row scored; DROW3, DROW (T=5, on the DROW3 golden
@@ -41,8 +41,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from detector.detector import Detector
-from detector.postprocess import PostprocessConfig
+from detector.runtime.detector import Detector
+from detector.nets.postprocess import PostprocessConfig
 
 GOLDEN = Path(__file__).resolve().parent.parent / "tests" / "golden"
 STATE = {"DROW3": GOLDEN / "golden_drow3_state.pt", "DR-SPAAM": GOLDEN / "golden_dr_spaam_state.pt"}
@@ -136,7 +136,7 @@ def export_onnx_variants(models, calib: str | None) -> dict[str, dict[str, Path]
     """ONNX float32 and int8 files of the golden weights, in a temporary folder kept for the run."""
     import tempfile
 
-    from detector.onnx import export_onnx, quantize_int8, stream_scans
+    from detector.runtime.export import export_onnx, quantize_int8, stream_scans
 
     tmp = Path(tempfile.mkdtemp(prefix="perf_detector_onnx_"))
     if calib is None:                 # generated validation data, never the bench suite

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from detector.drow import read_recording, write_recording
+from detector.data.drow import read_recording, write_recording
 
 
 def _best(f, repeat: int) -> float:

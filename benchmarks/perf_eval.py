@@ -1,4 +1,4 @@
-"""Speed of detector.evaluation.precision_recall and detector.postprocess, against naive baselines
+"""Speed of detector.eval.evaluation.precision_recall and detector.nets.postprocess, against naive baselines
 measured in the same run.
 
     python -m benchmarks.perf_eval              # DROW-test-sized synthetic set + golden data
@@ -28,8 +28,8 @@ from scipy import ndimage
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist
 
-from detector.evaluation import ap_f1_eer, evaluate, precision_recall
-from detector.postprocess import distance_nms, drow_voting, regressed_centres
+from detector.eval.evaluation import ap_f1_eer, evaluate, precision_recall
+from detector.nets.postprocess import distance_nms, drow_voting, regressed_centres
 
 GOLDEN = Path(__file__).resolve().parent.parent / "tests" / "golden"
 

@@ -1,4 +1,4 @@
-"""Scans per second of the training-free leg detector (detector.legs) on one core, beside DROW3 in the same run.
+"""Scans per second of the training-free leg detector (detector.runtime.legs) on one core, beside DROW3 in the same run.
 
 Run: ``.venv/bin/python -m benchmarks.perf_legs [--scans 200] [--rounds 5] [--json out.json]``
 
@@ -21,9 +21,9 @@ def measure(num_scans: int = 200, rounds: int = 5, warmup: int = 5) -> dict[str,
     """``{"legs_scans_per_s", "drow3_scans_per_s", "ratio"}``: medians over ``rounds`` interleaved rounds."""
     import torch
 
-    from crowdsim.scanner import get_scanner
+    from crowdsim.sensor.scanner import get_scanner
     from crowdsim.testing import scenario_stream
-    from detector.legs import LegDetector
+    from detector.runtime.legs import LegDetector
     from detector.pretrained import load_pretrained
 
     torch.set_num_threads(1)

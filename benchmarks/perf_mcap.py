@@ -4,7 +4,7 @@
 
 Two identical worlds (same scenario, scanner and seed) are stepped side by side, scan by scan (which one goes
 first alternating), so that both see the same machine load: one only simulates (the baseline, ``World.step``), the other simulates and writes
-every scan to a bag (:class:`crowdsim.ros2.McapBagFile`, the writer ``crowdsim-sim --mcap`` uses, into a
+every scan to a bag (:class:`crowdsim.io.ros2.McapBagFile`, the writer ``crowdsim-sim --mcap`` uses, into a
 temporary folder). Start-up (building the worlds, opening the bag) is excluded; closing the bag (the last
 chunk, the summary, the rename) is included. Prints both loop times, the writing time, the overhead (the loop
 with the bag over the loop without, minus one: it includes the two worlds' own timing noise) and the writing
@@ -23,7 +23,7 @@ def measure_overhead(scenario: str = "hall", seconds: float = 30.0, seed: int = 
                      ) -> dict[str, float]:
     """One round: the simulation loop with and without the bag. Returns seconds and the overhead ratio."""
     from crowdsim.env import make_world
-    from crowdsim.ros2 import McapBagFile
+    from crowdsim.io.ros2 import McapBagFile
 
     base = make_world(scenario, "drow", seed=seed)
     rec = make_world(scenario, "drow", seed=seed)

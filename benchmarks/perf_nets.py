@@ -27,8 +27,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from detector.cutout import scans_to_cutout, scans_to_cutout_torch
-from detector.models import DrowNet, DrSpaam, _band_columns
+from detector.nets.cutout import scans_to_cutout, scans_to_cutout_torch
+from detector.nets.models import DrowNet, DrSpaam, _band_columns
 
 GOLDEN = Path(__file__).resolve().parent.parent / "tests" / "golden"
 
@@ -36,7 +36,7 @@ GOLDEN = Path(__file__).resolve().parent.parent / "tests" / "golden"
 def dense_attend(gate):
     """The published attention: masked softmax over the full (N, N) logits, dense weighted sum.
 
-    The speed baseline here and the exactness reference of tests/test_models.py."""
+    The speed baseline here and the exactness reference of tests/detector/nets/test_models.py."""
     def attend(emb_x, emb_t, memory):
         B, N, _ = emb_x.shape
         mask = gate.neighbor_mask(N).to(emb_x.dtype)
@@ -96,10 +96,10 @@ def main(argv=None):
         torch.set_num_threads(args.threads)
     with np.load(GOLDEN / "golden_io.npz") as f:
         g = {k: f[k] for k in f.files}
-    from detector.models import _native_lowp_cpu
+    from detector.nets.models import cpu_has_bf16
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, numpy {np.__version__}, "
-          f"native bf16 (AVX512-BF16/AMX): {_native_lowp_cpu()}"
-          + ("" if _native_lowp_cpu() else " -> under bf16 autocast 'ours' runs the module path"
+          f"native bf16 (AVX512-BF16/AMX): {cpu_has_bf16()}"
+          + ("" if cpu_has_bf16() else " -> under bf16 autocast 'ours' runs the module path"
              " (+ band attention for DR-SPAAM)"))
 
     # --- cutouts --------------------------------------------------------------------------------

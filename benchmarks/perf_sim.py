@@ -11,7 +11,7 @@ Every section prints a table and ratios against a baseline measured in the same 
 wall clock and as CPU time (``time.process_time``, the steadier figure on a shared machine: it leaves out
 the time the process waited for a core).
 
-- ``laser``: scans per second of ``crowdsim.scanner.measure`` against the number of pedestrians (10, 50,
+- ``laser``: scans per second of ``crowdsim.sensor.measurement.measure`` against the number of pedestrians (10, 50,
   200), time skew and the echo model with reflectivity on/off (labels always on: every scan carries
   per-beam labels), and of
   the pymunk oracle (baseline). Scene: a room of 20 m x 12 m with 30 wall segments (4 outer walls, 5
@@ -60,9 +60,10 @@ from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
-from crowdsim.ground_truth import NO_OBJECT, Part
-from crowdsim.raycast import polygon_edges
-from crowdsim.scanner import ScannerSpec, SweepGeometry, measure, sweep_rays
+from crowdsim.sensor.ground_truth import NO_OBJECT, Part
+from crowdsim.sensor.raycast import polygon_edges
+from crowdsim.sensor.scanner import ScannerSpec
+from crowdsim.sensor.measurement import SweepGeometry, measure, sweep_rays
 
 ROOM_W, ROOM_H = 20.0, 12.0
 GOAL_SCANS_PER_S = 2000.0     # the issue's goal: 50 persons, skew + echoes + reflectivity + labels, one core
@@ -150,7 +151,7 @@ class PymunkLaser:
         self.geometry = geometry
 
     def scan(self, origins: np.ndarray, directions: np.ndarray, max_range: float) -> tuple[np.ndarray, np.ndarray]:
-        """(t, hit) as ``crowdsim.raycast.cast_rays`` returns them (inf / -1 for no hit)."""
+        """(t, hit) as ``crowdsim.sensor.raycast.cast_rays`` returns them (inf / -1 for no hit)."""
         B = origins.shape[0]
         t = np.full(B, np.inf)
         hit = np.full(B, -1, dtype=np.int64)
@@ -251,6 +252,14 @@ def _row(persons: int, method: str, variant: str, wall: float, cpu: float) -> di
 
 # --- a baseline version of the scanner -----------------------------------------------------------
 _BASELINE_MODULES = ("raycast", "echoes", "materials", "ground_truth", "measurement", "scanner")
+# where a version keeps them, newest layout first: the concept subpackage, then the flat package of the versions
+# from before the regrouping
+_BASELINE_LAYOUTS = ("crowdsim/sensor", "crowdsim")
+# what a baseline hands back; a version with a measurement module defines them there (its scanner module
+# re-exported them until the regrouping; after it, it does not)
+_MEASUREMENT_NAMES = ("measure", "Scan", "SweepGeometry", "sweep_rays", "sweep_offsets")
+# modules outside the laser's that a baseline imports from the current tree, where they have moved since
+_MOVED_MODULES = {"detector.drow": "detector.data.drow"}
 
 
 class _SourceModules(importlib.abc.MetaPathFinder, importlib.abc.Loader):
@@ -270,52 +279,121 @@ class _SourceModules(importlib.abc.MetaPathFinder, importlib.abc.Loader):
         exec(compile(src, label, "exec"), module.__dict__)
 
 
-def load_baseline(ref: str | os.PathLike) -> types.ModuleType:
-    """The ``crowdsim.scanner`` module of another version, with its own laser modules.
-
-    ``ref``: a directory holding ``raycast.py`` and ``scanner.py`` (and, for versions that have them,
-    ``echoes.py``, ``materials.py``, ``ground_truth.py``, ``measurement.py``), or a git revision of this
-    repository (read with ``git show``, which changes nothing). The files are loaded as private modules that
-    import one another (their classes are distinct from the current ones: convert specs and geometries with
-    :func:`to_baseline`); a module the version lacks is the current one.
-    """
+def _git_show(ref: str, path: str) -> subprocess.CompletedProcess:
     root = Path(__file__).resolve().parents[1]
+    try:
+        return subprocess.run(["git", "-C", str(root), "show", f"{ref}:{path}"], capture_output=True, text=True)
+    except OSError as e:                             # no git
+        return subprocess.CompletedProcess([], 1, "", str(e))
+
+
+def _baseline_sources(ref: str | os.PathLike) -> dict[str, str]:
+    """The laser modules' sources of ``ref`` (see :func:`load_baseline`), by module name, all from one layout
+    (the first that has ``raycast.py``: a version never mixes the two)."""
     path = Path(ref)
     srcs: dict[str, str] = {}
-    for name in _BASELINE_MODULES:
-        if path.is_dir():
-            f = path / f"{name}.py"
+    if path.is_dir():
+        # the files themselves, or a checkout of either layout
+        where = next((d for d in (path, *(path / p for p in _BASELINE_LAYOUTS)) if (d / "raycast.py").is_file()), path)
+        for name in _BASELINE_MODULES:
+            f = where / f"{name}.py"
             if f.is_file():
                 srcs[name] = f.read_text()
-            continue
-        try:
-            res = subprocess.run(["git", "-C", str(root), "show", f"{ref}:crowdsim/{name}.py"],
-                                 capture_output=True, text=True)
-        except OSError as e:                             # no git
-            res = subprocess.CompletedProcess([], 1, "", str(e))
+        for name in ("raycast", "scanner"):
+            if name not in srcs:
+                raise ValueError(f"--baseline {ref}: no {name}.py in that directory")
+        return srcs
+    errors = []
+    for layout in _BASELINE_LAYOUTS:
+        res = _git_show(str(ref), f"{layout}/raycast.py")
         if res.returncode == 0:
-            srcs[name] = res.stdout
-        elif name in ("raycast", "scanner"):
-            raise ValueError(f"--baseline {ref}: neither a directory nor a git revision with "
-                             f"crowdsim/{name}.py: {res.stderr.strip()}")
-    for name in ("raycast", "scanner"):
-        if name not in srcs:
-            raise ValueError(f"--baseline {ref}: no {name}.py in that directory")
+            break
+        errors.append(res.stderr.strip())
+    else:
+        wanted = " or ".join(f"{p}/raycast.py" for p in _BASELINE_LAYOUTS)
+        raise ValueError(f"--baseline {ref}: neither a directory nor a git revision with {wanted}: "
+                         f"{'; '.join(dict.fromkeys(errors))}")
+    srcs["raycast"] = res.stdout
+    for name in _BASELINE_MODULES:
+        if name != "raycast":
+            res = _git_show(str(ref), f"{layout}/{name}.py")
+            if res.returncode == 0:
+                srcs[name] = res.stdout
+            elif name == "scanner":
+                raise ValueError(f"--baseline {ref}: no {layout}/scanner.py at that revision: {res.stderr.strip()}")
+    return srcs
+
+
+def _importable(module: str) -> bool:
+    try:
+        return importlib.util.find_spec(module) is not None
+    except ImportError:                              # its parent package is gone too
+        return False
+
+
+def _rewrite_imports(src: str, private: dict[str, str]) -> str:
+    """``src`` with its imports of the laser modules (both layouts: ``crowdsim.sensor.NAME`` and
+    ``crowdsim.NAME``) pointing at the private modules ``private`` (name -> module), and at the current
+    ``crowdsim.sensor.NAME`` for those the version lacks. Every statement stays on its line, so that a
+    baseline's tracebacks name its own line numbers."""
+    pkg = r"crowdsim(?:\.sensor)?"
+    # the laser modules the version lacks are the current ones, wherever it imported them from
+    target = {**{n: f"crowdsim.sensor.{n}" for n in _BASELINE_MODULES}, **private}
+    for n, m in target.items():
+        src = re.sub(rf"\bfrom {pkg}\.{n} import\b", f"from {m} import", src)
+        src = re.sub(rf"^([ \t]*)import {pkg}\.{n} as (\w+)", rf"\1import {m} as \2", src, flags=re.M)
+    for was, now in _MOVED_MODULES.items():
+        if not _importable(was):
+            src = re.sub(rf"\bfrom {re.escape(was)} import\b", f"from {now} import", src)
+
+    def names(match: re.Match) -> str:
+        # ``from crowdsim(.sensor) import a, b as c``: the laser modules among the names become imports of the
+        # private (or current) ones, the others stay as they were
+        kept, repl = [], []
+        for item in match["names"].split(","):
+            words = item.split()
+            alias = words[2] if len(words) == 3 and words[1] == "as" else words[0]
+            if words[0] in target and len(words) in (1, 3):
+                repl.append(f"import {target[words[0]]} as {alias}")
+            else:
+                kept.append(item.strip())
+        if not repl:
+            return match[0]
+        if kept:
+            repl.insert(0, f"from {match['pkg']} import {', '.join(kept)}")
+        return match["indent"] + "; ".join(repl) + match["tail"]
+
+    return re.sub(rf"^(?P<indent>[ \t]*)from (?P<pkg>{pkg}) import (?P<names>\w+(?: as \w+)?(?:, *\w+(?: as \w+)?)*)"
+                  r"(?P<tail>[ \t]*(?:#.*)?)$", names, src, flags=re.M)
+
+
+def load_baseline(ref: str | os.PathLike) -> types.ModuleType:
+    """The ``crowdsim.sensor.scanner`` module of another version, with its own laser modules, and with that
+    version's ``measure``, ``Scan``, ``SweepGeometry``, ``sweep_rays`` (and ``sweep_offsets``): from its
+    ``measurement`` module where it has one (the scanner module no longer re-exports them), else its scanner's.
+
+    ``ref``: a directory holding ``raycast.py`` and ``scanner.py`` (and, for versions that have them,
+    ``echoes.py``, ``materials.py``, ``ground_truth.py``, ``measurement.py``), or a checkout holding them in
+    ``crowdsim/sensor/`` or (before the regrouping into subpackages) ``crowdsim/``; or a git revision of this
+    repository, read the same way with ``git show`` (which changes nothing). The files are loaded as private
+    modules that import one another (their classes are distinct from the current ones: convert specs and
+    geometries with :func:`to_baseline`); a module the version lacks is the current one.
+    """
+    srcs = _baseline_sources(ref)
     tag = "_perf_baseline_" + re.sub(r"\W", "_", str(ref))
     private = {n: f"{tag}_{n}" for n in srcs}
-
-    def rewrite(src: str) -> str:
-        for n, m in private.items():
-            src = re.sub(rf"\bfrom crowdsim\.{n} import", f"from {m} import", src)
-            src = re.sub(rf"\bfrom crowdsim import {n}\b", f"import {m} as {n}", src)
-        return src
-
-    finder = _SourceModules({private[n]: (f"<baseline {ref}>/{n}.py", rewrite(s)) for n, s in srcs.items()})
+    finder = _SourceModules({private[n]: (f"<baseline {ref}>/{n}.py", _rewrite_imports(s, private))
+                             for n, s in srcs.items()})
     sys.meta_path.insert(0, finder)
     try:
         sc = importlib.import_module(private["scanner"])
+        meas = importlib.import_module(private["measurement"]) if "measurement" in private else None
     finally:
         sys.meta_path.remove(finder)
+    if meas is not None:
+        for name in _MEASUREMENT_NAMES:
+            if hasattr(meas, name):
+                setattr(sc, name, getattr(meas, name))
     sc.baseline_ref = str(ref)
     return sc
 
@@ -461,9 +539,14 @@ def _laser_ratios(rows: list[dict]) -> list[str]:
 _WORLD_CHILD = r"""
 import json, sys, time
 sys.path.insert(0, sys.argv[1])
+import importlib.util
 import crowdsim
-from crowdsim.scenario import make_scenario
-from crowdsim.world import World
+if importlib.util.find_spec("crowdsim.sim") is not None:      # the concept subpackages
+    from crowdsim.scenes.presets import make_scenario
+    from crowdsim.sim.world import World
+else:                                                          # a version from before the regrouping
+    from crowdsim.scenario import make_scenario
+    from crowdsim.world import World
 print(json.dumps({"file": crowdsim.__file__}), flush=True)
 worlds = {}
 for line in sys.stdin:
@@ -569,8 +652,8 @@ def bench_world(quick: bool = False, persons_list: Iterable[int] = (10, 50, 200)
 
 
 def _bench_world(quick, persons_list, scenarios, min_time, repeats, seed, base, mine, rounds):
-    from crowdsim.scenario import make_scenario
-    from crowdsim.world import World
+    from crowdsim.scenes.presets import make_scenario
+    from crowdsim.sim.world import World
 
     min_time = (0.1 if quick else 0.4) if min_time is None else min_time
     repeats = (2 if quick else 3) if repeats is None else repeats
@@ -653,8 +736,7 @@ def bench_env(quick: bool = False, persons_list: Iterable[int] = (), *, scenario
     """
     import gymnasium as gym
 
-    import crowdsim  # noqa: F401  (registers crowdsim/Crowd-v0)
-    from crowdsim.env import CrowdEnv
+    from crowdsim.env import CrowdEnv     # (its package's import registers crowdsim/Crowd-v0)
 
     steps = (200 if quick else 1500) if steps is None else steps
     rows, notes = [], []

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from detector.drow import write_recording
+from detector.data.drow import write_recording
 
 
 def drow_like(rng: np.random.Generator, scans: int, beams: int = 450) -> np.ndarray:

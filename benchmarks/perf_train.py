@@ -11,7 +11,7 @@ included, interleaved step by step in this process:
   scans per step;
 * **shipped**: the shipped recipe's step (the Makefile's ``make models``): ``--chunks`` chunks of
   ``--sequence`` consecutive scans streamed with the template carried
-  (:meth:`detector.models.DrSpaam.forward_frames`), the loss on every scan after ``--burn-in``, the
+  (:meth:`detector.nets.models.DrSpaam.forward_frames`), the loss on every scan after ``--burn-in``, the
   first ``--freeze-blocks`` conv blocks frozen: ``chunks * (sequence - burn_in)`` supervised scans.
 
 The inputs are random cutouts and labels (the time does not depend on their values). Prints the median
@@ -26,8 +26,8 @@ import time
 import numpy as np
 import torch
 
-from detector.detector import build_model
-from detector.loss import detection_loss
+from detector.runtime.modelfile import build_model
+from detector.nets.loss import detection_loss
 
 
 def _batch(gen: torch.Generator, B: int, N: int, T: int, M: int):

@@ -3,18 +3,18 @@
 Run: ``python -m benchmarks.suite_size [--suite large] [--methods DROW3,legs] [--target 2] [--bootstrap 400]
 [--seed 0] [--cost-methods DR-SPAAM,DROW3,DROW,legs] [--cost-recordings 2] [--strides 1,2,3,4,5] [--json out.json]``
 
-Why: the bench's intervals are a cluster bootstrap over recordings (:mod:`detector.intervals`), and on
+Why: the bench's intervals are a cluster bootstrap over recordings (:mod:`detector.eval.intervals`), and on
 DROW-like scenes (about one person a scan) they are wide. The issue asks for a suite whose AP0.5 intervals
 lie within 2 points either side; this script measures how large that suite is, instead of guessing.
 
 Method:
 
 * Every ``--methods`` detector runs once on ``--suite`` at stride 1, exactly as in ``crowdsim-bench``
-  (:func:`benchmarks.bench.run_method`, :func:`benchmarks.bench.score`; persons hit by fewer than
+  (:func:`benchmarks.bench.methods.run_method`, :func:`benchmarks.bench.scoring.score`; persons hit by fewer than
   ``--min-beams`` beams are don't-care).
 * The spread of a suite of ``n`` recordings of the same kind of scenes is estimated by the m-out-of-n
   bootstrap: ``n`` of the suite's ``G`` recordings drawn with replacement (``n`` may exceed ``G``), every
-  draw scored exactly as the bench scores a resample (:func:`detector.intervals.bootstrap_scores`). The
+  draw scored exactly as the bench scores a resample (:func:`detector.eval.intervals.bootstrap_scores`). The
   half-width "either side" is ``max(AP - lo, hi - AP)`` of the 95 % percentile interval.
 * Sizes are tried by doubling from ``G / 4`` until every sizing method is within ``--target`` points, then
   bisected to 5 %. Beside each measured half-width the script prints the square-root law's
@@ -39,7 +39,12 @@ from typing import Sequence
 
 import numpy as np
 
-from benchmarks import bench
+from benchmarks.bench.methods import Detections, Method, default_methods, run_method
+from benchmarks.bench.scoring import GroundTruth, detection_recordings, ground_truth, score
+from benchmarks.bench.suite import BURN_IN, default_cache_dir, open_suite, suite_sequences
+from crowdsim.sensor.scanner import get_scanner
+from detector.eval.evaluation import DEFAULT_MIN_BEAMS
+from detector.runtime.protocol import is_stateless
 
 PROG = "benchmarks.suite_size"
 
@@ -56,7 +61,7 @@ def half_width(est: float, samples: np.ndarray) -> float:
 def draws(num_recordings: int, n: int, num_resamples: int, seed: int) -> np.ndarray:
     """``(B, G)`` counts: ``n`` recordings drawn with replacement from ``G`` in each of ``B`` resamples, seeded
     by ``(seed, n)``: the same draws for a size, whatever sizes were tried before."""
-    from detector.intervals import resample_counts
+    from detector.eval.intervals import resample_counts
 
     return resample_counts(num_recordings, num_resamples, [seed, n], draws=n)
 
@@ -64,15 +69,15 @@ def draws(num_recordings: int, n: int, num_resamples: int, seed: int) -> np.ndar
 class Sizer:
     """The AP0.5 half-width of a suite of ``n`` recordings, for one method's detections on the suite."""
 
-    def __init__(self, res, dets: bench.Detections, seqs: Sequence[bench.BenchSequence], min_beams: int):
-        rec_of_frame, self.counted = bench.recording_groups(seqs, min_beams)
-        self.group = bench.detection_recordings(dets, rec_of_frame)
+    def __init__(self, res, dets: Detections, gt: GroundTruth):
+        self.counted = gt.counted_per_recording()
+        self.group = detection_recordings(dets, gt.recording)
         self.curve = res[0.5].curve
         self.ap = float(res[0.5].ap)
-        self.num_recordings = len(seqs)
+        self.num_recordings = gt.num_recordings
 
     def __call__(self, n: int, num_resamples: int, seed: int) -> float:
-        from detector.intervals import bootstrap_scores
+        from detector.eval.intervals import bootstrap_scores
 
         counts = draws(self.num_recordings, n, num_resamples, seed)
         return 100.0 * half_width(self.ap, bootstrap_scores(self.curve, self.group, self.counted, counts)[:, 0])
@@ -118,8 +123,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--target", type=float, default=2.0, help="AP0.5 points either side of the estimate")
     p.add_argument("--bootstrap", type=int, default=400, help="resamples per size tried")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--min-beams", type=int, default=bench.DEFAULT_MIN_BEAMS)
-    p.add_argument("--burn-in", type=int, default=bench.BURN_IN)
+    p.add_argument("--min-beams", type=int, default=DEFAULT_MIN_BEAMS)
+    p.add_argument("--burn-in", type=int, default=BURN_IN)
     p.add_argument("--cache", type=Path, default=None, help="the bench's suite cache (default: its own)")
     p.add_argument("--json", type=Path, default=None, help="write the figures here too")
     return p
@@ -129,22 +134,20 @@ def _names(text: str) -> list[str]:
     return [m.strip() for m in text.split(",") if m.strip()]
 
 
-def _run_one(m: bench.Method, seqs, beam_angles, scan_period, min_beams: int):
-    """``m`` streamed over ``seqs`` at stride 1 as the bench does: (detector, detections, scores, wall s)."""
+def _run_one(m: Method, seqs, gt: GroundTruth, beam_angles, scan_period):
+    """``m`` streamed over ``seqs`` at stride 1 and scored against their ground truth ``gt`` as the bench does:
+    (detector, detections, scores, wall s)."""
     det = m.build("float32", "cpu", beam_angles, scan_period)
-    dets = bench.Detections()
     t0 = time.perf_counter()
-    bench.run_method(det, seqs, 1, 0, dets, lambda k: None)
+    dets = run_method(det, seqs, 1, 0, lambda k: None)
     wall = time.perf_counter() - t0
-    gt = bench.ground_truth_arrays(seqs, min_beams)
-    res = bench.score(dets, *gt, num_frames=sum(len(s.annotated_rows) for s in seqs))
-    return det, dets, res, wall
+    return det, dets, score(dets, gt), wall
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     """Every option checked (one line naming the option and value otherwise); adds ``strides`` (sorted ints)
     and the shipped ``sizing`` and ``costing`` methods."""
-    from detector._checks import UsageError, check_int, check_output_file
+    from detector.cli import UsageError, check_int, check_output_file
 
     args = _parser().parse_args(argv)
     for opt in ("cost_recordings", "bootstrap", "seed", "min_beams", "burn_in"):
@@ -161,8 +164,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         raise UsageError(f"--strides = {text!r}: positive integers, e.g. 1,2,3,4,5")
     if args.json is not None:
         check_output_file("--json", args.json, suffix=".json")
-    args.sizing = bench.default_methods(_names(args.methods))
-    args.costing = bench.default_methods(_names(args.cost_methods)) if args.cost_methods else []
+    args.sizing = default_methods(_names(args.methods))
+    args.costing = default_methods(_names(args.cost_methods)) if args.cost_methods else []
     return args
 
 
@@ -170,10 +173,11 @@ def measure_widths(seqs, args, beam_angles, scan_period) -> dict:
     """Each sizing method run once, then the size search: ``{"methods": {name: figures}, "recordings_needed":
     n or None, "recordings_needed_by_sqrt_law": {name: n}}``, printed as it goes."""
     G = len(seqs)
+    gt = ground_truth(seqs, args.min_beams)
     sizers, out = {}, {"methods": {}}
     for m in args.sizing:
-        _, dets, res, wall = _run_one(m, seqs, beam_angles, scan_period, args.min_beams)
-        sizers[m.name] = Sizer(res, dets, seqs, args.min_beams)
+        _, dets, res, wall = _run_one(m, seqs, gt, beam_angles, scan_period)
+        sizers[m.name] = Sizer(res, dets, gt)
         full = sizers[m.name](G, args.bootstrap, args.seed)
         print(f"  {m.name}: AP0.5 {100 * sizers[m.name].ap:.1f} on the suite, +-{full:.1f} at its {G} "
               f"recordings ({wall:.0f} s)", flush=True)
@@ -215,10 +219,10 @@ def measure_cost(seqs, args, n_star: int | None, beam_angles, scan_period) -> di
     sub = seqs[:args.cost_recordings]
     print(f"\ncost, measured on {len(sub)} recordings at stride 1 (float32, cpu, {torch.get_num_threads()} "
           "torch threads):")
-    out, total = {}, 0.0
+    out, total, gt = {}, 0.0, ground_truth(sub, args.min_beams)
     for m in args.costing:
-        det, _, _, wall = _run_one(m, sub, beam_angles, scan_period, args.min_beams)
-        once = bench.is_stateless(det)
+        det, _, _, wall = _run_one(m, sub, gt, beam_angles, scan_period)
+        once = is_stateless(det)
         per_rec, runs = wall / len(sub), 1 if once else len(args.strides)
         est = None if n_star is None else per_rec * n_star * runs
         total += est or 0.0
@@ -234,14 +238,14 @@ def measure_cost(seqs, args, n_star: int | None, beam_angles, scan_period) -> di
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from detector._cli import run_main
-    from detector.jsonio import write_json_atomic
+    from detector.cli import run_main
+    from detector.data.jsonio import write_json_atomic
 
     def body(argv) -> int:
         args = parse_args(argv)
-        suite, seqs = bench.suite_sequences(bench.open_suite(args.suite), args.cache or bench.default_cache_dir(),
-                                            max_scans=None, burn_in=args.burn_in, progress=False)
-        scanner = bench.get_scanner("drow")
+        suite, seqs = suite_sequences(open_suite(args.suite), args.cache or default_cache_dir(),
+                                      max_scans=None, burn_in=args.burn_in, progress=False)
+        scanner = get_scanner("drow")
         angles, period = scanner.beam_angles(), scanner.scan_period
         scored = sum(len(s.annotated_rows) for s in seqs)
         print(f"{PROG}: {suite.label()}: {len(seqs)} recordings, {scored} scored scans; sizing on "

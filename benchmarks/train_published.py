@@ -36,8 +36,8 @@ def recipe_argv(data: str, out: str, device: str, extra: list[str]) -> list[str]
 
 
 def main(argv=None) -> int:
-    from detector import train as T
-    from detector._cli import run_main
+    from detector.train import trainer as T
+    from detector.cli import run_main
 
     def body(argv) -> int:
         p = argparse.ArgumentParser(prog="python -m benchmarks.train_published",
@@ -87,7 +87,7 @@ def _device_name(device: str) -> str:
 
     if device.startswith("cuda") and torch.cuda.is_available():
         return torch.cuda.get_device_name(torch.device(device))
-    from detector._cli import torch_summary
+    from detector.cli import torch_summary
 
     return torch_summary(torch.device(device))
 

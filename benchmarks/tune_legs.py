@@ -1,6 +1,6 @@
-"""Tune the leg detector's parameters (:class:`detector.legs.LegParams`) with Optuna on a validation split.
+"""Tune the leg detector's parameters (:class:`detector.runtime.legs.LegParams`) with Optuna on a validation split.
 
-Run (the commands that produced the shipped defaults, :data:`detector.legs.TUNED_WITH`)::
+Run (the commands that produced the shipped defaults, :data:`detector.runtime.legs.TUNED_WITH`)::
 
     crowdsim-generate data/legs --recordings 8 --scans 200 --split 0,1,0 --annotate all --robot mixed \\
         --scenarios hall,corridor,crossing,doorway,aisle --min-beams 0 --seed 5 --workers 1
@@ -9,7 +9,7 @@ Run (the commands that produced the shipped defaults, :data:`detector.legs.TUNED
 Never point it at the bench suite: the suite is for scoring, and tuning on it would tune to it. The
 objective is the bench's own: AP0.5 of the DROW protocol over every annotated scan of the split, persons
 hit by fewer than ``--min-beams`` beams (default 3, as ``crowdsim-bench``) don't-care. Optuna's seeded TPE
-sampler searches :data:`detector.legs.SEARCH_SPACE`; trial 0 is :data:`START` (fixed, so that rerunning the command
+sampler searches :data:`detector.runtime.legs.SEARCH_SPACE`; trial 0 is :data:`START` (fixed, so that rerunning the command
 gives the same result whatever the current defaults). Single-threaded and deterministic for a given seed and data.
 It prints the best AP0.5, that of trial 0 and of the current defaults, and the fields to paste into ``LegParams``.
 """
@@ -25,25 +25,27 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.bench import Detections, ground_truth_arrays, load_sequences, score
-from crowdsim.scanner import get_scanner
-from detector.legs import SEARCH_SPACE, LegParams, detect_legs
+from benchmarks.bench.methods import Detections
+from benchmarks.bench.scoring import GroundTruth, ground_truth, score
+from benchmarks.bench.suite import load_sequences
+from crowdsim.sensor.scanner import get_scanner
+from detector.runtime.legs import SEARCH_SPACE, LegParams, detect_legs
 
 
 def objective_data(root: Path, split: str, min_beams: int):
-    """The split's annotated scans and the bench-style ground truth arrays."""
+    """The split's recordings, their annotated scans and the bench's ground truth of them."""
     seqs = load_sequences(root / split, with_beams=True)
     scans = [s.scans[s.annotated_rows] for s in seqs]
-    return seqs, np.concatenate(scans), ground_truth_arrays(seqs, min_beams)
+    return seqs, np.concatenate(scans), ground_truth(seqs, min_beams)
 
 
-def ap_of(params: LegParams, scans: np.ndarray, gt, phi: np.ndarray, radius: float = 0.5) -> float:
+def ap_of(params: LegParams, scans: np.ndarray, gt: GroundTruth, phi: np.ndarray, radius: float = 0.5) -> float:
     """AP at ``radius`` of the leg detector with ``params`` on ``scans (S, N)`` against ``gt``."""
     cos, sin, inc = np.cos(phi), np.sin(phi), float((phi[-1] - phi[0]) / (phi.size - 1))
     dets = Detections()
     for s in scans:
         dets.add(*detect_legs(s, cos, sin, inc, params))
-    res = score(dets, *gt, num_frames=len(scans))[radius].ap
+    res = score(dets, gt)[radius].ap
     return -1.0 if res is None or math.isnan(res) else float(res)
 
 
@@ -107,7 +109,7 @@ def main(argv=None) -> int:
     if scans.shape[1] != phi.size:
         print(f"tune_legs: error: {a.data}: scans have {scans.shape[1]} beams, the DROW scanner {phi.size}", file=sys.stderr)
         return 2
-    print(f"{len(seqs)} recordings, {len(scans)} annotated scans, {int((~gt[2]).sum())} counted persons "
+    print(f"{len(seqs)} recordings, {len(scans)} annotated scans, {gt.num_counted} counted persons "
           f"(min beams {a.min_beams}); {a.trials} trials, seed {a.seed}")
     t0 = time.perf_counter()
     best, study = tune(scans, gt, phi, a.trials, a.seed)

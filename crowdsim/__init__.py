@@ -8,8 +8,8 @@ __version__ = "0.2.0"
 
 import gymnasium as _gym
 
-from crowdsim.ground_truth import AgentClass, GroundTruth, Part
-from crowdsim.scanner import PRESETS as SCANNER_PRESETS, ScannerSpec, get_scanner
+from crowdsim.sensor.ground_truth import AgentClass, GroundTruth, Part
+from crowdsim.sensor.scanner import PRESETS as SCANNER_PRESETS, ScannerSpec, get_scanner
 
 if "crowdsim/Crowd-v0" not in _gym.registry:
     _gym.register(id="crowdsim/Crowd-v0", entry_point="crowdsim.env:CrowdEnv", max_episode_steps=500)

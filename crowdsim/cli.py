@@ -3,7 +3,7 @@
 Example::
 
     crowdsim-sim --scenario hall --seconds 30 --rerun run.rrd --png scene.png
-    crowdsim-sim --scenario hall --seconds 30 --mcap run.mcap      # a ROS 2 bag (crowdsim.ros2)
+    crowdsim-sim --scenario hall --seconds 30 --mcap run.mcap      # a ROS 2 bag (crowdsim.io.ros2)
 
 Bad input (unknown scenario or scanner, unreadable file, bad numbers) prints one line naming the problem
 and exits with status 2, without a traceback.
@@ -22,7 +22,7 @@ PROG = "crowdsim-sim"
 
 
 def _parser() -> argparse.ArgumentParser:
-    from detector._cli import ArgumentParser
+    from detector.cli import ArgumentParser
 
     p = ArgumentParser(prog=PROG, description=__doc__.split("\n")[0].replace("``", ""))
     p.add_argument("--scenario", default="hall",
@@ -34,7 +34,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--rerun", type=Path, default=None, metavar="RUN.rrd", help="write a rerun recording here")
     p.add_argument("--png", type=Path, default=None, metavar="SCENE.png", help="save a top-down image of the last scan")
     p.add_argument("--mcap", type=Path, default=None, metavar="RUN.mcap",
-                   help="write a ROS 2 bag (LaserScan, odometry, TF, ground truth; see crowdsim.ros2) here")
+                   help="write a ROS 2 bag (LaserScan, odometry, TF, ground truth; see crowdsim.io.ros2) here")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return p
 
@@ -45,7 +45,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     Raises:
         UsageError: naming the option and the value.
     """
-    from detector._checks import check_int, check_number, check_output_file
+    from detector.cli import check_int, check_number, check_output_file
 
     args = _parser().parse_args(argv)
     check_number("--seconds", args.seconds, lo=0.0, lo_open=True)
@@ -72,7 +72,7 @@ def _summary_table(rows: list[tuple[str, np.ndarray]]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from detector._cli import run_main
+    from detector.cli import run_main
 
     return run_main(PROG, _run, argv, interrupted="the rerun recording so far is closed and readable")
 
@@ -83,8 +83,8 @@ def _run(argv: Sequence[str] | None) -> int:
     from tqdm import tqdm
 
     from crowdsim.env import make_world
-    from crowdsim.ground_truth import NO_OBJECT, AgentClass
-    from crowdsim.scanner import get_scanner
+    from crowdsim.sensor.ground_truth import NO_OBJECT, AgentClass
+    from crowdsim.sensor.scanner import get_scanner
 
     scanner = get_scanner(args.scanner)
     world = make_world(args.scenario, scanner, seed=args.seed, num_pedestrians=args.pedestrians)
@@ -95,12 +95,12 @@ def _run(argv: Sequence[str] | None) -> int:
           f"pedestrians), scanner {scanner.name}, {steps} scans ({steps * scanner.scan_period:.2f} s)", flush=True)
     recorder = None
     if args.rerun is not None:
-        from crowdsim.recording import SimRecorder
+        from crowdsim.io.recording import SimRecorder
 
         recorder = SimRecorder(args.rerun, fov=scanner.fov)
     bag = None
     if args.mcap is not None:
-        from crowdsim.ros2 import McapBagFile
+        from crowdsim.io.ros2 import McapBagFile
 
         bag = McapBagFile(args.mcap, world, {"scenario": str(args.scenario), "seed": str(args.seed),
                                              "command": "crowdsim-sim"})
@@ -152,7 +152,7 @@ def _run(argv: Sequence[str] | None) -> int:
     if bag is not None:
         print(f"ROS 2 bag: {args.mcap} (ros2 bag play --clock {args.mcap}; or open it in Foxglove)")
     if args.png is not None:
-        from crowdsim.render import render_scene
+        from crowdsim.io.render import render_scene
 
         render_scene(world, scan, gt, path=args.png, annotate_image=True)
         print(f"image of the last scan: {args.png}")

@@ -10,42 +10,15 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from crowdsim.ground_truth import GroundTruth
-from crowdsim.scanner import ScannerSpec, get_scanner
-
-
-def resolve_scenario(scenario: Any, seed: int = 0, num_pedestrians: int | None = None):
-    """A Scenario from a preset name, a scenario ``.toml`` file or a Scenario object.
-
-    A preset is built with ``make_scenario(name, seed, num_pedestrians)`` (its layout varies with the seed);
-    a shipped example (``lobby``, ``care_aisle``: :func:`crowdsim.scenario.example_scenarios`), a file or an
-    object keeps its own crowd unless ``num_pedestrians`` is given (``Scenario.with_pedestrians``: the first
-    ``n``, or extra random walkers drawn from ``seed``). Unknown names raise ScenarioError naming the
-    presets and examples; bad files raise ScenarioError naming the file and field.
-    """
-    from crowdsim import scenario as mod  # the world modules import pymunk: keep `import crowdsim` light
-
-    if isinstance(scenario, mod.Scenario):
-        scn = scenario
-    else:
-        key = str(scenario)
-        if key in mod.SCENARIO_PRESETS:
-            return mod.make_scenario(key, seed=seed, num_pedestrians=num_pedestrians)
-        examples = mod.example_scenarios()
-        p = examples.get(key, Path(key))
-        if p.suffix not in (".toml", ".json") and not p.exists():
-            raise mod.ScenarioError(f"unknown scenario {key!r}: use a preset {sorted(mod.SCENARIO_PRESETS)}, a "
-                                    f"shipped example {sorted(examples)} or a scenario .toml/.json file")
-        scn = mod.load_scenario(p)
-    if num_pedestrians is not None:
-        scn = scn.with_pedestrians(num_pedestrians, seed=seed)
-    return scn
+from crowdsim.sensor.ground_truth import GroundTruth
+from crowdsim.sensor.scanner import ScannerSpec, get_scanner
 
 
 def make_world(scenario: Any = "hall", scanner: str | Path | ScannerSpec = "drow", seed: int = 0,
                num_pedestrians: int | None = None):
-    """A fresh :class:`~crowdsim.world.World` for a scenario (name, file or object) and scanner (name, file or spec)."""
-    from crowdsim.world import World
+    """A fresh :class:`~crowdsim.sim.world.World` for a scenario (name, file or object) and scanner (name, file or spec)."""
+    from crowdsim.scenes.presets import resolve_scenario  # the world modules import pymunk: keep `import crowdsim` light
+    from crowdsim.sim.world import World
 
     return World(resolve_scenario(scenario, seed, num_pedestrians), scanner=get_scanner(scanner), seed=seed)
 
@@ -158,7 +131,7 @@ class CrowdEnv(gym.Env):
 
     ## Information
 
-    `info` holds `ground_truth` (the scan's exact :class:`~crowdsim.ground_truth.GroundTruth`, laser
+    `info` holds `ground_truth` (the scan's exact :class:`~crowdsim.sensor.ground_truth.GroundTruth`, laser
     frame), `time` (s), `distance_to_goal` (m), `min_distance_to_person` (m, robot edge to nearest torso),
     `collision` and `goal_reached` (bools), and `reward_terms` (the reward's four parts; zeros at reset).
     The current `World` is `env.unwrapped.world` (rebuilt on every reset), the goal (world frame)
@@ -167,7 +140,7 @@ class CrowdEnv(gym.Env):
     ## Rendering
 
     `render_mode="rgb_array"`: a top-down uint8 `(H, W, 3)` image of the last scan (numpy raster, no display;
-    see :mod:`crowdsim.render`): walls and pillars, legs, walking aids, torsos faintly in class colours, the
+    see :mod:`crowdsim.io.render`): walls and pillars, legs, walking aids, torsos faintly in class colours, the
     robot with its heading, the scan points coloured by what each beam hit, and the goal.
     `metadata["render_fps"]` is the DROW scan rate (12.5 Hz).
 
@@ -301,7 +274,7 @@ class CrowdEnv(gym.Env):
             return None
         if self.world is None or self._last is None:
             raise gym.error.ResetNeeded("CrowdEnv.render() called before reset()")
-        from crowdsim.render import TopDownRenderer, scene_arrays
+        from crowdsim.io.render import TopDownRenderer, scene_arrays
 
         scan, gt = self._last
         scene = scene_arrays(self.world, scan, gt)

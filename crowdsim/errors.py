@@ -4,8 +4,8 @@
   preset) and the field, e.g. ``lobby.toml: pedestrians[3].start = (1.0, 2.0): is inside a wall``.
 * :class:`ScannerError`: a scanner file or preset that cannot be built, naming the file and the field.
 
-Data-set errors are the detector layer's (:class:`detector.drow.DrowFormatError`,
-:class:`detector.manifest.DatasetError`), since the DROW format lives there.
+Data-set errors are the detector layer's (:class:`detector.data.drow.DrowFormatError`,
+:class:`detector.data.manifest.DatasetError`), since the DROW format lives there.
 """
 from __future__ import annotations
 

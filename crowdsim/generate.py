@@ -7,9 +7,9 @@ a mostly moving robot, DROW's sparse annotation)::
 
 writes::
 
-    data/sim/{train,val,test}/<name>.bag.{csv,wp,wa,wc,odom2}   DROW files (detector.drow writes them)
+    data/sim/{train,val,test}/<name>.bag.{csv,wp,wa,wc,odom2}   DROW files (detector.data.drow writes them)
     data/sim/{train,val,test}/<name>.bag.labels.npz             per-beam labels (sidecar, see below)
-    data/sim/{train,val,test}/<name>.bag.mcap                   with --mcap: a ROS 2 bag (crowdsim.ros2)
+    data/sim/{train,val,test}/<name>.bag.mcap                   with --mcap: a ROS 2 bag (crowdsim.io.ros2)
     data/sim/manifest.json                                      configuration, seeds, version, counts
     data/sim/run_log.json                                       run details: workers, backend, host, timings
 
@@ -18,7 +18,7 @@ Determinism: recording ``i`` is simulated from ``np.random.SeedSequence(seed, sp
 so every data file and ``manifest.json`` are byte-identical whatever ``--workers`` or ``--backend``; only
 ``run_log.json`` differs between runs.
 
-Resuming: a recording is complete once its ``.csv`` exists (detector.drow writes it last, every file
+Resuming: a recording is complete once its ``.csv`` exists (detector.data.drow writes it last, every file
 atomically). Re-running the same command skips complete recordings and simulates the rest; the result
 is byte-identical to an uninterrupted run. A different configuration in the same folder is refused.
 
@@ -33,14 +33,14 @@ The sidecar ``<name>.bag.labels.npz`` (S scans, N beams, M candidate agents)::
 
     seqs (S,) int64, times (S,) float64          as in the .csv
     beam_object (S, N) int64                     id of the agent each beam hit, -1 for walls / no return
-    beam_part (S, N) int8                        crowdsim.ground_truth.Part of each beam
-    beam_return (S, N) int8                      crowdsim.ground_truth.ReturnCause: returned, or why not
+    beam_part (S, N) int8                        crowdsim.sensor.ground_truth.Part of each beam
+    beam_return (S, N) int8                      crowdsim.sensor.ground_truth.ReturnCause: returned, or why not
                                                  (nothing in range, too dark or far, glass, random dropout)
     num_agents () int64                          agents in the world (pedestrians, walker and wheelchair users)
     scenario_seed () int64                       the scenario seed the layout was built from
     robot_moving () bool                         whether the robot followed waypoints (else parked)
     scanner_pose (S, 3) float64                  true scanner pose (x, y, theta); the .odom2 holds odometry
-                                                 (with crowdsim.robot.OdometryNoise's default drift)
+                                                 (with crowdsim.sim.robot.OdometryNoise's default drift)
     annotated_seqs (A,) int64                    the annotated scans
     agent_seq (M,) int64                         for every agent in view on an annotated scan: its scan,
     agent_id (M,) int64, agent_class (M,) int8   id, AgentClass,
@@ -73,18 +73,18 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from crowdsim.gait import leg_radius_at
-from crowdsim.ground_truth import DROW_SUFFIX, AgentClass
-from crowdsim.robot import OdometryNoise
-from crowdsim.scanner import ScannerSpec, get_scanner
-from detector._checks import UsageError
-from detector.jsonio import write_json_atomic
-from detector.manifest import MANIFEST_FILE, PLAN_FILE, dataset_problems, recording_checksums, recording_files
+from crowdsim.sim.gait import leg_radius_at
+from crowdsim.sensor.ground_truth import DROW_SUFFIX, AgentClass
+from crowdsim.sim.robot import OdometryNoise
+from crowdsim.sensor.scanner import ScannerSpec, get_scanner
+from detector.cli import UsageError
+from detector.data.jsonio import write_json_atomic
+from detector.data.drow import SPLITS
+from detector.data.manifest import MANIFEST_FILE, PLAN_FILE, dataset_problems, recording_checksums, recording_files
+from detector.data.sidecar import LABELS_SUFFIX, labels_bytes, read_labels
 
 PROG = "crowdsim-generate"
 MANIFEST_FORMAT = "crowdsim-generate/1"
-SPLITS = ("train", "val", "test")
-SIDECAR_SUFFIX = "labels.npz"
 MCAP_SUFFIX = "mcap"                     # with --mcap: <name>.bag.mcap, the recording as a ROS 2 bag
 ANNOTATE_MODES = ("drow", "all")
 ROBOT_MODES = ("parked", "moving", "mixed")
@@ -178,7 +178,7 @@ class GenerateConfig:
         min_beams: agents hit by fewer beams are not written to the DROW files.
         annotate_range: agents farther from the scanner are not annotated (DROW: 15 m).
         randomisation: :class:`Randomisation`.
-        mcap: also write each recording as a ROS 2 bag ``<name>.bag.mcap`` (:mod:`crowdsim.ros2`), beside
+        mcap: also write each recording as a ROS 2 bag ``<name>.bag.mcap`` (:mod:`crowdsim.io.ros2`), beside
             its DROW files and written with them.
     """
 
@@ -311,17 +311,10 @@ def _recording_name(index: int, scenario: str) -> str:
     return f"sim_{index:05d}_{safe}"
 
 
-def _scenario_source(scenario: str) -> str:
-    # Workers (a Ray worker especially) may run in another folder: give them absolute file paths.
-    from crowdsim.scenario import SCENARIO_PRESETS, example_scenarios
-
-    if scenario in SCENARIO_PRESETS:
-        return scenario
-    return str(example_scenarios().get(scenario, Path(scenario)).resolve())
-
-
 def plan_recordings(config: GenerateConfig) -> list[RecordingPlan]:
     """The plan of every recording, in index order (train first, then val, then test)."""
+    from crowdsim.scenes.presets import scenario_source
+
     base = config.scanner_spec()
     plans = []
     index = 0
@@ -337,7 +330,7 @@ def plan_recordings(config: GenerateConfig) -> list[RecordingPlan]:
             scanner = base.replace(**{k: v for k, v in (("noise_sigma", params["noise"]), ("range_bias", params["bias"]),
                                                         ("dropout_prob", params["dropout"])) if v is not None})
             plans.append(RecordingPlan(index=index, name=_recording_name(index, scenario), split=split, scenario=scenario,
-                                       scenario_source=_scenario_source(scenario),
+                                       scenario_source=scenario_source(scenario),
                                        scenario_seed=scenario_seed, world_seed=world_seed, moving=moving, params=params,
                                        num_scans=config.scans, annotate=config.annotate, min_beams=config.min_beams,
                                        annotate_range=config.annotate_range, scanner=scanner, mcap=config.mcap))
@@ -356,13 +349,13 @@ def _attempt_seed(scenario_seed: int, attempt: int) -> int:
 
 
 def build_scenario(plan: RecordingPlan):
-    """The randomised :class:`~crowdsim.scenario.Scenario` of a recording and the scenario seed it was built from.
+    """The randomised :class:`~crowdsim.sim.scenario.Scenario` of a recording and the scenario seed it was built from.
 
     A preset can fail to place its crowd for some seeds (a full map); then the next seed derived from the
     drawn one is tried (``SeedSequence([scenario_seed, attempt])``), deterministically, so the recording is
     still a function of the plan alone. The density is applied to the crowd size of each attempt's layout.
     """
-    from crowdsim.env import resolve_scenario
+    from crowdsim.scenes.presets import resolve_scenario
 
     density = plan.params.get("density")
     last: Exception | None = None
@@ -394,11 +387,11 @@ def _apply_scenario_params(scn, plan: RecordingPlan):
 
 
 def simulate_recording(plan: RecordingPlan, tick: Callable[[int], None] | None = None) -> dict[str, Any]:
-    """Simulate one recording; returns the arrays for :func:`detector.drow.write_recording` and the sidecar.
+    """Simulate one recording; returns the arrays for :func:`detector.data.drow.write_recording` and the sidecar.
 
     ``tick(1)`` is called after every simulated scan (progress).
     """
-    from crowdsim.world import World
+    from crowdsim.sim.world import World
 
     scenario, scenario_seed = build_scenario(plan)
     world = World(scenario, scanner=plan.scanner, seed=plan.world_seed, odometry_noise=OdometryNoise())
@@ -420,9 +413,9 @@ def simulate_recording(plan: RecordingPlan, tick: Callable[[int], None] | None =
     agents: dict[str, list] = {k: [] for k in ("seq", "id", "cls", "rphi", "beams")}
     bag = bag_bytes = None
     if plan.mcap:
-        from crowdsim.ros2 import McapBagWriter
+        from crowdsim.io.ros2 import McapBagWriter
 
-        bag_bytes = io.BytesIO()    # written with the DROW files (atomically, by detector.drow)
+        bag_bytes = io.BytesIO()    # written with the DROW files (atomically, by detector.data.drow)
         bag = McapBagWriter.for_world(bag_bytes, world, {
             "recording": plan.name, "split": plan.split, "scenario": plan.scenario,
             "scenario_seed": str(scenario_seed), "world_seed": str(plan.world_seed)})
@@ -482,7 +475,7 @@ def run_recording(plan: RecordingPlan, out_dir: str, tick: Callable[[int], None]
     :class:`RecordingFailed` naming the recording (its message survives pickling to the parent).
     ``tick(1)`` is called after every simulated scan.
     """
-    from detector import drow
+    from detector.data import drow
 
     t0 = time.perf_counter()
     try:
@@ -491,7 +484,7 @@ def run_recording(plan: RecordingPlan, out_dir: str, tick: Callable[[int], None]
         raise RecordingFailed(f"recording {plan.name} (scenario {plan.scenario!r}, scenario seed {plan.scenario_seed}, "
                               f"world seed {plan.world_seed}) failed: {type(e).__name__}: {e}") from None
     t1 = time.perf_counter()
-    extra = {SIDECAR_SUFFIX: drow.npz_bytes(data["sidecar"])}
+    extra = {LABELS_SUFFIX: labels_bytes(data["sidecar"])}
     if "mcap" in data:
         extra[MCAP_SUFFIX] = data["mcap"]
     drow.write_recording(Path(out_dir) / plan.split, plan.name, data["seqs"], data["times"], data["ranges"],
@@ -515,12 +508,12 @@ def _prefix(out: Path, plan: RecordingPlan) -> Path:
 
 def _is_complete(out: Path, plan: RecordingPlan) -> bool:
     pre = _prefix(out, plan)
-    suffixes = ("csv", "wp", "wa", "wc", "odom2", SIDECAR_SUFFIX) + ((MCAP_SUFFIX,) if plan.mcap else ())
+    suffixes = ("csv", "wp", "wa", "wc", "odom2", LABELS_SUFFIX) + ((MCAP_SUFFIX,) if plan.mcap else ())
     return all(Path(f"{pre}.{s}").is_file() for s in suffixes)
 
 
 def _remove_stale_temporaries(out: Path, plan: RecordingPlan) -> None:
-    """Temporaries an interrupted writer left behind (detector.drow's hidden ``.<file>.<pid>.<tag>.tmp``)."""
+    """Temporaries an interrupted writer left behind (detector.data.drow's hidden ``.<file>.<pid>.<tag>.tmp``)."""
     d = out / plan.split
     if d.is_dir():
         for t in d.glob(f".{plan.name}.bag.*.tmp"):
@@ -540,9 +533,7 @@ def _remove_altered(out: Path, say: Callable[[str], None]) -> None:
 
 def recording_counts(out: Path, plan: RecordingPlan) -> dict[str, int]:
     """Counts of a finished recording, read back from its sidecar (so a resumed run reports the same)."""
-    from detector import drow
-
-    sc = drow.read_sidecar(_prefix(out, plan), SIDECAR_SUFFIX)
+    sc = read_labels(_prefix(out, plan))
     w = sc["agent_written"]
     counts = {"scenario_seed": int(sc["scenario_seed"]), "robot": "moving" if bool(sc["robot_moving"]) else "parked",
               "agents": int(sc["num_agents"]), "scans": int(sc["seqs"].shape[0]),
@@ -646,57 +637,10 @@ def generate(out_dir: str | Path, config: GenerateConfig = GenerateConfig(), *, 
     record = _config_record(config)   # resolves the scanner (ValueError on a bad scanner file)
     plans = plan_recordings(config)
     try:
-        out.mkdir(parents=True, exist_ok=True)
-        _check_existing(out, record)
-        if not (out / MANIFEST_FILE).exists() and not (out / PLAN_FILE).exists():
-            # the planned recordings' names let readers say what an interrupted run has not written yet
-            write_json_atomic(out / PLAN_FILE, {**record, "recordings": [{"name": p.name, "split": p.split}
-                                                                         for p in plans]}, indent=1)
-        _remove_altered(out, say)
-        todo = [p for p in plans if not _is_complete(out, p)]
+        todo = _prepare_folder(out, record, plans, say)
         done_before = len(plans) - len(todo)
-        for p in todo:
-            _remove_stale_temporaries(out, p)
-        work_dir = out.resolve()   # workers may run in another folder (Ray)
-        timings: list[dict[str, Any]] = []
-
-        bar = None
-        if progress:
-            from tqdm import tqdm
-
-            bar = tqdm(total=config.recordings * config.scans, initial=done_before * config.scans, unit="scan",
-                       unit_scale=False, dynamic_ncols=True, desc=PROG, file=sys.stderr)
-            bar.set_postfix_str(f"recordings {done_before}/{len(plans)}")
-
-        ticked: dict[str, int] = {}       # scans simulated so far, per unfinished recording
-
-        def tick(name: str, n: int) -> None:
-            if name in ticked and bar is not None:
-                ticked[name] += n
-                bar.update(n)
-
-        def finished(t: dict[str, Any]) -> None:
-            timings.append(t)
-            if bar is not None:
-                bar.update(t["scans"] - ticked.pop(t["name"], 0))
-                bar.set_postfix_str(f"recordings {done_before + len(timings)}/{len(plans)}")
-            if on_done is not None:
-                on_done(t)
-
-        ticked.update({p.name: 0 for p in todo})
-        try:
-            if todo:
-                if backend == "ray":
-                    _run_ray(todo, work_dir, workers, ray_address, finished)
-                elif workers == 1:
-                    for p in todo:
-                        finished(run_recording(p, str(work_dir), lambda n, name=p.name: tick(name, n)))
-                else:
-                    _run_local(todo, work_dir, workers, finished, tick)
-        finally:
-            if bar is not None:
-                bar.close()
-
+        timings = _simulate(todo, out.resolve(), config, len(plans), done_before, backend=backend, workers=workers,
+                            ray_address=ray_address, progress=progress, on_done=on_done)
         manifest = _manifest(out, config, record, plans)
         write_json_atomic(out / MANIFEST_FILE, manifest, indent=1)
         if (out / PLAN_FILE).exists():
@@ -705,19 +649,88 @@ def generate(out_dir: str | Path, config: GenerateConfig = GenerateConfig(), *, 
         raise GenerateError(_os_error_message(e, out)) from e
     except RecordingFailed as e:
         raise GenerateError(f"{e}; finished recordings are kept") from e
-    t_end = time.time()
-    sim_scans = sum(t["scans"] for t in timings)
-    run_log = {"backend": backend, "workers": workers, "ray_address": ray_address, "host": socket.gethostname(),
-               "python": platform.python_version(), "platform": platform.platform(),
-               "started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(t_start)),
-               "wall_s": t_end - t_start, "recordings_simulated": len(timings), "recordings_skipped": done_before,
-               "scans_simulated": sim_scans, "scans_per_s": sim_scans / (t_end - t_start) if t_end > t_start else None,
-               "recordings": sorted(timings, key=lambda t: t["name"])}
+    run_log = _run_log(timings, t_start, time.time(), done_before, backend, workers, ray_address)
     try:
         write_json_atomic(out / "run_log.json", run_log, indent=1)
     except OSError as e:
         raise GenerateError(_os_error_message(e, out)) from e
     return GenerateResult(manifest=manifest, run_log=run_log, plans=plans)
+
+
+def _prepare_folder(out: Path, record: dict[str, Any], plans: list[RecordingPlan],
+                    say: Callable[[str], None]) -> list[RecordingPlan]:
+    """Make ``out`` ready to (re)simulate into and return the plans still to simulate: the folder is created,
+    a clashing configuration refused, the plan file written on a fresh start, altered recordings removed
+    (``say`` tells which) and the unfinished ones' temporaries deleted. OSError passes through."""
+    out.mkdir(parents=True, exist_ok=True)
+    _check_existing(out, record)
+    if not (out / MANIFEST_FILE).exists() and not (out / PLAN_FILE).exists():
+        # the planned recordings' names let readers say what an interrupted run has not written yet
+        write_json_atomic(out / PLAN_FILE, {**record, "recordings": [{"name": p.name, "split": p.split}
+                                                                     for p in plans]}, indent=1)
+    _remove_altered(out, say)
+    todo = [p for p in plans if not _is_complete(out, p)]
+    for p in todo:
+        _remove_stale_temporaries(out, p)
+    return todo
+
+
+def _simulate(todo: list[RecordingPlan], work_dir: Path, config: GenerateConfig, n_plans: int, done_before: int,
+              *, backend: str, workers: int, ray_address: str | None, progress: bool,
+              on_done: Callable[[dict[str, Any]], None] | None) -> list[dict[str, Any]]:
+    """Simulate the recordings ``todo`` into ``work_dir`` (absolute: workers may run in another folder, Ray)
+    on the chosen backend, with the progress bar; returns their timing records in the order they finished."""
+    timings: list[dict[str, Any]] = []
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=config.recordings * config.scans, initial=done_before * config.scans, unit="scan",
+                   unit_scale=False, dynamic_ncols=True, desc=PROG, file=sys.stderr)
+        bar.set_postfix_str(f"recordings {done_before}/{n_plans}")
+
+    ticked: dict[str, int] = {}       # scans simulated so far, per unfinished recording
+
+    def tick(name: str, n: int) -> None:
+        if name in ticked and bar is not None:
+            ticked[name] += n
+            bar.update(n)
+
+    def finished(t: dict[str, Any]) -> None:
+        timings.append(t)
+        if bar is not None:
+            # a finished recording's bar reaches its full count, whatever its ticks reported
+            bar.update(t["scans"] - ticked.pop(t["name"], 0))
+            bar.set_postfix_str(f"recordings {done_before + len(timings)}/{n_plans}")
+        if on_done is not None:
+            on_done(t)
+
+    ticked.update({p.name: 0 for p in todo})
+    try:
+        if todo:
+            if backend == "ray":
+                _run_ray(todo, work_dir, workers, ray_address, finished)
+            elif workers == 1:
+                for p in todo:
+                    finished(run_recording(p, str(work_dir), lambda n, name=p.name: tick(name, n)))
+            else:
+                _run_local(todo, work_dir, workers, finished, tick)
+    finally:
+        if bar is not None:
+            bar.close()
+    return timings
+
+
+def _run_log(timings: list[dict[str, Any]], t_start: float, t_end: float, done_before: int, backend: str,
+             workers: int, ray_address: str | None) -> dict[str, Any]:
+    """The run details written to ``run_log.json`` (not data: the data set's checks ignore it)."""
+    sim_scans = sum(t["scans"] for t in timings)
+    return {"backend": backend, "workers": workers, "ray_address": ray_address, "host": socket.gethostname(),
+            "python": platform.python_version(), "platform": platform.platform(),
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(t_start)),
+            "wall_s": t_end - t_start, "recordings_simulated": len(timings), "recordings_skipped": done_before,
+            "scans_simulated": sim_scans, "scans_per_s": sim_scans / (t_end - t_start) if t_end > t_start else None,
+            "recordings": sorted(timings, key=lambda t: t["name"])}
 
 
 def _os_error_message(e: OSError, out: Path) -> str:
@@ -898,7 +911,7 @@ def _floats(text: str) -> tuple[float, ...]:
 
 
 def _parser() -> argparse.ArgumentParser:
-    from detector._cli import ArgumentParser
+    from detector.cli import ArgumentParser
 
     d, r = GenerateConfig(), Randomisation()
     p = ArgumentParser(prog=PROG, description="Generate a synthetic DROW-format data set with exact per-beam labels.")
@@ -944,8 +957,8 @@ def config_from_args(args: argparse.Namespace) -> GenerateConfig:
 
 def _check_scenarios(config: GenerateConfig) -> None:
     """Fail early (in the parent) on an unknown scenario name or unreadable file."""
-    from crowdsim.env import resolve_scenario
-    from crowdsim.scenario import SCENARIO_PRESETS
+    from crowdsim.scenes.presets import resolve_scenario
+    from crowdsim.scenes.presets import SCENARIO_PRESETS
 
     for s in config.scenarios:
         if s not in SCENARIO_PRESETS:   # a preset's layout is checked per recording (build_scenario)
@@ -966,7 +979,7 @@ def parse_args(argv: Sequence[str] | None = None) -> tuple[argparse.Namespace, G
     Raises:
         UsageError / ValueError: naming the option (or file and field) and the value.
     """
-    from detector._checks import check_int, check_output_dir
+    from detector.cli import check_int, check_output_dir
 
     args = _parser().parse_args(argv)
     try:
@@ -1001,7 +1014,7 @@ def empty_split_warnings(config: GenerateConfig) -> list[str]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """The ``crowdsim-generate`` command; returns the exit status (0 done, 2 bad option or write error, 130 interrupted)."""
-    from detector._cli import run_main
+    from detector.cli import run_main
 
     def body(argv) -> int:
         args, config = parse_args(argv)

@@ -39,8 +39,8 @@ from typing import Any, Iterator, Sequence
 
 import numpy as np
 
-from detector import drow
-from detector.jsonio import write_json_atomic
+from detector.data import drow
+from detector.data.jsonio import write_json_atomic
 
 PROG = "crowdsim-stats"
 __all__ = ["DatasetStats", "dataset_stats", "find_recordings", "DROW_V2", "main"]
@@ -395,7 +395,7 @@ def format_table(summary: dict[str, Any]) -> str:
 
 
 def _parser() -> argparse.ArgumentParser:
-    from detector._cli import ArgumentParser
+    from detector.cli import ArgumentParser
 
     p = ArgumentParser(prog=PROG, description="The realism statistics of DROW-format data (REALISM.md), "
                        "beside the published figures of the real DROW v2.")
@@ -408,13 +408,13 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """The ``crowdsim-stats`` command: 0 done, 2 bad input (one line naming it), 130 interrupted."""
-    from detector._cli import run_main
+    from detector.cli import run_main
 
     return run_main(PROG, _run, argv, interrupted="nothing was written")
 
 
 def _run(argv: Sequence[str] | None) -> int:
-    from detector._checks import check_output_file
+    from detector.cli import check_output_file
 
     args = _parser().parse_args(argv)
     if args.json is not None:

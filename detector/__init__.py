@@ -1,7 +1,7 @@
 """detector: DROW3 and DR-SPAAM person detectors for 2D range data, the DROW data format and evaluation.
 
-The numpy-only modules (``detector.drow``, ``detector.evaluation``, ``detector.postprocess``,
-``detector.cutout``) never import torch; the torch parts (``detector.models``, ``detector.Detector``)
+The numpy-only modules (``detector.data.drow``, ``detector.eval.evaluation``, ``detector.nets.postprocess``,
+``detector.nets.cutout``) never import torch; the torch parts (``detector.nets.models``, ``detector.Detector``)
 are imported on first use, so ``import detector`` stays light for the simulator.
 """
 from __future__ import annotations
@@ -10,7 +10,7 @@ import importlib
 
 __all__ = ["Detector", "DrowNet", "DrSpaam"]
 
-_LAZY = {"Detector": "detector.detector", "DrowNet": "detector.models", "DrSpaam": "detector.models"}
+_LAZY = {"Detector": "detector.runtime.detector", "DrowNet": "detector.nets.models", "DrSpaam": "detector.nets.models"}
 
 
 def __getattr__(name: str):

@@ -5,7 +5,7 @@
     >>> dets_xy, dets_cls, mask = det(scan)
 
 The weights live in ``detector/weights/`` as half-precision checkpoints (``{"model_state": ...}`` plus
-our metadata; :mod:`detector.checkpoint`), so the published code can load them too.
+our metadata; :mod:`detector.runtime.checkpoint`), so the published code can load them too.
 """
 from __future__ import annotations
 
@@ -40,29 +40,29 @@ def available() -> list[str]:
 
 def load_pretrained(name: str, **kwargs: Any):
     """A :class:`detector.Detector` with the shipped weights of ``name``; ``kwargs`` go to the Detector."""
-    from detector.detector import Detector
+    from detector.runtime.detector import Detector
 
     file, model, defaults = PRETRAINED[name] if name in PRETRAINED else (None, None, None)
     path = pretrained_path(name)
     return Detector(path, model=model, **{**defaults, **kwargs})
 
 
-# --- factories of the detector protocol (detector.protocol.BUILTIN) -----------------------------------
+# --- factories of the detector protocol (detector.runtime.protocol.BUILTIN) -----------------------------------
 def _factory(name: str, beam_angles, scan_period: float, kwargs: dict[str, Any]):
     del scan_period             # the networks see scans, not times
     return load_pretrained(name, beam_angles=beam_angles, **kwargs)
 
 
 def dr_spaam(*, beam_angles, scan_period: float, **kwargs: Any):
-    """The shipped DR-SPAAM as a :mod:`detector.protocol` factory (``kwargs`` go to :class:`detector.Detector`)."""
+    """The shipped DR-SPAAM as a :mod:`detector.runtime.protocol` factory (``kwargs`` go to :class:`detector.Detector`)."""
     return _factory("DR-SPAAM", beam_angles, scan_period, kwargs)
 
 
 def drow3(*, beam_angles, scan_period: float, **kwargs: Any):
-    """The shipped DROW3 as a :mod:`detector.protocol` factory."""
+    """The shipped DROW3 as a :mod:`detector.runtime.protocol` factory."""
     return _factory("DROW3", beam_angles, scan_period, kwargs)
 
 
 def drow5(*, beam_angles, scan_period: float, **kwargs: Any):
-    """The shipped DROW (T=5) as a :mod:`detector.protocol` factory."""
+    """The shipped DROW (T=5) as a :mod:`detector.runtime.protocol` factory."""
     return _factory("DROW", beam_angles, scan_period, kwargs)

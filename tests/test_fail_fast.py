@@ -19,17 +19,17 @@ import numpy as np
 import pytest
 import torch
 
-from benchmarks import bench
+from benchmarks.bench import cli as bench, methods as bench_methods, suite as bench_suite
 from crowdsim import generate as gen
 from dettrain_data import write_dataset
-from detector import drow, eval_cli
-from detector import train as T
-from detector.checkpoint import CheckpointError, load_checkpoint
+from detector.data import drow
+from detector.eval import cli as eval_cli
+from detector.train import trainer as T
+from detector.runtime.checkpoint import CheckpointError, load_checkpoint
+from testpaths import GOLDEN, REPO
 
-GOLDEN = Path(__file__).parent / "golden"
 DROW3 = GOLDEN / "golden_drow3_state.pt"
 SPAAM = GOLDEN / "golden_dr_spaam_state.pt"
-REPO = Path(__file__).resolve().parents[1]
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -56,7 +56,7 @@ def data(tmp_path_factory):
 def suite(tmp_path_factory):
     """The real benchmark suite, simulated once into a private cache (about a second)."""
     cache = tmp_path_factory.mktemp("suitecache")
-    root = bench.ensure_suite(cache, progress=False, say=lambda m: None)
+    root = bench_suite.ensure_suite(cache, progress=False, say=lambda m: None)
     return cache, root
 
 
@@ -81,8 +81,8 @@ def test_bench_and_eval_default_to_float32_and_say_so(suite, tmp_path, capsys, d
     assert bench.main([*TINY_BENCH, "--cache", str(cache), "--out", str(tmp_path / "f"), "--ckpt", f"d={DROW3}"]) == 0
     out = capsys.readouterr().out
     header = out.splitlines()[0]
-    n = bench.SUITES["default"].recordings
-    assert header.startswith(f"crowdsim-bench: float32 on cpu, 1 torch thread; suite default v{bench.SUITE_VERSION} "
+    n = bench_suite.SUITES["default"].recordings
+    assert header.startswith(f"crowdsim-bench: float32 on cpu, 1 torch thread; suite default v{bench_suite.SUITE_VERSION} "
                              f"({n} recordings, {3 * n} scans, {n} scored, ")
     rows = json.loads((tmp_path / "f" / "results.json").read_text())["results"]
     assert [r["method"] for r in rows] == ["d"] and rows[0]["precision"] == "float32"
@@ -91,8 +91,8 @@ def test_bench_and_eval_default_to_float32_and_say_so(suite, tmp_path, capsys, d
 def test_bench_bf16_rows_are_labelled(suite, tmp_path, capsys, monkeypatch):
     cache, _ = suite
     # the labelling is under test, not bf16 arithmetic (emulated on CPUs without bf16 units: minutes here)
-    build = bench.Method.build
-    monkeypatch.setattr(bench.Method, "build", lambda self, precision, *a: build(self, "float32", *a))
+    build = bench_methods.Method.build
+    monkeypatch.setattr(bench_methods.Method, "build", lambda self, precision, *a: build(self, "float32", *a))
     assert bench.main([*TINY_BENCH, "--cache", str(cache), "--out", str(tmp_path), "--ckpt", f"d={DROW3}",
                        "--precision", "bfloat16"]) == 0
     out = capsys.readouterr().out
@@ -106,14 +106,14 @@ def test_damaged_suite_cache_is_re_simulated_never_scored(suite, tmp_path):
     cache, root = suite
     work = tmp_path / "cache"
     shutil.copytree(cache, work)
-    wroot = bench.suite_dir(work)
+    wroot = bench_suite.suite_dir(work)
     manifest = (wroot / "manifest.json").read_bytes()
     victims = sorted((wroot / "test").glob("*.bag.csv"))
     victims[1].unlink()                                            # a deleted file
     data = victims[3].read_bytes()
     victims[3].write_bytes(data[: len(data) // 2])                 # a truncated file
     said = []
-    assert bench.ensure_suite(work, progress=False, say=said.append) == wroot
+    assert bench_suite.ensure_suite(work, progress=False, say=said.append) == wroot
     assert len(said) == 2 and all("re-simulating it" in s for s in said)
     assert f"test/{victims[1].name[:-8]}: .bag.csv missing" in said[0]
     assert f"test/{victims[3].name[:-8]}: .bag.csv differs from what was written" in said[1]
@@ -121,7 +121,7 @@ def test_damaged_suite_cache_is_re_simulated_never_scored(suite, tmp_path):
     for a, b in zip(sorted((root / "test").iterdir()), sorted((wroot / "test").iterdir())):
         assert a.name == b.name and a.read_bytes() == b.read_bytes()
     said.clear()
-    bench.ensure_suite(work, progress=False, say=said.append)      # intact: nothing to say, nothing rewritten
+    bench_suite.ensure_suite(work, progress=False, say=said.append)      # intact: nothing to say, nothing rewritten
     assert said == []
 
 
@@ -129,18 +129,18 @@ def test_suite_cache_without_checksums_or_readable_manifest_is_rebuilt(suite, tm
     cache, root = suite
     work = tmp_path / "cache"
     shutil.copytree(cache, work)
-    wroot = bench.suite_dir(work)
+    wroot = bench_suite.suite_dir(work)
     m = json.loads((wroot / "manifest.json").read_text())
     for r in m["recordings"]:
         del r["files"]                                             # as an older crowdsim wrote it
     (wroot / "manifest.json").write_text(json.dumps(m))
     said = []
-    bench.ensure_suite(work, progress=False, say=said.append)
+    bench_suite.ensure_suite(work, progress=False, say=said.append)
     assert said and "no checksums" in said[0]
     assert (wroot / "manifest.json").read_bytes() == (root / "manifest.json").read_bytes()
     (wroot / "manifest.json").write_text("{ truncated")
     said.clear()
-    bench.ensure_suite(work, progress=False, say=said.append)
+    bench_suite.ensure_suite(work, progress=False, say=said.append)
     assert "cannot be read" in said[0] and "re-simulating" in said[0]
     assert (wroot / "manifest.json").read_bytes() == (root / "manifest.json").read_bytes()
 
@@ -387,7 +387,7 @@ def test_sim_seed_and_shipped_scenario_and_robotless_json(tmp_path, capsys):
             "pedestrians": [{"start": [1.0, 0.5], "regions": ["all"]}]}
     (tmp_path / "room.json").write_text(json.dumps(room))
     assert sim_main(["--scenario", str(tmp_path / "room.json"), "--seconds", "0.2", "--no-progress"]) == 0
-    from crowdsim.scenario import load_scenario
+    from crowdsim.sim.scenario import load_scenario
 
     s = load_scenario(tmp_path / "room.json")
     assert s.robot.start == (1.5, -0.25, 0.0) and s.robot.controller == "parked"   # nearest free grid point
@@ -398,7 +398,7 @@ def test_bench_ctrl_c_is_one_line_and_130(suite, tmp_path):
     cache, root = suite
     before = (root / "manifest.json").read_bytes()
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    p = subprocess.Popen([sys.executable, "-m", "benchmarks.bench", "--cache", str(cache), "--out",
+    p = subprocess.Popen([sys.executable, "-m", "benchmarks.bench.cli", "--cache", str(cache), "--out",
                           str(tmp_path / "o"), "--strides", "1,2,3,4,5", "--quiet"], cwd=REPO, env=env,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     header = p.stdout.readline()                       # printed just before the detectors run
@@ -454,15 +454,15 @@ def test_bench_header_names_precision_device_threads_suite_and_size(suite, tmp_p
     assert bench.main(["--cache", str(cache), "--out", str(tmp_path), "--no-shipped", "--ckpt", f"d={DROW3}",
                        "--strides", "1", "--max-scans", "21", "--quiet"]) == 0
     header = capsys.readouterr().out.splitlines()[0]
-    n = bench.SUITES["default"].recordings
-    m = re.fullmatch(rf"crowdsim-bench: float32 on cpu, 1 torch thread; suite default v{bench.SUITE_VERSION} "
+    n = bench_suite.SUITES["default"].recordings
+    m = re.fullmatch(rf"crowdsim-bench: float32 on cpu, 1 torch thread; suite default v{bench_suite.SUITE_VERSION} "
                      rf"\({n} recordings, {21 * n} scans, {n} scored, (\d+) of (\d+) persons counted; >= 3 beams\); "
                      r"strides 1; 1 methods", header)
     assert m and 0 < int(m.group(1)) < int(m.group(2)), header
 
 
 def test_eval_progress_counts_scans(data):
-    from detector.eval_cli import predict_recording, scans_fed
+    from detector.eval.streaming import predict_recording, scans_fed
 
     class Count:
         n = 0
@@ -535,11 +535,11 @@ def test_help_shows_each_default_once():
 
 
 def test_shipped_scanner_example_loads_by_name_and_path():
-    from crowdsim.scanner import ScannerSpec, example_scanners, get_scanner
+    from crowdsim.sensor.scanner import ScannerSpec, example_scanners, get_scanner
 
     assert "utm30lx_like" in example_scanners()
     spec = get_scanner("utm30lx_like")
-    assert spec == ScannerSpec.from_file(REPO / "crowdsim" / "scanners" / "utm30lx_like.toml")
+    assert spec == ScannerSpec.from_file(REPO / "crowdsim" / "sensor" / "scanners" / "utm30lx_like.toml")
     assert (spec.num_beams, round(np.degrees(spec.fov), 9), spec.scan_rate) == (1081, 270.0, 40.0)
 
 
@@ -547,7 +547,7 @@ def test_png_has_scale_bar_time_and_legend(tmp_path):
     from PIL import Image
 
     from crowdsim.cli import main as sim_main
-    from crowdsim.render import SCALE_BAR_COLOR, TopDownRenderer, annotate, scale_bar_length
+    from crowdsim.io.render import SCALE_BAR_COLOR, TopDownRenderer, annotate, scale_bar_length
 
     r = TopDownRenderer((0, 0, 19.9, 10), np.zeros((0, 2, 2)), px_per_m=20.0, margin=0.05)
     frame = np.full((r.height, r.width, 3), 255, np.uint8)

@@ -21,14 +21,14 @@ from hypothesis import strategies as st
 
 from crowdsim.errors import ScannerError, ScenarioError
 from crowdsim.generate import GenerateError
-from detector._checks import UsageError
-from detector.checkpoint import CheckpointError, load_checkpoint
-from detector.detector import Detector, ScanError
-from detector.drow import DrowFormatError, read_recording, write_recording
-from detector.manifest import DatasetError
-from detector.protocol import DetectorError
+from detector.cli import UsageError
+from detector.runtime.checkpoint import CheckpointError, load_checkpoint
+from detector.runtime.detector import Detector, ScanError
+from detector.data.drow import DrowFormatError, read_recording, write_recording
+from detector.data.manifest import DatasetError
+from detector.runtime.protocol import DetectorError
+from testpaths import GOLDEN
 
-GOLDEN = Path(__file__).parent / "golden"
 DROW3 = GOLDEN / "golden_drow3_state.pt"
 OURS = (DrowFormatError, CheckpointError, DatasetError, UsageError, ScenarioError, ScannerError, ScanError,
         GenerateError, DetectorError)
@@ -216,7 +216,7 @@ def _mutated(base: dict, edits) -> dict:
 
 @given(st.lists(st.tuples(PATHS, st.one_of(VALUES, st.just("<delete>"))), min_size=1, max_size=3))
 def test_scenario_dicts(edits):
-    from crowdsim.scenario import scenario_from_dict
+    from crowdsim.sim.scenario import scenario_from_dict
 
     ok, s = outcome(scenario_from_dict, _mutated(BASE_SCENARIO, edits), "gen.json")
     if not ok:
@@ -227,10 +227,10 @@ def test_scenario_dicts(edits):
        st.sampled_from([".toml", ".json"]))
 @settings(suppress_health_check=FUNC_SCOPED)
 def test_scenario_and_scanner_files_of_random_text(tmp_path, text, suffix):
-    from crowdsim.scanner import ScannerSpec
-    from crowdsim.scenario import load_scenario
+    from crowdsim.sensor.scanner import ScannerSpec
+    from crowdsim.sim.scenario import load_scenario
 
-    from crowdsim.scenario import Scenario
+    from crowdsim.sim.scenario import Scenario
 
     p = tmp_path / f"f{suffix}"
     p.write_text(text, encoding="utf-8", errors="surrogatepass")
@@ -250,7 +250,7 @@ SCANNER_FIELDS = ["name", "num_beams", "angle_increment", "mirror_period", "rota
                        st.one_of(VALUES, st.integers(0, 2000), st.floats(0, 0.1), st.sampled_from(["drow", "x"])),
                        max_size=5))
 def test_scanner_dicts(data):
-    from crowdsim.scanner import ScannerSpec
+    from crowdsim.sensor.scanner import ScannerSpec
 
     ok, spec = outcome(ScannerSpec.from_dict, data, "my_lidar.toml")
     if ok:
@@ -365,9 +365,10 @@ def _argv_strategy(parser, root: Path, data: Path, positional: list[str]):
 
 
 def _script(name: str):
-    from benchmarks import bench
+    from benchmarks.bench import cli as bench
     from crowdsim import cli, generate
-    from detector import eval_cli, train
+    from detector.eval import cli as eval_cli
+    from detector.train import trainer as train
 
     return {"crowdsim-sim": (cli._parser(), cli.parse_args, False),
             "crowdsim-generate": (generate._parser(), generate.parse_args, True),

@@ -18,10 +18,10 @@ Conventions (SPEC sections 2 and 7):
 - The ground truth of a scan is every agent of the scored ``classes``. It is *counted* when it lies inside
   the scanner's field of view and within ``max_range`` (15 m, like the DROW annotations) and is hit by at
   least ``min_beams`` beams; otherwise it is *ignored* ("don't care", ``gt_ignore`` of
-  :func:`detector.evaluation.precision_recall`): it is never a miss, and a detection on it is neither
+  :func:`detector.eval.evaluation.precision_recall`): it is never a miss, and a detection on it is neither
   true nor false. Agents of other classes are not ground truth, so detecting a wheelchair user when
   scoring persons is a false positive, as in the DROW protocol.
-- AP, peak-F1 and EER follow the DROW protocol exactly (:mod:`detector.evaluation`): trapezoidal area
+- AP, peak-F1 and EER follow the DROW protocol exactly (:mod:`detector.eval.evaluation`): trapezoidal area
   under the recall-precision curve, no interpolation.
 - The per-scan details (:attr:`DetectionScore.missed`, :attr:`DetectionScore.false_detections`) describe
   one operating point, every detection with a score of at least ``threshold`` (default: all detections):
@@ -36,8 +36,8 @@ from typing import Any, Iterator, Sequence
 
 import numpy as np
 
-from crowdsim.ground_truth import AgentClass, GroundTruth, NO_OBJECT
-from crowdsim.scanner import ScannerSpec, get_scanner
+from crowdsim.sensor.ground_truth import AgentClass, GroundTruth, NO_OBJECT
+from crowdsim.sensor.scanner import ScannerSpec, get_scanner
 
 __all__ = [
     "ScenarioStream", "scenario_stream", "DetectionScore", "MissedAgent", "FalseDetection", "ScanResult",
@@ -54,14 +54,14 @@ _MAX_LISTED = 10           # failure messages list at most this many misses / fa
 class ScenarioStream:
     """A deterministic, re-iterable stream of ``(Scan, GroundTruth)`` pairs from one simulated scenario.
 
-    Every iteration builds a fresh :class:`~crowdsim.world.World` from the seed, so iterating twice gives
+    Every iteration builds a fresh :class:`~crowdsim.sim.world.World` from the seed, so iterating twice gives
     bit-identical scans and ground truth. ``len(stream) == num_scans``.
 
     Args:
         scenario: a scenario preset name (``"hall"``, ``"corridor"``, ...), a scenario ``.toml`` file or a
-            :class:`~crowdsim.scenario.Scenario`.
+            :class:`~crowdsim.sim.scenario.Scenario`.
         scanner: a scanner preset name (``"drow"``), a scanner ``.toml``/``.json`` file or a
-            :class:`~crowdsim.scanner.ScannerSpec`.
+            :class:`~crowdsim.sensor.scanner.ScannerSpec`.
         seed: seeds the scenario (map variation, crowd) and the world (walking, sensor noise).
         num_scans: how many scans the stream yields (one scan period each, 0.08 s for DROW).
         num_pedestrians: override the scenario's crowd size.
@@ -95,9 +95,9 @@ class ScenarioStream:
         return spec.ideal() if self.ideal else spec
 
     def make_world(self):
-        """The fresh :class:`~crowdsim.world.World` the stream steps (for access to the map, robot, ...)."""
-        from crowdsim.env import resolve_scenario
-        from crowdsim.world import World
+        """The fresh :class:`~crowdsim.sim.world.World` the stream steps (for access to the map, robot, ...)."""
+        from crowdsim.scenes.presets import resolve_scenario
+        from crowdsim.sim.world import World
 
         scenario = self.scenario
         if isinstance(scenario, Path):
@@ -133,16 +133,16 @@ def scenario_stream(scenario: Any = "hall", scanner: Any = "drow", seed: int = 0
 # --- loading a detector by name -----------------------------------------------------------------------
 def load_detector(target: str | None = None, *, ckpt: str | Path | None = None, scanner: Any = "drow",
                   name: str | None = None, **kwargs: Any):
-    """A detector by the names ``crowdsim-bench --detector`` takes (:mod:`detector.protocol`), built for ``scanner``.
+    """A detector by the names ``crowdsim-bench --detector`` takes (:mod:`detector.runtime.protocol`), built for ``scanner``.
 
     ``target``: ``"package.module:factory"``, an installed ``crowdsim.detectors`` entry point or a built-in
     (``"legs"``, ``"DR-SPAAM"``, ``"DROW3"``, ``"DROW"``); or ``ckpt=`` a checkpoint file (as ``--ckpt``).
     ``kwargs`` go to the factory (``--detector-arg``). The factory gets the scanner's beam angles and scan
-    period. Returns a :class:`detector.protocol.CheckedDetector`: ``det(scan.ranges)`` gives checked
-    ``(xy (K, 2), scores (K,))`` and a misbehaving detector raises a :class:`detector.protocol.DetectorError`
+    period. Returns a :class:`detector.runtime.protocol.CheckedDetector`: ``det(scan.ranges)`` gives checked
+    ``(xy (K, 2), scores (K,))`` and a misbehaving detector raises a :class:`detector.runtime.protocol.DetectorError`
     naming it. A network detector imports torch when it is built.
     """
-    from detector.protocol import DetectorSpec
+    from detector.runtime.protocol import DetectorSpec
 
     if (target is None) == (ckpt is None):
         raise ValueError("load_detector: give exactly one of target and ckpt=")
@@ -231,7 +231,7 @@ class ScanResult:
 class DetectionScore:
     """DROW-protocol scores of a detector over a sequence of scans, plus what went wrong where.
 
-    ``precisions``, ``recalls`` and ``thresholds`` are the curve of :func:`detector.evaluation.precision_recall`
+    ``precisions``, ``recalls`` and ``thresholds`` are the curve of :func:`detector.eval.evaluation.precision_recall`
     (one point per detection, highest score first). ``missed``, ``false_detections`` and ``per_scan``
     describe the operating point ``threshold`` (``None``: every detection accepted).
     """
@@ -364,11 +364,11 @@ def score_detections(detections: Sequence[Any], ground_truth: Sequence[GroundTru
 
     Returns:
         a :class:`DetectionScore`. Its curve and which detection is a true positive come from
-        :func:`detector.evaluation.precision_recall` (the protocol's incremental maximum matching, so the
+        :func:`detector.eval.evaluation.precision_recall` (the protocol's incremental maximum matching, so the
         operating point is exactly the curve's point at ``threshold``); which agents were missed comes
         from a maximum matching of those true positives to the scan's counted agents.
     """
-    from detector.evaluation import ap_f1_eer, precision_recall
+    from detector.eval.evaluation import ap_f1_eer
 
     if len(detections) != len(ground_truth):
         raise ValueError(f"score_detections: {len(detections)} detection entries for {len(ground_truth)} scans")
@@ -385,57 +385,80 @@ def score_detections(detections: Sequence[Any], ground_truth: Sequence[GroundTru
             raise ValueError(f"ground_truth[{k}]: expected a GroundTruth, got {type(gt).__name__}")
         dets.append(_as_detections(entry, k))
         truths.append(gt.select(np.isin(gt.classes, cls_codes)))
-    counts = np.array([len(xy) for xy, _ in dets], dtype=np.int64)
-    starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-    det_xy = np.concatenate([xy for xy, _ in dets]) if dets else np.zeros((0, 2))
-    det_sc = np.concatenate([sc for _, sc in dets]) if dets else np.zeros(0)
-    det_fr = np.repeat(np.arange(len(dets), dtype=np.int64), counts)
-    gt_xy = np.concatenate([t.centers for t in truths]) if truths else np.zeros((0, 2))
-    gt_fr = np.repeat(np.arange(len(truths), dtype=np.int64), [t.num_agents for t in truths])
     ignores = [_ignored(t, fov, max_range, min_beams) for t in truths]
-    gt_ign = np.concatenate(ignores) if ignores else np.zeros(0, bool)
-    curve = precision_recall(det_xy, det_sc, det_fr, gt_xy, gt_fr, float(radius), gt_ignore=gt_ign)
+    curve, det_sc = _sequence_curve(dets, truths, ignores, float(radius))
     ap, f1, eer = ap_f1_eer(curve)
 
     # The operating point: a prefix of the curve (scores sorted, ties contiguous).
     status = np.zeros(len(det_sc), np.int8)                     # 0 dropped, 1 TP, 2 FP
     status[curve.det_indices] = np.where(curve.is_tp, 1, 2)
     accepted = np.ones(len(det_sc), bool) if threshold is None else det_sc >= threshold
-
+    starts = np.concatenate([[0], np.cumsum([len(xy) for xy, _ in dets], dtype=np.int64)]).astype(np.int64)
     missed, false, per_scan = [], [], []
-    for k, ((xy, sc), truth, gt) in enumerate(zip(dets, truths, ground_truth)):
-        st, acc = status[starts[k]:starts[k + 1]], accepted[starts[k]:starts[k + 1]]
-        ignore = ignores[k]
-        counted = np.flatnonzero(~ignore)
-        tp = np.flatnonzero(acc & (st == 1))
-        pairs = [(int(tp[d]), int(counted[g]), dist)
-                 for d, g, dist in _max_matching(xy[tp], truth.centers[counted], float(radius))]
-        hit = {g for _, g, _ in pairs}
-        miss_idx = [int(g) for g in counted if int(g) not in hit]
-        false_idx = np.flatnonzero(acc & (st == 2)).tolist()
-        for g in miss_idx:
-            missed.append(MissedAgent(k, int(truth.ids[g]), AgentClass(int(truth.classes[g])),
-                                      float(truth.centers[g, 0]), float(truth.centers[g, 1]), int(truth.beam_hits[g])))
-        for d in false_idx:
-            nid = ndist = None
-            if gt.num_agents:
-                dd = np.linalg.norm(gt.centers - xy[d], axis=1)
-                j = int(np.argmin(dd))
-                nid, ndist = int(gt.ids[j]), float(dd[j])
-            false.append(FalseDetection(k, int(d), float(xy[d, 0]), float(xy[d, 1]), float(sc[d]), nid, ndist))
-        per_scan.append(ScanResult(
-            scan=k, num_detections=int(acc.sum()),
-            matched=tuple((d, int(truth.ids[g]), dist) for d, g, dist in sorted(pairs)),
-            missed=tuple(int(truth.ids[g]) for g in miss_idx), false=tuple(int(d) for d in false_idx),
-            ignored_ids=tuple(int(i) for i in truth.ids[ignore]),
-            ignored_detections=tuple(np.flatnonzero(acc & (st == 0)).tolist())))
+    for k, (det, truth, gt, ignore) in enumerate(zip(dets, truths, ground_truth, ignores)):
+        lo, hi = starts[k], starts[k + 1]
+        result = _scan_result(k, det, truth, gt, ignore, status[lo:hi], accepted[lo:hi], float(radius))
+        missed += result[0]
+        false += result[1]
+        per_scan.append(result[2])
 
     return DetectionScore(
         radius=float(radius), ap=float(ap), peak_f1=float(f1), eer=float(eer),
         precisions=curve.precisions, recalls=curve.recalls, thresholds=curve.thresholds,
-        num_scans=len(ground_truth), num_ground_truth=int(curve.num_gt), num_ignored=int(gt_ign.sum()),
-        num_detections=int(len(det_sc)), threshold=threshold, true_positives=int(sum(len(s.matched) for s in per_scan)),
+        num_scans=len(ground_truth), num_ground_truth=int(curve.num_gt),
+        num_ignored=int(sum(int(i.sum()) for i in ignores)), num_detections=int(len(det_sc)), threshold=threshold,
+        true_positives=int(sum(len(s.matched) for s in per_scan)),
         missed=tuple(missed), false_detections=tuple(false), per_scan=tuple(per_scan))
+
+
+def _sequence_curve(dets: list[tuple[np.ndarray, np.ndarray]], truths: list[GroundTruth], ignores: list[np.ndarray],
+                    radius: float):
+    """The DROW curve of the whole sequence (:func:`detector.eval.evaluation.precision_recall`, scan ``k`` = frame
+    ``k``) and the stacked detection scores, whose order the curve's ``det_indices`` index.
+
+    The persons go in as their exact ``(x, y)`` centres (:func:`~detector.eval.evaluation.stack_frames`), not
+    through DROW's ``(r, phi)`` as :func:`~detector.eval.evaluation.evaluate_frames` takes them: that round trip
+    moves most centres by an ulp, and with them a match at exactly ``radius``."""
+    from detector.eval.evaluation import precision_recall, stack_frames
+
+    det_xy, det_sc, det_fr, gt_xy, gt_fr, _ = stack_frames(
+        (xy, sc, t.centers, ign) for (xy, sc), t, ign in zip(dets, truths, ignores))
+    gt_ign = np.concatenate(ignores) if ignores else np.zeros(0, bool)
+    return precision_recall(det_xy, det_sc, det_fr, gt_xy, gt_fr, radius, gt_ignore=gt_ign), det_sc
+
+
+def _scan_result(k: int, det: tuple[np.ndarray, np.ndarray], truth: GroundTruth, gt: GroundTruth, ignore: np.ndarray,
+                 status: np.ndarray, accepted: np.ndarray, radius: float
+                 ) -> tuple[list[MissedAgent], list[FalseDetection], ScanResult]:
+    """Scan ``k`` at the operating point: its missed agents, false detections and :class:`ScanResult`.
+
+    ``truth`` is the scan's ground truth of the scored classes (``gt`` all of it: the nearest agent of a false
+    detection may be of any class); ``status`` and ``accepted`` are its detections' outcome on the curve (0 dropped,
+    1 true, 2 false positive) and whether they are at or above the threshold."""
+    xy, sc = det
+    counted = np.flatnonzero(~ignore)
+    tp = np.flatnonzero(accepted & (status == 1))
+    pairs = [(int(tp[d]), int(counted[g]), dist) for d, g, dist in _max_matching(xy[tp], truth.centers[counted], radius)]
+    hit = {g for _, g, _ in pairs}
+    miss_idx = [int(g) for g in counted if int(g) not in hit]
+    false_idx = np.flatnonzero(accepted & (status == 2)).tolist()
+    missed = [MissedAgent(k, int(truth.ids[g]), AgentClass(int(truth.classes[g])), float(truth.centers[g, 0]),
+                          float(truth.centers[g, 1]), int(truth.beam_hits[g])) for g in miss_idx]
+    false = []
+    for d in false_idx:
+        nid = ndist = None
+        if gt.num_agents:
+            dd = np.linalg.norm(gt.centers - xy[d], axis=1)
+            j = int(np.argmin(dd))
+            nid, ndist = int(gt.ids[j]), float(dd[j])
+        false.append(FalseDetection(k, int(d), float(xy[d, 0]), float(xy[d, 1]), float(sc[d]), nid, ndist))
+    result = ScanResult(
+        scan=k, num_detections=int(accepted.sum()),
+        matched=tuple((d, int(truth.ids[g]), dist) for d, g, dist in sorted(pairs)),
+        missed=tuple(int(truth.ids[g]) for g in miss_idx), false=tuple(int(d) for d in false_idx),
+        ignored_ids=tuple(int(i) for i in truth.ids[ignore]),
+        ignored_detections=tuple(np.flatnonzero(accepted & (status == 0)).tolist()))
+    return missed, false, result
 
 
 # --- assertions ---------------------------------------------------------------------------------------

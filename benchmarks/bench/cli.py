@@ -1,0 +1,390 @@
+"""``crowdsim-bench``: sampling-rate robustness of person detectors against exact ground truth.
+
+    crowdsim-bench --stride 3                 # stride 1 and 3 on the default suite (DROW-like scenes)
+    crowdsim-bench --strides 1,2,3,4,5        # the paper's Table V
+    crowdsim-bench --stride 3 --suite large   # tighter intervals (see SUITES); --suite crowd: the crowd presets
+    crowdsim-bench --stride 3 --suite data/my_scenes   # your own: crowdsim-generate data/my_scenes --annotate all
+    crowdsim-bench --stride 3 --drow-dir ~/data/DROW-v2     # ... beside the real DROW test split
+    crowdsim-bench --stride 3 --ckpt mine=runs/dr_spaam.pt  # add your own checkpoint (or .onnx model) as a row
+    crowdsim-bench --stride 3 --detector mine=my_pkg.det:make --detector-arg mine:threshold=0.3   # any detector
+    crowdsim-bench --list-detectors                          # built-ins and installed crowdsim.detectors plug-ins
+
+What it measures (the paper's Table V, on simulated data): a scanner running at 1/s of its rate
+delivers every s-th scan. For each stride s the detectors see exactly that stream:
+
+* the simulated suite has every scan labelled from the exact ground truth: a built-in suite (``--suite``
+  ``default``, ``large`` or ``crowd``: :data:`benchmarks.bench.suite.SUITES`, simulated once with
+  ``crowdsim-generate`` and cached on disk) or a folder a user made with ``crowdsim-generate --annotate all``
+  (:func:`benchmarks.bench.suite.open_suite`), read and scored the same way
+  (:func:`benchmarks.bench.suite.suite_sequences`). At stride s each recording splits into the s
+  interleaved streams with offsets 0..s-1, which together cover every scan once, so the *same* scans
+  are scored at every stride, each in the every-s-th stream that ends at it. DR-SPAAM carries its
+  template along the stream, DROW3 sees single scans, DROW (T=5) the last five scans of the stream.
+  The first :data:`benchmarks.bench.suite.BURN_IN` scans of each recording are streamed but never scored,
+  at any stride, so that up to stride 5 every scored scan has its full context.
+* the real DROW test split (``--drow-dir``) is annotated sparsely, so each annotated scan is scored
+  with the scans before it at stride s as its context (:data:`detector.eval.cli.DEFAULT_CONTEXT` scans,
+  or DROW's own T: enough to fill DROW's buffer and to warm DR-SPAAM's template), as the paper did.
+
+Scoring is the DROW protocol (:mod:`detector.eval.evaluation`) at 0.3 m and 0.5 m. Persons hit by fewer
+than ``--min-beams`` beams cannot be seen at all; they are "don't care" through the evaluation's
+ignore mask (never missed, and a detection on them is neither right nor wrong). ``--min-beams 0`` is
+the plain DROW rule where everyone counts. Real DROW has no beam counts, so there everyone counts.
+As in DROW's person evaluation, only persons are ground truth: walker and wheelchair users are
+neither targets nor don't-care (the shipped detectors are trained to leave them out).
+
+Every row is a :mod:`detector.runtime.protocol` detector (the shipped networks and the leg detector included), run
+through :func:`detector.eval.streaming.detect_recordings`: ``reset()`` per stream, ``observe()`` for unscored
+scans, ``__call__`` for scored ones, or the batched ``detect_streams`` when the detector has it. FPS is scored
+scans per second of detector time (the whole call: cutout, network, post-processing); context and unscored
+scans are not timed. A detector that fails (import, factory, a wrong or non-finite output, an exception) is
+reported in one line, its rows are marked ``"status": "failed"`` and the exit status is 1.
+
+Outputs in ``--out``: ``results.json``, ``results.csv``, ``pr_stride<s>.png`` (precision-recall at
+0.5 m, one curve per method), and with ``--rerun FILE.rrd`` a recording of the scans, the ground truth
+and every method's detections.
+
+The modules, each importing only those above it: :mod:`benchmarks.bench.suite` (the suites and the
+recordings they stream), :mod:`benchmarks.bench.methods` (the rows and their detections),
+:mod:`benchmarks.bench.scoring` (ground truth, scores, intervals), :mod:`benchmarks.bench.outputs` (the
+printout and the files) and this one (the command line, and the run: :func:`_run`).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+from typing import Sequence
+
+from tqdm import tqdm
+
+from benchmarks.bench.methods import (Method, checkpoint_row_name, default_methods, drow_context, list_detectors,
+                                      method_from_checkpoint, methods_from_options, run_method, scans_fed)
+from benchmarks.bench.outputs import (format_differences, format_table, format_times, header, plot_path, plot_pr,
+                                      record_rerun, result_row, results_info, row_label, side_by_side, write_results)
+from benchmarks.bench.scoring import Dataset, Result, bootstrap_samples, paired_differences, score, score_intervals
+from benchmarks.bench.suite import (BURN_IN, DEFAULT_SUITE, MIN_RECORDINGS, PROG, SUITES, Suite, default_cache_dir,
+                                    load_sequences, note, open_suite, suite_sequences)
+from crowdsim.sensor.scanner import get_scanner
+from detector.cli import (ArgumentParser, UsageError, check_int, check_output_dir, check_output_file, parse_int_list,
+                          run_main)
+from detector.data.manifest import check_dataset
+from detector.eval.evaluation import DEFAULT_MIN_BEAMS
+from detector.runtime.protocol import ENTRY_POINT_GROUP, CheckedDetector, DetectorError, is_stateless
+
+
+# ----------------------------------------------------------------------------------------------
+# the command line
+# ----------------------------------------------------------------------------------------------
+def _suite_help() -> str:
+    return ("the simulated recordings to score (every scan after --burn-in, at every stride). A built-in suite, "
+            "simulated once into --cache: " + "; ".join(s.describe() for s in SUITES.values())
+            + ". Or a folder made by crowdsim-generate --annotate all (your own scenes): its root (with "
+            "manifest.json: every recording its manifest lists, all splits) or one split folder (that split's), "
+            "streamed and scored exactly like a built-in suite; refused if unfinished or altered, not --annotate "
+            f"all, or not the DROW scanner's beams and rate; fewer than {MIN_RECORDINGS} recordings: a warning "
+            f"(wide intervals). Default: {DEFAULT_SUITE}")
+
+
+def _parser() -> argparse.ArgumentParser:
+    """The options. ``--strides``, ``--suite`` and ``--methods`` keep their text in ``strides_text``,
+    ``suite_text`` and ``methods_text``; :func:`parse_args` adds what they mean."""
+    p = ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0].replace("``", ""))
+    p.add_argument("--stride", type=int, default=3, help="temporal stride to test (stride 1 is always added)")
+    p.add_argument("--strides", dest="strides_text", metavar="STRIDES", default=None,
+                   help="comma-separated strides, e.g. 1,2,3,4,5 (overrides --stride)")
+    p.add_argument("--out", type=Path, default=Path("bench_out"), help="folder for results.json/.csv and plots")
+    p.add_argument("--suite", dest="suite_text", default=None, metavar="NAME_OR_PATH", help=_suite_help())
+    p.add_argument("--cache", type=Path, default=None,
+                   help="where the built-in suites are cached (default: $CROWDSIM_CACHE, else ~/.cache/crowdsim)")
+    p.add_argument("--min-beams", type=int, default=DEFAULT_MIN_BEAMS,
+                   help="persons hit by fewer beams are don't-care (0: the plain DROW rule, everyone counts)")
+    p.add_argument("--drow-dir", type=Path, default=None, help="real DROW data set root (its --drow-split is scored)")
+    p.add_argument("--drow-split", default="test", help="the split of --drow-dir to score")
+    p.add_argument("--no-sim", action="store_true", help="skip the simulated suite (only with --drow-dir)")
+    p.add_argument("--ckpt", action="append", default=[], metavar="[NAME=]PATH",
+                   help="add a checkpoint as a row (without NAME: the name in its metadata, e.g. DR-AM)")
+    p.add_argument("--detector", action="append", default=[], metavar="NAME=TARGET",
+                   help="add any detector as a row: TARGET is package.module:factory, an installed "
+                        f"'{ENTRY_POINT_GROUP}' entry point or a built-in name (see --list-detectors)")
+    p.add_argument("--detector-arg", action="append", default=[], metavar="NAME:key=value",
+                   help="keyword argument of --detector NAME's factory (value: a JSON literal, else a string)")
+    p.add_argument("--list-detectors", action="store_true", help="list the built-in and installed detectors and exit")
+    p.add_argument("--methods", dest="methods_text", metavar="METHODS", default=None,
+                   help="comma-separated subset of the shipped detectors: DR-SPAAM,DROW3,DROW,legs")
+    p.add_argument("--no-shipped", action="store_true", help="run only the --ckpt / --detector rows")
+    p.add_argument("--precision", choices=("float32", "bfloat16"), default="float32",
+                   help="the networks' arithmetic; bfloat16 rows are marked [bf16] and differ from float32's by a "
+                        "few tenths of a point (fast only with bf16 units: AMX / AVX512-BF16, or a GPU)")
+    p.add_argument("--device", default="cpu", help="torch device: cpu or cuda")
+    p.add_argument("--rerun", type=Path, default=None, metavar="FILE.rrd", help="record scans, truth and detections")
+    p.add_argument("--burn-in", type=int, default=BURN_IN,
+                   help="the suite (built-in or a folder): the first scans of each recording are streamed but "
+                        "not scored")
+    p.add_argument("--max-scans", type=int, default=None,
+                   help="use only the first N scans of each sequence (quick smoke runs; not the benchmark)")
+    p.add_argument("--bootstrap", type=int, default=1000, metavar="N",
+                   help="resamples of the recordings for the 95 %% intervals of every score and of the paired "
+                        "differences (0: none)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap resamples (the same intervals every run)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    return p
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """Parse and check every option, checkpoint and output path, without simulating or scoring anything.
+
+    Adds ``strides`` (sorted list), ``methods`` (:class:`benchmarks.bench.methods.Method` rows) and ``suite``
+    (the :class:`benchmarks.bench.suite.Suite` opened from ``--suite``, once; None with ``--no-sim``) to the
+    namespace.
+
+    Raises:
+        ValueError (UsageError, CheckpointError, DatasetError): naming the option or file and the value.
+    """
+    from detector.runtime.detector import parse_device         # (imports torch)
+
+    args = _parser().parse_args(argv)
+    if args.list_detectors:                  # nothing else is checked: the list is printed and that is all
+        return args
+    args.strides = _parse_strides(args)
+    for opt in ("min_beams", "bootstrap", "seed", "burn_in"):
+        check_int("--" + opt.replace("_", "-"), getattr(args, opt), lo=0)
+    if args.max_scans is not None:
+        check_int("--max-scans", args.max_scans, lo=1)
+        if not args.no_sim and args.burn_in >= args.max_scans:
+            raise UsageError(f"--burn-in = {args.burn_in} with --max-scans = {args.max_scans}: no scan would be "
+                             "scored (the first --burn-in scans of each recording are not)")
+    if args.no_sim and args.drow_dir is None:
+        raise UsageError("--no-sim needs --drow-dir (there would be nothing to score)")
+    if args.drow_dir is not None and not (args.drow_dir / args.drow_split).is_dir():
+        raise UsageError(f"--drow-dir = {str(args.drow_dir)!r}: no folder {args.drow_split!r} in it (--drow-split)")
+    if args.no_sim and args.suite_text is not None:
+        raise UsageError(f"--suite = {args.suite_text!r} with --no-sim: --no-sim skips the suite")
+    args.suite = None if args.no_sim else open_suite(DEFAULT_SUITE if args.suite_text is None else args.suite_text)
+    try:
+        parse_device(args.device)
+    except ValueError as e:
+        raise UsageError(f"--device = {args.device!r}: {e}") from None
+    check_output_dir("--out", args.out)
+    if args.cache is not None:
+        check_output_dir("--cache", args.cache)
+    if args.rerun is not None:
+        check_output_file("--rerun", args.rerun, suffix=".rrd")
+    args.methods = _methods(args)
+    return args
+
+
+def _parse_strides(args) -> list[int]:
+    if args.strides_text is not None:
+        strides = parse_int_list("--strides", args.strides_text, lo=1)
+    else:
+        strides = [1, check_int("--stride", args.stride, lo=1)]
+    return sorted(set(strides))
+
+
+def _methods(args) -> list[Method]:
+    """The rows, in order: the shipped detectors (or ``--methods``' subset), then ``--ckpt``, then ``--detector``."""
+    if args.no_shipped:
+        if args.methods_text is not None:
+            raise UsageError(f"--methods = {args.methods_text!r}: chooses shipped models, but --no-shipped leaves "
+                             "them out")
+        methods = []
+    else:
+        names = None if args.methods_text is None else [m.strip() for m in args.methods_text.split(",") if m.strip()]
+        if names == []:
+            raise UsageError(f"--methods = {args.methods_text!r}: names no model; shipped detectors: "
+                             "DR-SPAAM,DROW3,DROW,legs")
+        methods = default_methods(names)
+    for spec in args.ckpt:
+        name, sep, path = spec.partition("=")
+        if not sep and spec:                 # PATH alone: the row is named by the checkpoint's metadata
+            name, path = checkpoint_row_name(spec), spec
+        if not name or not path:
+            raise UsageError(f"--ckpt = {spec!r}: expected NAME=PATH or PATH")
+        methods.append(method_from_checkpoint(name, Path(path)))
+    methods += methods_from_options(args.detector, args.detector_arg)
+    if not methods:
+        raise UsageError("no detectors to run: --no-shipped and no --ckpt NAME=PATH or --detector NAME=TARGET")
+    names = [m.name for m in methods]
+    if len(set(names)) != len(names):
+        raise UsageError(f"two rows are named {sorted({n for n in names if names.count(n) > 1})[0]!r}: "
+                         "give each --ckpt / --detector its own NAME")
+    return methods
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    def body(argv) -> int:
+        args = parse_args(argv)
+        if args.list_detectors:
+            print(list_detectors())
+            return 0
+        return _run(args)
+
+    return run_main(PROG, body, argv, interrupted="nothing was written to --out; the simulated suite stays cached")
+
+
+# ----------------------------------------------------------------------------------------------
+# the run: suite -> recordings -> one result per (data, stride, method) -> intervals -> outputs
+# ----------------------------------------------------------------------------------------------
+def _run(args) -> int:
+    """The bench, top to bottom; returns the exit status (1 when a detector failed)."""
+    t_start = time.perf_counter()
+    suite, sim = _suite_data(args)
+    t_data = time.perf_counter() - t_start
+    datasets = _checked([d for d in (sim, _drow_data(args)) if d is not None], args)
+    print(header(suite, datasets, min_beams=args.min_beams, strides=args.strides, num_methods=len(args.methods),
+                 precision=args.precision, device=args.device), flush=True)
+    results, failed = _results(args, datasets)
+    scored = [r for r in results if r.ok and r.method.name not in failed]   # its method never failed
+    samples = bootstrap_samples(scored, datasets, args.bootstrap, args.seed) if args.bootstrap else {}
+    differences = paired_differences(scored, datasets, args.strides, samples) if args.bootstrap else []
+    rows = _rows(args, suite, datasets, results, samples)
+    args.out.mkdir(parents=True, exist_ok=True)
+    _print_tables(args, suite, datasets, rows, differences)
+    wall_s = {"data": t_data, "methods": _walls(args, results), "total": time.perf_counter() - t_start}
+    print("\n" + format_times(wall_s))
+    _write(args, suite, datasets, results, scored, rows, differences, failed, wall_s)
+    if failed:
+        note(f"{len(failed)} detector(s) failed: {', '.join(failed)} (rows marked failed)")
+        return 1
+    return 0
+
+
+def _suite_data(args) -> tuple[Suite | None, Dataset | None]:
+    """The suite (opened by :func:`parse_args`) with its root, and its recordings as the data set ``"sim"``
+    (a built-in suite simulated into the cache first if needed); (None, None) with ``--no-sim``."""
+    suite = args.suite
+    if suite is None:
+        return None, None
+    if suite.builtin is None and suite.num_recordings < MIN_RECORDINGS:
+        note(f"warning: {suite.label()} has {suite.num_recordings} recordings, fewer than {MIN_RECORDINGS}: its "
+             "intervals over recordings are wide")
+    suite, seqs = suite_sequences(suite, args.cache or default_cache_dir(), max_scans=args.max_scans,
+                                  burn_in=args.burn_in, progress=not args.quiet)
+    return suite, Dataset.of("sim", seqs, True, args.min_beams)
+
+
+def _drow_data(args) -> Dataset | None:
+    """``--drow-dir``'s split as the data set ``"DROW <split>"`` (no beam counts: everyone counts), else None."""
+    if args.drow_dir is None:
+        return None
+    check_dataset(args.drow_dir, [args.drow_split])
+    seqs = load_sequences(args.drow_dir / args.drow_split, with_beams=False, max_scans=args.max_scans)
+    return Dataset.of(f"DROW {args.drow_split}", seqs, False, args.min_beams)
+
+
+def _checked(datasets: list[Dataset], args) -> tuple[Dataset, ...]:
+    """The data sets to score, refused when one has no scan to score."""
+    for data in datasets:
+        if not data.gt.num_frames:
+            raise ValueError(f"{data.name}: no annotated scan to score (--burn-in = {args.burn_in}, "
+                             f"--max-scans = {args.max_scans}; its recordings have "
+                             f"{max(s.scans.shape[0] for s in data.seqs)} scans at most)")
+    return tuple(datasets)
+
+
+def _results(args, datasets: Sequence[Dataset]) -> tuple[list[Result], dict[str, str]]:
+    """One :class:`Result` per (data set, stride, method), in that order, and ``{method: why}`` of the
+    detectors that failed, in the order they did.
+
+    One detector per method; every stream starts with its ``reset()``. A detector that cannot be built or
+    fails on a scan is reported in one line and its later results are failed too; the others still run. A
+    stateless detector (:func:`detector.runtime.protocol.is_stateless`) is run once per data set: the same
+    scans are scored at every stride, so its first result stands for every stride.
+    """
+    detectors, failed = _detectors(args)
+    results: list[Result] = []
+    for data in datasets:
+        once: dict[str, Result] = {}
+        for stride in args.strides:
+            for m in args.methods:
+                if m.name in failed:
+                    result = Result(data.name, stride, m, error=failed[m.name])
+                elif m.name in once:
+                    result = dataclasses.replace(once[m.name], stride=stride, wall_s=0.0)
+                else:
+                    result = _detect(detectors[m.name], m, data, stride, quiet=args.quiet)
+                    if not result.ok:
+                        failed[m.name] = result.error
+                        note(result.error)
+                    elif is_stateless(detectors[m.name]):
+                        once[m.name] = result
+                results.append(result)
+    return results, failed
+
+
+def _detectors(args) -> tuple[dict[str, CheckedDetector], dict[str, str]]:
+    """Each method's detector for the DROW scanner (the simulated suite and DROW both use the S300 as DROW
+    recorded it; the scanner spec is the one source of its beam angles and scan period), and why the others
+    could not be built."""
+    scanner = get_scanner("drow")
+    beam_angles = scanner.beam_angles()
+    detectors, failed = {}, {}
+    for m in args.methods:
+        try:
+            detectors[m.name] = m.build(args.precision, args.device, beam_angles, scanner.scan_period)
+        except DetectorError as e:
+            failed[m.name] = str(e)
+            note(str(e))
+    return detectors, failed
+
+
+def _detect(det: CheckedDetector, m: Method, data: Dataset, stride: int, quiet: bool) -> Result:
+    """``det`` streamed over ``data`` at ``stride`` (the suite: its every-s-th streams; real DROW: each annotated
+    scan after its context), scored; or the failed result of a :class:`DetectorError`."""
+    context = 0 if data.simulated else drow_context(m, det)
+    t0 = time.perf_counter()
+    try:
+        with tqdm(total=scans_fed(data.seqs, stride, context), desc=f"{data.name} s={stride} {m.name}", unit="scan",
+                  disable=quiet, leave=False, file=sys.stderr) as bar:
+            dets = run_method(det, data.seqs, stride, context, bar.update)
+    except DetectorError as e:
+        return Result(data.name, stride, m, error=str(e))
+    wall = time.perf_counter() - t0
+    return Result(data.name, stride, m, dets, score(dets, data.gt), wall)
+
+
+def _rows(args, suite: Suite | None, datasets: Sequence[Dataset], results: Sequence[Result],
+          samples: dict) -> list[dict]:
+    """The table's rows, one per result, with the intervals of those that were resampled."""
+    ignored = {d.name: d.gt.num_ignored for d in datasets}
+    return [result_row(r, precision=args.precision, suite=suite, num_ignored=ignored[r.data],
+                       intervals=score_intervals(r, samples[r.key]) if r.key in samples else None) for r in results]
+
+
+def _walls(args, results: Sequence[Result]) -> dict[str, float]:
+    """Each method's wall time streaming its detector, every scan it was fed (unscored ones too)."""
+    return {m.name: sum((r.wall_s for r in results if r.method.name == m.name), 0.0) for m in args.methods}
+
+
+def _print_tables(args, suite: Suite | None, datasets: Sequence[Dataset], rows: list[dict],
+                  differences: list[dict]) -> None:
+    """The table, the paired differences, and the data sets side by side (with --drow-dir beside the suite)."""
+    print(format_table(rows))
+    if differences:
+        print("\n" + format_differences(differences, suite, datasets, args.bootstrap, args.seed))
+    if len(datasets) > 1:
+        print("\n" + side_by_side(rows, [d.name for d in datasets]))
+
+
+def _write(args, suite: Suite | None, datasets: Sequence[Dataset], results: Sequence[Result],
+           scored: Sequence[Result], rows: list[dict], differences: list[dict], failed: dict[str, str],
+           wall_s: dict) -> None:
+    """The files in ``--out`` (results.json, results.csv, one precision-recall plot per data set and stride)
+    and the ``--rerun`` recording (the first data set's, the detectors that never failed)."""
+    write_results(args.out, results_info(args, suite, datasets, failed, rows, differences, wall_s), rows)
+    for data in datasets:
+        for stride in args.strides:
+            plot_pr(plot_path(args.out, data.name, stride), stride,
+                    {row_label(r.method, args.precision): r.scores for r in results
+                     if r.ok and r.data == data.name and r.stride == stride}, data.name)
+    if args.rerun is not None:
+        record_rerun(args.rerun, datasets[0], [r for r in scored if r.data == datasets[0].name])
+    print(f"\nwrote {args.out / 'results.json'}, {args.out / 'results.csv'} and "
+          f"{len(args.strides) * len(datasets)} precision-recall plots to {args.out}/")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

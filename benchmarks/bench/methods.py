@@ -1,0 +1,186 @@
+"""The bench's rows: which detectors run, and their detections on a data set at a stride.
+
+* :class:`Method`: a row's name and the :mod:`detector.runtime.protocol` detector it runs: the shipped ones
+  (:func:`default_methods`), a checkpoint (``--ckpt``: :func:`method_from_checkpoint`,
+  :func:`checkpoint_row_name`) or any factory or installed plug-in (``--detector``: :func:`methods_from_options`);
+* :class:`Detections` and :func:`run_method`: a detector streamed over the recordings at a stride
+  (:func:`detector.eval.streaming.detect_recordings`), its detections on the scored scans and its speed.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from benchmarks.bench.suite import BenchSequence
+from detector.cli import UsageError
+from detector.pretrained import PRETRAINED, pretrained_path
+from detector.runtime.modelfile import checkpoint_model
+from detector.runtime.protocol import (BUILTIN, ENTRY_POINT_GROUP, CheckedDetector, DetectorError, DetectorSpec,
+                                       installed_detectors, parse_detector_arg, parse_detector_option, resolve)
+
+
+@dataclass(frozen=True)
+class Method:
+    """A row of the table: a name and the detector it runs (any :mod:`detector.runtime.protocol` detector).
+
+    ``model`` is the network family (``"DR-SPAAM"``, ``"DROW3"``, ``"DROW"``) of the shipped models and
+    ``--ckpt`` rows, which also get the run's ``--precision`` and ``--device``; ``None`` for other detectors.
+    """
+
+    name: str
+    spec: DetectorSpec
+    model: str | None = None
+
+    @property
+    def source(self) -> str:
+        """Where the detector comes from, for results.json."""
+        t = self.spec.target
+        try:
+            path = resolve(t)
+        except DetectorError:
+            return t
+        return t if path == t else f"{t} ({path})"
+
+    def build(self, precision: str, device: str, beam_angles: np.ndarray, scan_period: float) -> CheckedDetector:
+        extra = {"precision": precision, "device": device} if self.model is not None else {}
+        return self.spec.build(beam_angles, scan_period, **extra)
+
+
+SHIPPED_NAMES = {"DR-SPAAM": "DR-SPAAM", "DROW3": "DROW3", "DROW": "DROW (T=5)", "legs": "legs"}
+
+
+def default_methods(names: Sequence[str] | None = None) -> list[Method]:
+    """The shipped detectors (all, or those named by key or table name): the three networks and the
+    training-free leg detector; a missing network is an error."""
+    keys = list(SHIPPED_NAMES)
+    if names is not None:
+        lookup = {**{k: k for k in keys}, **{v: k for k, v in SHIPPED_NAMES.items()}}
+        unknown = [n for n in names if n not in lookup]
+        if unknown:
+            raise UsageError(f"--methods = {','.join(names)!r}: unknown {unknown}; shipped detectors: {','.join(keys)}")
+        keys = [lookup[n] for n in names]
+    out = []
+    for key in keys:
+        model = None
+        if key in PRETRAINED:
+            pretrained_path(key)                  # a missing file fails here, not mid-run
+            model = PRETRAINED[key][1]
+        out.append(Method(SHIPPED_NAMES[key], DetectorSpec(SHIPPED_NAMES[key], key), model))
+    return out
+
+
+def method_from_checkpoint(name: str, path: Path) -> Method:
+    """A user's checkpoint: the model comes from its metadata, or from its keys (DR-SPAAM has a gate)."""
+    model, _ = checkpoint_model(str(path))
+    return Method(name, DetectorSpec(name, f"ckpt:{path}"), model)
+
+
+def checkpoint_row_name(path: str) -> str:
+    """A ``--ckpt PATH`` row's name: the checkpoint's ``name`` (``crowdsim-train`` writes it: ``"DR-AM"``,
+    ``"DR-SPAAM (frozen gate)"``), else the file's stem."""
+    from detector.runtime.checkpoint import CheckpointError, load_checkpoint     # (imports torch)
+
+    if str(path).endswith(".onnx"):
+        return Path(path).stem
+    try:
+        saved = load_checkpoint(path).get("name")
+    except (CheckpointError, OSError) as e:
+        raise UsageError(f"--ckpt = {path!r}: not NAME=PATH or a readable checkpoint PATH ({e})") from None
+    return saved if isinstance(saved, str) and saved else Path(path).stem
+
+
+def methods_from_options(detectors: Sequence[str], detector_args: Sequence[str]) -> list[Method]:
+    """``--detector NAME=TARGET`` rows with their ``--detector-arg NAME:key=value`` keyword arguments."""
+    named = [parse_detector_option(d) for d in detectors]
+    kwargs: dict[str, dict[str, Any]] = {n: {} for n, _ in named}
+    for text in detector_args:
+        n, key, value = parse_detector_arg(text)
+        if n not in kwargs:
+            raise ValueError(f"--detector-arg {text!r}: no --detector named {n!r} (named: {', '.join(kwargs) or 'none'})")
+        kwargs[n][key] = value
+    if len(kwargs) != len(named):
+        dup = sorted({n for n, _ in named if [m for m, _ in named].count(n) > 1})
+        raise ValueError(f"--detector: the row name {dup[0]!r} is given twice")
+    builtin_model = {k: PRETRAINED[k][1] for k in PRETRAINED}
+    for n, t in named:
+        try:
+            resolve(t)              # an unknown name is bad input (exit 2); a broken plug-in fails its row
+        except DetectorError as e:
+            raise UsageError(f"--detector = {n + '=' + t!r}: {e}") from None
+    return [Method(n, DetectorSpec(n, t, kwargs[n]), builtin_model.get(t)) for n, t in named]
+
+
+def list_detectors() -> str:
+    """The ``--list-detectors`` text: the built-in detectors, then the installed ``crowdsim.detectors`` plug-ins."""
+    lines = ["built in:"] + [f"  {n:<20} {t}" for n, t in BUILTIN.items()]
+    installed = installed_detectors()
+    lines.append(f"installed plug-ins (entry points '{ENTRY_POINT_GROUP}'):")
+    lines += [f"  {n:<20} {t}" for n, t in installed.items()] or ["  (none)"]
+    return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------------------------
+# running the detectors
+# ----------------------------------------------------------------------------------------------
+@dataclass(eq=False)
+class Detections:
+    """Detections of one method at one stride, for the scored scans of every sequence in order, and its speed.
+
+    Filled scan by scan (:meth:`add`) by whoever runs the detector (:func:`run_method`); the bench's result
+    records (:class:`benchmarks.bench.scoring.Result`) hold it once it is complete and never add to it.
+    """
+
+    xy: list = field(default_factory=list)       # per scored scan (K, 2)
+    cls: list = field(default_factory=list)      # per scored scan (K,)
+    calls: int = 0                               # scored detector calls
+    seconds: float = 0.0                         # time in those calls (the whole call: cutout, network, grouping)
+
+    def add(self, xy, cls):
+        self.xy.append(np.asarray(xy, np.float64).reshape(-1, 2))
+        self.cls.append(np.asarray(cls, np.float64).reshape(-1))
+
+    @property
+    def fps(self) -> float:
+        """Scored scans a second of detector time (NaN when nothing was timed)."""
+        return self.calls / self.seconds if self.seconds > 0 else float("nan")
+
+
+def drow_context(method: Method, det: CheckedDetector) -> int:
+    """The scans each annotated scan of the real DROW split is scored after (with it): DROW's own T, else
+    :data:`detector.eval.cli.DEFAULT_CONTEXT`'s (the paper's 10 for DR-SPAAM, enough for any temporal detector)."""
+    from detector.eval.cli import DEFAULT_CONTEXT
+
+    return DEFAULT_CONTEXT.get(method.model, getattr(det.det, "num_scans", 10))
+
+
+def scans_fed(seqs: Sequence[BenchSequence], stride: int, context: int) -> int:
+    """How many scans :func:`run_method` feeds a detector (a progress bar's total): every scan of each recording
+    with ``context = 0``, else each annotated scan with the scans before it at ``stride``."""
+    from detector.eval.streaming import context_rows
+
+    return sum(s.scans.shape[0] if context == 0 else
+               sum(len(context_rows(int(r), stride, context)) for r in s.annotated_rows) for s in seqs)
+
+
+def run_method(det, seqs: Sequence[BenchSequence], stride: int, context: int,
+               tick: Callable[[int], None]) -> Detections:
+    """Detections of ``det`` (a :mod:`detector.runtime.protocol` detector) on the annotated scans of every sequence
+    at temporal ``stride``, through :func:`detector.eval.streaming.detect_recordings` (batched streams when the
+    detector has them).
+
+    ``context = 0``: the ``stride`` interleaved every-s-th streams of each sequence (simulated suite);
+    ``context = K``: each annotated scan after the ``K - 1`` scans before it at ``stride`` (real DROW).
+    Only the scored calls are timed: FPS is the cost of one scored scan in a stream.
+    """
+    from detector.eval.streaming import StreamTiming, detect_recordings
+
+    timing = StreamTiming()
+    per_seq = detect_recordings(det, seqs, stride=stride, context=context, timing=timing, tick=tick)
+    out = Detections(calls=timing.calls, seconds=timing.seconds)
+    for dets in per_seq:
+        for xy, cls in dets:
+            out.add(xy, cls)
+    return out

@@ -1,0 +1,152 @@
+"""The shipped networks as ONNX models run by ONNX Runtime for :class:`Detector` (written by :mod:`detector.runtime.export`).
+
+    python -m detector.runtime.export --onnx detector/weights/dr_spaam_crowdsim.pt out/dr_spaam.onnx
+    python -m detector.runtime.export --onnx --int8 --calib data/calib detector/weights/drow3_crowdsim.pt out/drow3_int8.onnx
+
+    >>> det = Detector("out/dr_spaam.onnx")        # backend="onnxruntime" from the suffix; same calls as ever
+
+The graph is the network alone (the module path of :mod:`detector.nets.models`, BatchNorm in eval mode), with the
+sigmoid applied. Inputs and outputs, float32, ``N`` cutouts (dynamic: one per beam, ``ceil(N / stride)``):
+
+==================  =====================  ====================================================================
+name                shape                  meaning
+==================  =====================  ====================================================================
+``cutout``          ``(N, T, 56)``         :func:`detector.nets.cutout.scans_to_cutout` of the scan(s), oldest first;
+                                           T = 1 (DROW3, DR-SPAAM) or 5 (DROW, windows placed by the newest scan)
+``template``        ``(N, 256, 14)``       DR-SPAAM only: the template the previous call returned (zeros at a
+                                           sequence start)
+``template_valid``  ``(1,)`` bool          DR-SPAAM only: False at a sequence start (the new features become the
+                                           template), True after
+``pred_cls``        ``(N,)``               person probability per cutout (sigmoid of the logit)
+``pred_reg``        ``(N, 2)``             offset of the person's centre from the point (across, along the beam):
+                                           :func:`detector.nets.postprocess.regressed_centres`
+``template_out``    ``(N, 256, 14)``       DR-SPAAM only: the updated template, fed back as ``template`` next call
+==================  =====================  ====================================================================
+
+Detections then come from :func:`detector.nets.postprocess.postprocess` (numpy only: distance NMS 0.5 m by default).
+The model's ``metadata_props`` hold ``crowdsim.model``, ``crowdsim.num_scans``, ``crowdsim.window_size``,
+``crowdsim.cutout_fixed`` and ``crowdsim.quantization`` (``none`` or ``int8``), so :class:`Detector` needs nothing
+else, and ``crowdsim.name`` (the checkpoint's run name, :attr:`Detector.name`: ``"DR-AM"``, ...).
+
+int8 (:func:`quantize_int8`): static quantization with ``onnxruntime.quantization`` of the convolutions (the
+backbone's cost; DR-SPAAM's attention products stay float32), per-channel int8 weights with ``reduce_range`` (7-bit
+weights, so that CPUs without VNNI, whose u8s8 kernels saturate 16-bit sums, compute the same numbers as those with
+it), uint8 activations calibrated (min-max) on scans of a ``crowdsim-generate`` split, never the bench suite. It is
+for CPUs without bf16 units, where bfloat16 is emulated and slower than float32 (``benchmarks/perf_detector.py``).
+
+Needs the ``onnx`` extra (``onnx``, ``onnxscript`` for torch's exporter, ``onnxruntime``).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["OnnxNetwork", "read_metadata", "describe", "OPSET", "TEMPLATE_SHAPE"]
+
+OPSET = 18
+TEMPLATE_SHAPE = (256, 14)          # DR-SPAAM's block-2 features per cutout: channels, points
+
+
+def _require(module: str):
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError as e:
+        raise ImportError(f"detector.runtime.onnx: {module} is not installed; pip install 'crowdsim[onnx]'") from e
+
+
+def read_metadata(path: str | Path) -> dict[str, str]:
+    """The ``crowdsim.*`` metadata of an exported model (ValueError if it is not one of ours)."""
+    onnx = _require("onnx")
+    try:
+        proto = onnx.load_model(str(path), load_external_data=False)
+    except Exception as e:  # noqa: BLE001 - any parse failure: name the file
+        raise ValueError(f"{path}: not a readable ONNX model: {e}") from e
+    meta = {p.key: p.value for p in proto.metadata_props}
+    if "crowdsim.model" not in meta:
+        raise ValueError(f"{path}: no crowdsim.model in its metadata (not exported by detector.runtime.onnx)")
+    return meta
+
+
+# ----------------------------------------------------------------------------------------------
+# the runtime
+# ----------------------------------------------------------------------------------------------
+class OnnxNetwork:
+    """An ONNX Runtime session with :class:`Detector`'s network interface: ``run(cutout) -> (pred_cls, pred_reg)``.
+
+    DR-SPAAM's template is kept here between calls (:meth:`reset` starts a new sequence), exactly as the torch
+    network keeps it. ``threads``: ONNX Runtime's intra-op threads (default: torch's, so timings compare); idle
+    threads do not spin.
+    """
+
+    def __init__(self, path: str | Path, threads: int | None = None) -> None:
+        ort = _require("onnxruntime")
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise ValueError(f"OnnxNetwork: field path = {str(path)!r}: no such file")
+        self.metadata = read_metadata(self.path)
+        self.model_name = self.metadata["crowdsim.model"]
+        self.num_scans = int(self.metadata["crowdsim.num_scans"])
+        self.window_size = int(self.metadata["crowdsim.window_size"])
+        self.quantization = self.metadata.get("crowdsim.quantization", "none")
+        opts = ort.SessionOptions()
+        if threads is None:
+            import torch
+
+            threads = torch.get_num_threads()
+        opts.intra_op_num_threads = int(threads)
+        opts.inter_op_num_threads = 1
+        # idle worker threads sleep instead of spinning: no CPU burnt between scans (a robot runs other things)
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        self.session = ort.InferenceSession(str(self.path), sess_options=opts, providers=["CPUExecutionProvider"])
+        self._template: np.ndarray | None = None
+
+    @property
+    def template(self) -> np.ndarray | None:
+        """DR-SPAAM: the template ``(N, 256, 14)`` after the last call, or ``None`` after :meth:`reset`."""
+        return self._template
+
+    @template.setter
+    def template(self, value: np.ndarray | None) -> None:
+        """The template the next call continues from (``None``: a new sequence); ``Detector.detect_streams`` keeps
+        one per stream and sets it before each row."""
+        if value is not None and (not isinstance(value, np.ndarray) or value.ndim != 3
+                                  or value.shape[1:] != TEMPLATE_SHAPE):
+            what = value.shape if isinstance(value, np.ndarray) else type(value).__name__
+            raise ValueError(f"OnnxNetwork: field template = {what}: must be None or an (N, 256, 14) array")
+        self._template = value
+
+    def reset(self) -> None:
+        """Forget the template: the next scan starts a new sequence."""
+        self._template = None
+
+    def feed(self, cutout: np.ndarray) -> dict[str, np.ndarray]:
+        """The session inputs for ``cutout (N, T, M)`` in the current state."""
+        cutout = np.ascontiguousarray(cutout, np.float32)
+        if self.model_name != "DR-SPAAM":
+            return {"cutout": cutout}
+        n = cutout.shape[0]
+        valid = self._template is not None and self._template.shape[0] == n
+        template = self._template if valid else np.zeros((n, *TEMPLATE_SHAPE), np.float32)
+        return {"cutout": cutout, "template": template, "template_valid": np.array([valid])}
+
+    def run(self, cutout: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(pred_cls (N,), pred_reg (N, 2))`` float32 of ``cutout (N, T, M)``; DR-SPAAM carries its template."""
+        out = self.session.run(None, self.feed(cutout))
+        if self.model_name == "DR-SPAAM":
+            self._template = out[2]
+        return out[0], out[1]
+
+    def __repr__(self) -> str:
+        return f"OnnxNetwork({self.path.name!r}, model={self.model_name!r}, quantization={self.quantization!r})"
+
+
+def describe(path: str | Path) -> dict[str, Any]:
+    """Inputs, outputs and metadata of an exported model, for the README and ``--help``."""
+    ort = _require("onnxruntime")
+    s = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    return {"inputs": [(i.name, i.shape, i.type) for i in s.get_inputs()],
+            "outputs": [(o.name, o.shape, o.type) for o in s.get_outputs()], "metadata": read_metadata(path)}

@@ -1,0 +1,68 @@
+"""The shipped detectors (detector/weights/): present, small, self-describing, and they have learned.
+
+The learning check is a user's CI test (crowdsim.testing) on a stream that is not in the benchmark suite:
+untrained networks score an AP0.5 of at most 0.01 there, the shipped ones 0.87-0.92 (192 counted persons),
+so a file that was never trained, or saved without its weights, fails.
+"""
+from __future__ import annotations
+
+import pytest
+
+from crowdsim.testing import score_detections, scenario_stream
+from detector.runtime.checkpoint import load_checkpoint
+from detector.runtime.modelfile import canonical_model_name
+from detector.pretrained import PRETRAINED, available, load_pretrained, pretrained_path
+
+BURN_IN = 10     # DR-SPAAM's template and DROW's five scans fill up first
+
+
+@pytest.fixture(scope="module")
+def stream():
+    return list(scenario_stream("crossing", seed=11, num_scans=30))
+
+
+def test_all_shipped_models_are_present():
+    assert available() == list(PRETRAINED)
+
+
+@pytest.mark.parametrize("name", list(PRETRAINED))
+def test_shipped_file_is_small_half_precision_and_self_describing(name):
+    path = pretrained_path(name)
+    assert path.stat().st_size < 10 * 2**20
+    ck = load_checkpoint(path)
+    assert ck["half"] is True and ck.get("optimizer_state") is None
+    assert canonical_model_name(ck["model"]) == PRETRAINED[name][1]
+    assert {"num_scans", "window_size", "cutout"} <= set(ck["model_config"])
+    assert ck["global_step"] > 0 and ck["train_set"]["recordings"]
+
+
+@pytest.mark.parametrize("name", list(PRETRAINED))
+def test_shipped_model_has_learned(name, stream, one_torch_thread):
+    det = load_pretrained(name, precision="float32")
+    dets = [det(scan.ranges)[:2] for scan, _ in stream]
+    score = score_detections(dets[BURN_IN:], [gt for _, gt in stream][BURN_IN:], radius=0.5, min_beams=3)
+    assert score.num_ground_truth > 100
+    assert score.ap > 0.5, f"{name}: AP0.5 {score.ap:.3f} on a crossing stream; has this model learned?"
+
+
+def test_shipped_ablations_are_what_their_names_say():
+    """The two ablations beside the models: DR-AM attends to the same beam only; the frozen gate's parameters
+    are the seeded initialisation of a fresh DR-SPAAM (the run's seed), exactly (to float16)."""
+    import torch
+
+    from detector import Detector
+    from detector.runtime.modelfile import build_model
+    from detector.train.diagnostics import gate_parameters
+
+    weights = pretrained_path("DR-SPAAM").parent
+    am = Detector(weights / "dr_am_crowdsim.pt")
+    assert am.name == "DR-AM" and am.window_size == 1
+    ck = load_checkpoint(weights / "dr_spaam_frozen_gate_crowdsim.pt")
+    assert ck["name"] == "DR-SPAAM (frozen gate)" and ck["args"]["freeze_gate"] and ck["half"] is True
+    for f in (weights / "dr_am_crowdsim.pt", weights / "dr_spaam_frozen_gate_crowdsim.pt"):
+        sel = load_checkpoint(f)
+        assert sel["selected_step"] in [h["global_step"] for h in sel["history"]]     # the selection log
+        assert sel["best_val_ap"] == max(h["val_ap_0_5"] for h in sel["history"])
+    torch.manual_seed(ck["args"]["seed"])                  # the trainer seeds, then builds
+    init = gate_parameters(build_model("DR-SPAAM", window_size=ck["model_config"]["window_size"]))
+    assert init and all(torch.equal(ck["model_state"][k], v.half()) for k, v in init.items())
