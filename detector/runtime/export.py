@@ -16,7 +16,7 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from detector.runtime.checkpoint import export_model
-from detector.runtime.onnx import OPSET, TEMPLATE_SHAPE, _require, read_metadata
+from detector.runtime.onnx import OPSET, TEMPLATE_SHAPE, read_metadata, require_extra
 
 __all__ = ["export_onnx", "quantize_int8", "calibration_inputs", "stream_scans", "main"]
 
@@ -70,8 +70,8 @@ def export_onnx(ckpt_path: str | Path, dst: str | Path, *, model: str | None = N
     from detector.runtime.detector import Detector
     from detector.runtime.modelfile import checkpoint_model
 
-    onnx = _require("onnx")
-    _require("onnxscript")
+    onnx = require_extra("onnx")
+    require_extra("onnxscript")
     if model is None:
         model, defaults = checkpoint_model(str(ckpt_path))
         num_scans = defaults.get("num_scans", num_scans) if num_scans is None else num_scans
@@ -156,8 +156,8 @@ def quantize_int8(src: str | Path, dst: str | Path, streams: Sequence[Sequence[n
                   beam_angles: np.ndarray | None = None) -> Path:
     """Static int8 quantization of an exported float model (see the module docstring), calibrated on ``streams``:
     sequences of scans ``(N,)`` from generated validation data. Written atomically to ``dst``."""
-    quant = _require("onnxruntime.quantization")
-    onnx = _require("onnx")
+    quant = require_extra("onnxruntime.quantization")
+    onnx = require_extra("onnx")
     src, dst = Path(src), Path(dst)
     feeds = [f for stream in streams for f in calibration_inputs(src, stream, beam_angles)]
     if not feeds:
@@ -211,17 +211,17 @@ def main(argv: list[str] | None = None) -> int:
     def body(argv) -> int:
         from detector.cli import UsageError, check_input_file, check_output_file
 
-        e = p = ArgumentParser(prog=PROG, description=main.__doc__)
-        e.add_argument("src", help="the checkpoint to copy")
-        e.add_argument("dst", help="the model-only copy (or with --onnx the .onnx model) to write")
-        e.add_argument("--full", action="store_true", help="keep float32 weights")
-        e.add_argument("--onnx", action="store_true", help="write DST as an ONNX model for ONNX Runtime (detector.runtime.onnx)")
-        e.add_argument("--int8", action="store_true", help="with --onnx: int8, calibrated on --calib")
-        e.add_argument("--calib", default=None, metavar="DATA",
+        p = ArgumentParser(prog=PROG, description=main.__doc__)
+        p.add_argument("src", help="the checkpoint to copy")
+        p.add_argument("dst", help="the model-only copy (or with --onnx the .onnx model) to write")
+        p.add_argument("--full", action="store_true", help="keep float32 weights")
+        p.add_argument("--onnx", action="store_true", help="write DST as an ONNX model for ONNX Runtime (detector.runtime.onnx)")
+        p.add_argument("--int8", action="store_true", help="with --onnx: int8, calibrated on --calib")
+        p.add_argument("--calib", default=None, metavar="DATA",
                        help="with --int8: a crowdsim-generate folder whose --calib-split is the calibration data "
                             "(generated validation data, never the bench suite)")
-        e.add_argument("--calib-split", default="val", help="the split of --calib to calibrate on")
-        e.add_argument("--calib-scans", type=int, default=100, help="calibration scans (in up to 4 streams)")
+        p.add_argument("--calib-split", default="val", help="the split of --calib to calibrate on")
+        p.add_argument("--calib-scans", type=int, default=100, help="calibration scans (in up to 4 streams)")
         a = p.parse_args(argv)
         if a.int8 and not (a.onnx and a.calib):
             raise UsageError("--int8 needs --onnx and --calib DATA")
@@ -234,7 +234,7 @@ def main(argv: list[str] | None = None) -> int:
         if a.onnx:
             for module in ("onnx", "onnxscript"):
                 try:
-                    _require(module)
+                    require_extra(module)
                 except ImportError as err:                 # the onnx extra is not installed
                     raise UsageError(f"--onnx: {err}") from None
             if a.int8:

@@ -43,13 +43,14 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["OnnxNetwork", "read_metadata", "describe", "OPSET", "TEMPLATE_SHAPE"]
+__all__ = ["OnnxNetwork", "read_metadata", "describe", "require_extra", "OPSET", "TEMPLATE_SHAPE"]
 
 OPSET = 18
 TEMPLATE_SHAPE = (256, 14)          # DR-SPAAM's block-2 features per cutout: channels, points
 
 
-def _require(module: str):
+def require_extra(module: str):
+    """``module`` of the ``onnx`` extra, imported; an ImportError that says how to install it."""
     import importlib
 
     try:
@@ -60,7 +61,7 @@ def _require(module: str):
 
 def read_metadata(path: str | Path) -> dict[str, str]:
     """The ``crowdsim.*`` metadata of an exported model (ValueError if it is not one of ours)."""
-    onnx = _require("onnx")
+    onnx = require_extra("onnx")
     try:
         proto = onnx.load_model(str(path), load_external_data=False)
     except Exception as e:  # noqa: BLE001 - any parse failure: name the file
@@ -83,7 +84,7 @@ class OnnxNetwork:
     """
 
     def __init__(self, path: str | Path, threads: int | None = None) -> None:
-        ort = _require("onnxruntime")
+        ort = require_extra("onnxruntime")
         self.path = Path(path)
         if not self.path.is_file():
             raise ValueError(f"OnnxNetwork: field path = {str(path)!r}: no such file")
@@ -146,7 +147,7 @@ class OnnxNetwork:
 
 def describe(path: str | Path) -> dict[str, Any]:
     """Inputs, outputs and metadata of an exported model, for the README and ``--help``."""
-    ort = _require("onnxruntime")
+    ort = require_extra("onnxruntime")
     s = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     return {"inputs": [(i.name, i.shape, i.type) for i in s.get_inputs()],
             "outputs": [(o.name, o.shape, o.type) for o in s.get_outputs()], "metadata": read_metadata(path)}
