@@ -1,4 +1,5 @@
-"""Scenario presets, files (round trip) and validation errors that name the file and the field."""
+"""crowdsim.sim.scenario: scenario files (round trip) and validation errors that name the file and the field; the
+presets themselves: tests/crowdsim/scenes/test_presets.py and test_care.py."""
 import json
 import math
 
@@ -6,46 +7,12 @@ import numpy as np
 import pytest
 
 from crowdsim.sensor.ground_truth import AgentClass
-from crowdsim.scenes.presets import SCENARIO_PRESETS, make_scenario
+from crowdsim.scenes.presets import make_scenario
 from crowdsim.sim.scenario import (MapSpec, PedestrianSpec, RobotSpec, Scenario, load_scenario, save_scenario, scenario_from_dict, to_toml)
 from testpaths import REPO
 
 EXAMPLES = REPO / "crowdsim" / "scenes" / "scenarios"
 EXAMPLE_FILES = sorted(EXAMPLES.glob("*.toml"))
-
-
-def test_presets_are_the_six_crowds_and_the_care_family():
-    assert SCENARIO_PRESETS == ("empty", "corridor", "hall", "crossing", "doorway", "aisle", "care_aisle",
-                                "care_dayroom", "care_junction")
-
-
-@pytest.mark.parametrize("name", SCENARIO_PRESETS)
-def test_presets_build_and_vary_with_the_seed(name):
-    a, b, c = make_scenario(name, seed=1), make_scenario(name, seed=1), make_scenario(name, seed=2)
-    assert a == b
-    assert a != c
-    assert a.name == name and a.pedestrians
-    m = a.build_map()
-    starts = np.array([p.start for p in a.pedestrians])
-    radii = np.array([p.collider_radius for p in a.pedestrians])
-    assert np.all(m.distance_to_walls(starts) >= radii)
-    d = np.hypot(*(starts[:, None] - starts[None]).transpose(2, 0, 1)) + np.eye(len(starts)) * 9
-    assert np.all(d >= radii[:, None] + radii[None])
-    assert len(make_scenario(name, seed=3, num_pedestrians=5).pedestrians) == 5
-
-
-def test_aisle_has_every_class_and_standing_people():
-    s = make_scenario("aisle", seed=0, num_pedestrians=20)
-    classes = {p.agent_class for p in s.pedestrians}
-    assert classes == {AgentClass.PERSON, AgentClass.WALKER, AgentClass.WHEELCHAIR}
-    assert any(p.standing for p in s.pedestrians)
-    walking_people = [p.speed for p in s.pedestrians if p.agent_class == AgentClass.PERSON and not p.standing]
-    assert max(walking_people) <= 1.3          # slow walkers
-
-
-def test_unknown_preset():
-    with pytest.raises(ValueError, match="unknown scenario preset 'mall'"):
-        make_scenario("mall")
 
 
 @pytest.mark.parametrize("path", EXAMPLE_FILES, ids=lambda p: p.name)
@@ -238,23 +205,3 @@ def test_a_bad_own_material_is_refused():
             "materials": {"mine": {"reflectivity": 0.0}}, "pedestrians": [{"start": [1, 1], "goal": [7, 5]}]}
     with pytest.raises(ValueError, match="reflectivity"):
         scenario_from_dict(data, source="s.toml")
-
-
-def test_care_presets_look_like_drow():
-    """DROW's scenes: under one pedestrian and about one wheelchair or walker user per scan, a robot that
-    mostly stands; corridors that run beyond the scanner's 30 m and glass."""
-    from crowdsim.sensor.ground_truth import AgentClass
-    for name in ("care_aisle", "care_dayroom", "care_junction"):
-        classes, parked, glass, far = [], 0, 0, 0
-        for seed in range(12):
-            s = make_scenario(name, seed)
-            classes += [p.agent_class for p in s.pedestrians]
-            parked += s.robot.controller == "parked" or s.robot.dwell > 0
-            m = s.map.build(dict((mm.name, mm) for mm in s.materials))
-            glass += len(m.glass_segments[0]) > 0
-            lo, hi = np.asarray(m.bounds[:2]), np.asarray(m.bounds[2:])
-            far += float(np.hypot(*(hi - lo))) > 30.0
-        aid = sum(c != AgentClass.PERSON for c in classes)
-        assert 0.6 <= aid / (len(classes) - aid) <= 1.6, name           # about as many aid users as walkers
-        assert len(classes) / 12 <= 6, name
-        assert glass >= 6 and far >= 6 and parked >= 6, name

@@ -1,4 +1,4 @@
-"""crowdsim-eval (detector.eval.cli): streaming protocol, scores, outputs, voting tuning."""
+"""crowdsim-eval (detector.eval.cli): scores, outputs, voting tuning (its streaming protocol: test_streaming.py)."""
 from __future__ import annotations
 
 import json
@@ -10,10 +10,9 @@ import torch
 from dettrain_data import write_dataset
 from detector.eval import cli as eval_cli
 from detector.runtime.detector import Detector
-from detector.data.drow import read_recording, list_recordings
+from detector.data.drow import list_recordings
 from detector.data.samples import DrowSamples
-from detector.eval.streaming import ScanPrediction, RecordingPredictions, context_rows, predict_recording
-from detector.eval.evaluation import evaluate_frames
+from detector.eval.streaming import ScanPrediction, RecordingPredictions
 from detector.eval.cli import score_predictions
 from detector.nets.postprocess import PostprocessConfig
 from testpaths import GOLDEN
@@ -28,79 +27,6 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
     return write_dataset(tmp_path_factory.mktemp("evaldata"), {"val": 1, "test": 2}, seed=3, num_scans=20)
-
-
-def test_context_rows():
-    assert context_rows(10, 3, 4) == [1, 4, 7, 10]
-    assert context_rows(4, 3, 4) == [1, 4]
-    assert context_rows(0, 1, 10) == [0]
-    assert context_rows(7, 1, 1) == [7]
-
-
-class FeedRecorder:
-    """A stand-in detector that logs what it is fed."""
-
-    def __init__(self):
-        self.log = []            # ("reset",) / ("observe", row) / ("predict", row)
-
-    def reset(self):
-        self.log.append(("reset",))
-
-    def check_scan(self, scan):
-        return np.asarray(scan, np.float32)
-
-    def observe(self, scan):
-        self.log.append(("observe", int(scan[0])))
-
-    def predict(self, scan):
-        self.log.append(("predict", int(scan[0])))
-        return np.zeros(len(scan), np.float32), np.zeros((len(scan), 2), np.float32)
-
-
-def _row_tagged_recording(tmp_path, num_scans=23, annotated=(0, 3, 4, 9, 16, 22)):
-    from detector.data.drow import write_recording
-    scans = np.full((num_scans, 8), 5.0, np.float32)
-    scans[:, 0] = np.arange(num_scans)                         # beam 0 carries the row number
-    seqs = np.arange(num_scans) + 100
-    ann = [np.zeros((0, 2))] * len(annotated)
-    write_recording(tmp_path, "tagged", seqs, np.arange(num_scans) * 0.08, scans, {"persons": ann},
-                    seqs[list(annotated)])
-    return read_recording(tmp_path / "tagged.bag.csv"), list(annotated)
-
-
-@pytest.mark.parametrize("stride, context", [(1, 1), (1, 4), (2, 3), (3, 10)])
-def test_each_annotated_scan_gets_fresh_context_at_stride(tmp_path, stride, context):
-    rec, annotated = _row_tagged_recording(tmp_path)
-    fake = FeedRecorder()
-    preds = predict_recording(fake, rec, stride=stride, context=context)
-    assert [p.row for p in preds.scans] == annotated
-    expected = []
-    for j in annotated:
-        rows = [r for r in range(j - (context - 1) * stride, j + 1, stride) if r >= 0]
-        expected += [("reset",)] + [("observe", r) for r in rows[:-1]] + [("predict", j)]
-    assert fake.log == expected
-
-
-@pytest.mark.parametrize("stride", [1, 2, 3])
-def test_streaming_context_zero_runs_phase_sequences(tmp_path, stride):
-    rec, annotated = _row_tagged_recording(tmp_path)
-    fake = FeedRecorder()
-    preds = predict_recording(fake, rec, stride=stride, context=0)
-    assert [p.row for p in preds.scans] == annotated
-    # split the log into sequences at each reset
-    seqs, cur = [], None
-    for e in fake.log:
-        if e == ("reset",):
-            cur = []
-            seqs.append(cur)
-        else:
-            cur.append(e)
-    phases = sorted({j % stride for j in annotated})
-    assert len(seqs) == len(phases)
-    for p, s in zip(phases, seqs):
-        last = max(j for j in annotated if j % stride == p)
-        assert [r for _, r in s] == list(range(p, last + 1, stride))      # every scan of the phase, in order
-        assert {r for k, r in s if k == "predict"} == {j for j in annotated if j % stride == p}
 
 
 def test_oracle_predictions_score_near_one(data):
@@ -128,17 +54,6 @@ def test_oracle_predictions_score_near_one(data):
         ScanPrediction(p.row, p.seq, p.scan, rng.random(len(p.scan)).astype(np.float32), p.pred_reg, p.persons)
         for p in r.scans)) for r in preds]
     assert score_predictions(worse, det, PostprocessConfig())[0][0.5].ap < 0.5
-
-
-def test_evaluate_frames_matches_evaluate():
-    from detector.eval.evaluation import evaluate
-    frames = [(np.array([[1.0, 0.0], [3.0, 3.0]]), np.array([0.9, 0.2]), np.array([[1.0, 0.1]])),
-              (np.zeros((0, 2)), np.zeros(0), np.array([[2.0, 0.0]]))]
-    res = evaluate_frames(frames)
-    gt = np.array([[np.cos(0.1), np.sin(0.1)], [2.0, 0.0]])
-    ref = evaluate(np.array([[1.0, 0.0], [3.0, 3.0]]), np.array([0.9, 0.2]), np.array([0, 0]), gt,
-                   np.array([0, 1]))
-    assert res.to_dict() == ref.to_dict()
 
 
 def test_cli_end_to_end(data, tmp_path, capsys):

@@ -14,7 +14,8 @@ from hypothesis import strategies as st
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist
 
-from detector.eval.evaluation import EvalResult, PRCurve, _score_order, ap_f1_eer, evaluate, precision_recall
+from detector.eval.evaluation import (EvalResult, PRCurve, _score_order, ap_f1_eer, evaluate, evaluate_frames,
+                                   precision_recall)
 from testpaths import GOLDEN
 
 GOLDEN = GOLDEN / "golden_eval.npz"
@@ -380,3 +381,14 @@ def test_curve_is_immutable(g):
 def test_no_torch_import():
     code = "import sys, detector.eval.evaluation; sys.exit(1 if 'torch' in sys.modules else 0)"
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+def test_evaluate_frames_matches_evaluate():
+    from detector.eval.evaluation import evaluate
+    frames = [(np.array([[1.0, 0.0], [3.0, 3.0]]), np.array([0.9, 0.2]), np.array([[1.0, 0.1]])),
+              (np.zeros((0, 2)), np.zeros(0), np.array([[2.0, 0.0]]))]
+    res = evaluate_frames(frames)
+    gt = np.array([[np.cos(0.1), np.sin(0.1)], [2.0, 0.0]])
+    ref = evaluate(np.array([[1.0, 0.0], [3.0, 3.0]]), np.array([0.9, 0.2]), np.array([0, 0]), gt,
+                   np.array([0, 1]))
+    assert res.to_dict() == ref.to_dict()

@@ -392,29 +392,3 @@ def test_bfloat16_warns_without_bf16_units(monkeypatch):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         Detector(STATE["DROW3"], model="DROW3", precision="bf16")
-
-
-def test_export_model_only_half_copy(tmp_path):
-    """``python -m detector.runtime.export``: model-only, float16, loads into the Detector, no trainer paths."""
-    import torch
-
-    from detector.runtime.checkpoint import load_checkpoint, save_checkpoint
-    from detector.runtime.export import main as ckpt_main
-    from detector.nets.models import DrowNet
-
-    net = DrowNet()
-    src = save_checkpoint(tmp_path / "train.pt", net.state_dict(), model="DROW3", model_config={"num_scans": 1},
-                          optimizer_state={"state": {}, "param_groups": []}, global_step=7,
-                          train_set={"root": str(tmp_path / "data"), "split": "train"})
-    dst = tmp_path / "ship.pt"
-    assert ckpt_main([str(src), str(dst)]) == 0
-    raw = torch.load(dst, weights_only=True)
-    assert raw["half"] and raw["optimizer_state"] is None and raw["global_step"] == 7
-    assert raw["train_set"]["root"] == "data"
-    assert all(v.dtype == torch.float16 for v in raw["model_state"].values() if v.is_floating_point())
-    back = load_checkpoint(dst)["model_state"]
-    for k, v in net.state_dict().items():
-        torch.testing.assert_close(back[k], v.to(torch.float16).to(v.dtype))
-    from detector.runtime.detector import Detector
-    Detector(dst, model="DROW3")
-    assert ckpt_main([str(tmp_path / "missing.pt"), str(dst)]) == 2

@@ -1,21 +1,19 @@
-"""detector.runtime.onnx: the exported networks under ONNX Runtime equal the PyTorch networks (1e-4) on the golden scans,
-with the golden and the shipped weights, DR-SPAAM's template streamed over the 10 scans; int8 quantization; the
-export command. Each test exports its own model once (exports take seconds; no fixture shared across xdist workers)."""
+"""detector.runtime.onnx: an exported DR-SPAAM run by ONNX Runtime, its template streamed over the 10 golden scans.
+Oracles: the PyTorch network (1e-4), the published implementation's sequential outputs, the README's loop with
+ONNX Runtime alone (numpy cutouts and grouping), and for batched streams each stream run alone (bit for bit). The
+export itself (DROW3 against the golden outputs, int8, the shipped models, the command): test_export.py."""
 from __future__ import annotations
-
 
 import numpy as np
 import pytest
 
-from detector.runtime import export
 from detector.runtime.detector import Detector
-from detector.runtime.export import export_onnx, quantize_int8
-from detector.runtime.onnx import OnnxNetwork, describe, read_metadata
-from detector.pretrained import pretrained_path
+from detector.runtime.export import export_onnx
+from detector.runtime.onnx import describe
 from detector.runtime.protocol import CheckedDetector
+from onnx_checks import ATOL, assert_streams_agree
 from testpaths import GOLDEN
 
-ATOL = 1e-4
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -24,58 +22,6 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 def g():
     with np.load(GOLDEN / "golden_io.npz") as d:
         return {k: d[k] for k in d.files}
-
-
-def assert_streams_agree(pt: Detector, ort: Detector, scans) -> None:
-    """Both fed the same stream from a reset; every call's per-point outputs agree to 1e-4."""
-    pt.reset()
-    ort.reset()
-    for k, scan in enumerate(scans):
-        c1, r1 = pt.predict(scan)
-        c2, r2 = ort.predict(scan)
-        assert c2.shape == c1.shape and r2.shape == r1.shape
-        np.testing.assert_allclose(c2, c1, atol=ATOL, rtol=0, err_msg=f"pred_cls of call {k}")
-        np.testing.assert_allclose(r2, r1, atol=ATOL, rtol=0, err_msg=f"pred_reg of call {k}")
-
-
-def test_golden_drow3_onnx_equals_pytorch_and_the_golden_outputs(g, tmp_path):
-    src = GOLDEN / "golden_drow3_state.pt"
-    path = export_onnx(src, tmp_path / "drow3.onnx", model="DROW3")
-    phi = g["detector_scan_phi"]
-    ort = Detector(path, beam_angles=phi)
-    assert ort.backend == "onnxruntime" and ort.model_name == "DROW3" and isinstance(ort.net, OnnxNetwork)
-    assert_streams_agree(Detector(src, model="DROW3", beam_angles=phi), ort, g["scans"])
-    cls, reg = ort.net.run(g["cutouts_per_frame"][:, 9:10])
-    np.testing.assert_allclose(cls, g["drow3_pred_cls"][:, 0], atol=ATOL)
-    np.testing.assert_allclose(reg, g["drow3_pred_reg"], atol=ATOL)
-    d = describe(path)
-    assert [i[0] for i in d["inputs"]] == ["cutout"] and [o[0] for o in d["outputs"]] == ["pred_cls", "pred_reg"]
-    assert d["metadata"]["crowdsim.quantization"] == "none"
-    # a bench row (--ckpt NAME=file.onnx): the model from the metadata; the runner's precision is left aside
-    from benchmarks.bench.methods import method_from_checkpoint
-
-    m = method_from_checkpoint("x", path)
-    assert m.model == "DROW3"
-    row = m.build("bfloat16", "cpu", phi, 0.08)
-    assert row.det.backend == "onnxruntime" and len(row(g["scans"][0])[0]) > 0
-
-    # int8, calibrated on generated scans (a crowdsim-generate split of its own, never the suite)
-    from crowdsim.generate import GenerateConfig, generate
-    from detector.runtime.export import stream_scans
-
-    generate(tmp_path / "calib", GenerateConfig(recordings=1, scans=12, scenarios=("crossing",), split=(0, 1, 0),
-                                                annotate="drow", seed=4), progress=False)
-    q = quantize_int8(path, tmp_path / "drow3_int8.onnx", stream_scans(tmp_path / "calib", "val", max_scans=12))
-    import onnx
-
-    ops = {n.op_type for n in onnx.load_model(str(q)).graph.node}
-    assert {"QuantizeLinear", "DequantizeLinear"} <= ops
-    assert read_metadata(q)["crowdsim.quantization"] == "int8"
-    i8 = Detector(q, beam_angles=phi)
-    c8, r8 = i8.predict(g["scans"][9])
-    c32, r32 = ort.predict(g["scans"][9])
-    assert np.abs(c8 - c32).max() < 0.1 and np.median(np.abs(r8 - r32)) < 0.05     # close, not equal
-    assert not np.array_equal(c8, c32)
 
 
 def test_golden_dr_spaam_onnx_streams_its_template(g, tmp_path):
@@ -134,28 +80,3 @@ def test_golden_dr_spaam_onnx_streams_its_template(g, tmp_path):
         Detector(path, precision="bfloat16")
     with pytest.raises(ValueError, match="not an .onnx file"):
         Detector(src, backend="onnxruntime")
-
-
-@pytest.mark.parametrize("name", ["DROW3", "DROW", "DR-SPAAM"])
-def test_shipped_model_onnx_equals_pytorch(name, g, tmp_path):
-    """Through the export command, as a user runs it."""
-    dst = tmp_path / f"{name}.onnx"
-    assert export.main(["--onnx", str(pretrained_path(name)), str(dst)]) == 0
-    ort = Detector(dst)
-    pt = Detector(pretrained_path(name))
-    assert (ort.model_name, ort.num_scans, ort.window_size) == (pt.model_name, pt.num_scans, pt.window_size)
-    assert ort.name == pt.name == {"DROW": "DROW (T=5)"}.get(name, name)      # the run's name travels along
-    assert_streams_agree(pt, ort, g["scans"])
-    xy1, cls1, _ = pt(g["scans"][0])
-    xy2, cls2, _ = ort(g["scans"][0])
-    top = np.argsort(-cls1)[:5]
-    np.testing.assert_allclose(np.sort(cls2)[::-1][:5], cls1[top], atol=ATOL)
-
-
-def test_export_command_checks_its_options(tmp_path, capsys):
-    src = str(GOLDEN / "golden_drow3_state.pt")
-    assert export.main(["--onnx", src, str(tmp_path / "x.pt")]) == 2
-    assert "must be a file name ending in .onnx" in capsys.readouterr().err
-    assert export.main(["--onnx", "--int8", src, str(tmp_path / "x.onnx")]) == 2
-    assert "--int8 needs --onnx and --calib" in capsys.readouterr().err
-    assert not (tmp_path / "x.onnx").exists()
