@@ -247,19 +247,18 @@ def _any_c(z: np.ndarray) -> bool:
 
 def _narrow(o, cd, dt, beams, prims, n_seg, sa, sb, cc, cv, cr, max_range, sub, N, moving, incidence=False):
     """Narrow phase and reduction over candidate pairs: flat (K N,) ``t`` and ``hit`` (and with ``incidence``
-    ``cos``), ray k of beam j at k N + j; the first ``n_seg`` pairs are those of segments. ``cd``: conjugated unit directions (multiplying by them turns into
-    the beam's frame). ``moving``: whether any circle moves and any ray time is not zero (computed when None).
+    ``cos``), ray k of beam j at k N + j; the first ``n_seg`` pairs are those of segments. ``cd``: conjugated
+    unit directions (multiplying by them turns into the beam's frame). ``moving``: whether any circle moves
+    and any ray time is not zero (the caller's to compute; a false value skips moving the circles).
 
     Incidence comes from what the narrow phase has anyway: for a segment ``|cross(d, b - a)| / |b - a|``,
     for a circle ``sqrt(r^2 - b^2) / r`` with ``b`` the ray's distance from its centre."""
     S = sa.shape[0]
-    if sub is None:
-        K = 1
-    else:
-        # turns into each sub-ray's frame as a (K, 1) column: the (K, n) arrays below keep the pairs
-        # along the contiguous axis (an inner axis of length K would make numpy loop per pair)
-        turn = sub[0]
-        K = turn.shape[0]
+    K = 1 if sub is None else sub[0].shape[0]
+    # turns into each sub-ray's frame as a (K, 1) column: the (K, n) arrays below keep the pairs
+    # along the contiguous axis (an inner axis of length K would make numpy loop per pair). A single
+    # sub-ray is cast along the beam itself, its offset not applied (the scanner never passes one)
+    turn = sub[0] if K > 1 else None
     t_out = np.empty(K * N)
     t_out.fill(np.inf)
     hit_out = np.empty(K * N, dtype=np.int64)
@@ -281,57 +280,85 @@ def _narrow(o, cd, dt, beams, prims, n_seg, sa, sb, cc, cv, cr, max_range, sub, 
     geo = np.empty(K * n) if incidence else None     # |cos| of the incidence at every pair
     with np.errstate(divide="ignore", invalid="ignore"):
         if n_seg:
-            jb, kp = beams[:n_seg], prims[:n_seg]
-            rot = cd[jb]
-            za = (sa[kp] - o[jb]) * rot                 # segment start a in the beam frame
-            w = (sb - sa)[kp] * rot                     # segment vector b - a in the beam frame
-            ax, ay, wx, wy = za.real, za.imag, w.real, w.imag
-            cab = ax * wy - ay * wx                     # cross(a, b) = cross(a, b - a)
-            if K > 1:                                   # cross(d_k, a) and cross(d_k, b - a) per sub-ray
-                ca = (za * turn).imag
-                den = (w * turn).imag
-            else:
-                ca, den = ay, wy
-            # the ray meets the segment iff its ends lie on opposite sides of it (or one on it):
-            # cross(d, a) cross(d, b) <= 0; then at distance cross(a, b) / cross(d, b - a)
-            s = np.divide(cab, den, out=dist[:cut].reshape(K, n_seg))
-            okb = np.less_equal(ca * (ca + den), 0.0, out=ok[:cut].reshape(K, n_seg))
-            okb &= s >= 0.0                             # (the range limit is applied after the reduction)
-            if incidence:                               # |cross(d, b - a)| / |b - a|
-                np.divide(np.abs(den), np.abs(w), out=geo[:cut].reshape(K, n_seg))   # |w| = |b - a|
+            _narrow_segments(o, cd, beams[:n_seg], prims[:n_seg], sa, sb, turn, dist[:cut].reshape(K, n_seg),
+                             ok[:cut].reshape(K, n_seg), None if geo is None else geo[:cut].reshape(K, n_seg))
         if n_c:
-            jb, kp = beams[n_seg:], prims[n_seg:] - S
-            f = cc[kp] - o[jb]
-            if moving:                                  # moving circles: where they are at the beam's time
-                f += cv[kp] * dt[jb]
-            z = f * cd[jb]                              # circle centre in the beam frame
-            rk = cr[kp]
-            if K > 1:                                   # along and across each sub-ray
-                zk = z * turn
-                along, perp = zk.real, zk.imag
-            else:
-                along, perp = z.real, z.imag
-            half_chord = np.sqrt(rk * rk - perp * perp)
-            s = np.subtract(along, half_chord, out=dist[cut:].reshape(K, n_c))
-            # s > 0: ahead and the origin outside; nan (the line misses the circle) fails
-            np.greater(s, 0.0, out=ok[cut:].reshape(K, n_c))
-            if incidence:                               # cos = sqrt(r^2 - b^2) / r
-                np.divide(half_chord, rk, out=geo[cut:].reshape(K, n_c))
-
-    if K == 1:
-        ray, prim = beams, prims
-    else:                                               # ray k N + j and primitive of every flat position
-        kN = (_arange(K) * N)[:, None]
-        ray = np.empty(K * n, dtype=np.int64)
-        prim = np.empty(K * n, dtype=np.int64)
-        if n_seg:
-            np.add(beams[:n_seg], kN, out=ray[:cut].reshape(K, n_seg))
-            prim[:cut].reshape(K, n_seg)[...] = prims[:n_seg]
-        if n_c:
-            np.add(beams[n_seg:], kN, out=ray[cut:].reshape(K, n_c))
-            prim[cut:].reshape(K, n_c)[...] = prims[n_seg:]
+            _narrow_circles(o, cd, dt, beams[n_seg:], prims[n_seg:] - S, cc, cv, cr, moving, turn,
+                            dist[cut:].reshape(K, n_c), ok[cut:].reshape(K, n_c),
+                            None if geo is None else geo[cut:].reshape(K, n_c))
+    ray, prim = _pair_rays(beams, prims, n_seg, K, N)
     _reduce(t_out, hit_out, ok, dist, ray, prim, max_range, geo, cos_out, S)
     return (t_out, hit_out) if cos_out is None else (t_out, hit_out, cos_out)
+
+
+def _narrow_segments(o, cd, jb, kp, sa, sb, turn, dist, ok, geo):
+    """Segment pairs (beam ``jb``, segment ``kp``) of :func:`_narrow`, written into its (K, n_seg) views
+    ``dist`` (distance along the ray), ``ok`` (hit flag) and ``geo`` (incidence, or None).
+
+    In the beam's frame the ray is the positive real axis, so a cross product with its direction is just
+    an imaginary part; a sub-ray costs one more complex multiply by its fixed turn."""
+    rot = cd[jb]
+    za = (sa[kp] - o[jb]) * rot                 # segment start a in the beam frame
+    w = (sb - sa)[kp] * rot                     # segment vector b - a in the beam frame
+    ax, ay, wx, wy = za.real, za.imag, w.real, w.imag
+    cab = ax * wy - ay * wx                     # cross(a, b) = cross(a, b - a)
+    if turn is not None:                        # cross(d_k, a) and cross(d_k, b - a) per sub-ray
+        ca = (za * turn).imag
+        den = (w * turn).imag
+    else:
+        ca, den = ay, wy
+    # the ray meets the segment iff its ends lie on opposite sides of it (or one on it):
+    # cross(d, a) cross(d, b) <= 0; then at distance cross(a, b) / cross(d, b - a)
+    s = np.divide(cab, den, out=dist)
+    okb = np.less_equal(ca * (ca + den), 0.0, out=ok)
+    okb &= s >= 0.0                             # (the range limit is applied after the reduction)
+    if geo is not None:                         # |cross(d, b - a)| / |b - a|
+        np.divide(np.abs(den), np.abs(w), out=geo)   # |w| = |b - a|
+
+
+def _narrow_circles(o, cd, dt, jb, kp, cc, cv, cr, moving, turn, dist, ok, geo):
+    """Circle pairs (beam ``jb``, circle ``kp``, counted from 0) of :func:`_narrow`, into its (K, n_c) views
+    ``dist``, ``ok`` and ``geo`` (or None), as :func:`_narrow_segments`.
+
+    The circle is placed at the beam's own time before turning into its frame: that is what makes a
+    time-skewed sweep exact (each beam sees the crowd where it is when that beam fires)."""
+    f = cc[kp] - o[jb]
+    if moving:                                  # moving circles: where they are at the beam's time
+        f += cv[kp] * dt[jb]
+    z = f * cd[jb]                              # circle centre in the beam frame
+    rk = cr[kp]
+    if turn is not None:                        # along and across each sub-ray
+        zk = z * turn
+        along, perp = zk.real, zk.imag
+    else:
+        along, perp = z.real, z.imag
+    half_chord = np.sqrt(rk * rk - perp * perp)
+    s = np.subtract(along, half_chord, out=dist)
+    # s > 0: ahead and the origin outside; nan (the line misses the circle) fails
+    np.greater(s, 0.0, out=ok)
+    if geo is not None:                         # cos = sqrt(r^2 - b^2) / r
+        np.divide(half_chord, rk, out=geo)
+
+
+def _pair_rays(beams, prims, n_seg, K, N):
+    """``(ray, prim)``: the ray (k N + j) and the primitive of every flat position of :func:`_narrow`'s
+    buffers, for the reduction. With one ray per beam they are the candidate pairs themselves; with K
+    sub-rays each pair is repeated per sub-ray in the same segments-then-circles block layout."""
+    if K == 1:
+        return beams, prims
+    n = beams.shape[0]
+    n_c = n - n_seg
+    cut = K * n_seg
+    kN = (_arange(K) * N)[:, None]
+    ray = np.empty(K * n, dtype=np.int64)
+    prim = np.empty(K * n, dtype=np.int64)
+    if n_seg:
+        np.add(beams[:n_seg], kN, out=ray[:cut].reshape(K, n_seg))
+        prim[:cut].reshape(K, n_seg)[...] = prims[:n_seg]
+    if n_c:
+        np.add(beams[n_seg:], kN, out=ray[cut:].reshape(K, n_c))
+        prim[cut:].reshape(K, n_c)[...] = prims[n_seg:]
+    return ray, prim
 
 
 def _reduce(t_out, hit_out, ok, dist, ray, prim, max_range, geo=None, cos_out=None, S=0):

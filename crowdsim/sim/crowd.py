@@ -151,78 +151,116 @@ def interaction_accelerations(p: SocialForceParams, pos: np.ndarray, vel: np.nda
         return np.zeros((0, 2))
     px, py = pos[:, 0], pos[:, 1]
     ex, ey = e[:, 0], e[:, 1]
+    # every term accumulates into the same x and y buffers, in this order (the sum is not associative:
+    # reordering the terms would change the last bits of the trajectories)
     ax = np.zeros(P)
     ay = np.zeros(P)
     cos_half = math.cos(math.radians(p.fov_deg) / 2.0)
-
-    # pedestrian-pedestrian repulsion (standing people do not feel it)
     if P > 1:
-        extra = size_excess[:, None] + size_excess[None, :]
-        geo: list = []
-        fx, fy = _pair_repulsion(p, px, py, px, py, vel[:, 0], vel[:, 1], extra, geo)
-        # the other is in view when the direction to it (-r) is within fov/2 of e
-        rx, ry, rn = geo
-        in_view = -(ex[:, None] * rx + ey[:, None] * ry) >= cos_half * rn
-        w = np.where(in_view, 1.0, p.outside_weight)
-        np.fill_diagonal(w, 0.0)
-        w *= walking[:, None]
-        ax += np.einsum("pq,pq->p", w, fx)
-        ay += np.einsum("pq,pq->p", w, fy)
-
-    # the robot
+        _add_pedestrian_repulsion(ax, ay, p, px, py, ex, ey, vel, walking, size_excess, cos_half)
     if robot_pos is not None and p.robot_weight > 0:
-        rpx, rpy = float(robot_pos[0]), float(robot_pos[1])
-        fx, fy = _pair_repulsion(p, px, py, np.array([rpx]), np.array([rpy]), np.array([float(robot_vel[0])]),
-                                 np.array([float(robot_vel[1])]), (size_excess + robot_excess)[:, None])
-        dx, dy = rpx - px, rpy - py
-        in_view = ex * dx + ey * dy >= cos_half * np.sqrt(dx * dx + dy * dy)
-        w = np.where(in_view | ~walking, 1.0, p.outside_weight) * p.robot_weight
-        ax += w * fx[:, 0]
-        ay += w * fy[:, 0]
-
-    # walls: the nearest point of every segment, and every pillar surface
+        _add_robot_repulsion(ax, ay, p, px, py, ex, ey, walking, size_excess, cos_half,
+                             robot_pos, robot_vel, robot_excess)
     k = p.u0 / p.r
     if len(seg_a):
-        sax, say = seg_a[:, 0], seg_a[:, 1]
-        dx, dy = seg_b[:, 0] - sax, seg_b[:, 1] - say
-        dd = dx * dx + dy * dy
-        idd = np.where(dd > 0, 1.0 / np.where(dd > 0, dd, 1.0), 0.0)
-        relx = px[:, None] - sax[None, :]
-        rely = py[:, None] - say[None, :]
-        t = np.clip((relx * dx + rely * dy) * idd, 0.0, 1.0)
-        nx = relx - t * dx                              # from the nearest wall point to me
-        ny = rely - t * dy
-        dw = np.sqrt(nx * nx + ny * ny)
-        gap = np.maximum(dw - size_excess[:, None], 0.0)
-        mag = k * np.exp(-gap / p.r) / np.maximum(dw, 1e-12)
-        ax += np.einsum("ps,ps->p", mag, nx)
-        ay += np.einsum("ps,ps->p", mag, ny)
+        _add_wall_repulsion(ax, ay, p, k, px, py, size_excess, seg_a, seg_b)
     if len(pillars):
-        nx = px[:, None] - pillars[None, :, 0]
-        ny = py[:, None] - pillars[None, :, 1]
-        dc = np.sqrt(nx * nx + ny * ny)
-        gap = np.maximum(dc - pillars[None, :, 2] - size_excess[:, None], 0.0)
-        mag = k * np.exp(-gap / p.r) / np.maximum(dc, 1e-12)
-        ax += np.einsum("ps,ps->p", mag, nx)
-        ay += np.einsum("ps,ps->p", mag, ny)
+        _add_pillar_repulsion(ax, ay, p, k, px, py, size_excess, pillars)
     acc = np.stack([ax, ay], axis=1)
-
-    # group cohesion (walking members only)
     if p.group_strength > 0 and np.any(group >= 0):
-        member = (group >= 0) & walking
-        if np.any(member):
-            g = np.where(member, group, 0)
-            ng = int(g.max()) + 1
-            cnt = np.bincount(g[member], minlength=ng).astype(np.float64)
-            cx = np.bincount(g[member], weights=px[member], minlength=ng) / np.maximum(cnt, 1.0)
-            cy = np.bincount(g[member], weights=py[member], minlength=ng) / np.maximum(cnt, 1.0)
-            gx, gy = cx[g] - px, cy[g] - py
-            dc = np.sqrt(gx * gx + gy * gy)
-            pull = p.group_strength * np.maximum(dc - p.group_radius, 0.0) / np.maximum(dc, 1e-12)
-            pull = np.where(member & (cnt[g] > 1), pull, 0.0)
-            acc[:, 0] += pull * gx
-            acc[:, 1] += pull * gy
+        _add_group_cohesion(acc, p, px, py, group, walking)
     return acc
+
+
+def _add_pedestrian_repulsion(ax, ay, p, px, py, ex, ey, vel, walking, size_excess, cos_half) -> None:
+    """Adds every other pedestrian's repulsion to ``ax``, ``ay`` (P,), in place.
+
+    Standing people do not feel it (a group chatting does not spread apart), and others behind one's back
+    count less (``outside_weight``): people react to what they see ahead."""
+    extra = size_excess[:, None] + size_excess[None, :]
+    geo: list = []
+    fx, fy = _pair_repulsion(p, px, py, px, py, vel[:, 0], vel[:, 1], extra, geo)
+    # the other is in view when the direction to it (-r) is within fov/2 of e
+    rx, ry, rn = geo
+    in_view = -(ex[:, None] * rx + ey[:, None] * ry) >= cos_half * rn
+    w = np.where(in_view, 1.0, p.outside_weight)
+    np.fill_diagonal(w, 0.0)                            # no one repels themselves
+    w *= walking[:, None]
+    ax += np.einsum("pq,pq->p", w, fx)
+    ay += np.einsum("pq,pq->p", w, fy)
+
+
+def _add_robot_repulsion(ax, ay, p, px, py, ex, ey, walking, size_excess, cos_half,
+                         robot_pos, robot_vel, robot_excess) -> None:
+    """Adds the robot's repulsion to ``ax``, ``ay`` (P,), in place: the same potential as another
+    pedestrian's (one extra "other" column), scaled by ``robot_weight``.
+
+    Unlike other pedestrians the robot is felt by standing people too (see the module docstring), and by
+    them from every side: they face no walking direction that a field of view could be centred on."""
+    rpx, rpy = float(robot_pos[0]), float(robot_pos[1])
+    fx, fy = _pair_repulsion(p, px, py, np.array([rpx]), np.array([rpy]), np.array([float(robot_vel[0])]),
+                             np.array([float(robot_vel[1])]), (size_excess + robot_excess)[:, None])
+    dx, dy = rpx - px, rpy - py
+    in_view = ex * dx + ey * dy >= cos_half * np.sqrt(dx * dx + dy * dy)
+    w = np.where(in_view | ~walking, 1.0, p.outside_weight) * p.robot_weight
+    ax += w * fx[:, 0]
+    ay += w * fy[:, 0]
+
+
+def _add_wall_repulsion(ax, ay, p, k, px, py, size_excess, seg_a, seg_b) -> None:
+    """Adds the repulsion of every wall segment to ``ax``, ``ay`` (P,), in place, from its nearest point
+    (the closest approach is what a walker keeps clear of, whatever the wall's length)."""
+    sax, say = seg_a[:, 0], seg_a[:, 1]
+    dx, dy = seg_b[:, 0] - sax, seg_b[:, 1] - say
+    dd = dx * dx + dy * dy
+    idd = np.where(dd > 0, 1.0 / np.where(dd > 0, dd, 1.0), 0.0)   # a degenerate segment is its point a
+    relx = px[:, None] - sax[None, :]
+    rely = py[:, None] - say[None, :]
+    t = np.clip((relx * dx + rely * dy) * idd, 0.0, 1.0)
+    nx = relx - t * dx                                  # from the nearest wall point to me
+    ny = rely - t * dy
+    dw = np.sqrt(nx * nx + ny * ny)
+    gap = np.maximum(dw - size_excess[:, None], 0.0)
+    _add_surface_push(ax, ay, p, k, nx, ny, dw, gap)
+
+
+def _add_pillar_repulsion(ax, ay, p, k, px, py, size_excess, pillars) -> None:
+    """Adds the repulsion of every pillar (x, y, r) to ``ax``, ``ay`` (P,), in place, from its surface."""
+    nx = px[:, None] - pillars[None, :, 0]
+    ny = py[:, None] - pillars[None, :, 1]
+    dc = np.sqrt(nx * nx + ny * ny)
+    gap = np.maximum(dc - pillars[None, :, 2] - size_excess[:, None], 0.0)
+    _add_surface_push(ax, ay, p, k, nx, ny, dc, gap)
+
+
+def _add_surface_push(ax, ay, p, k, nx, ny, dist, gap) -> None:
+    """``-grad U`` of walls and pillars alike, summed over the obstacles into ``ax``, ``ay``: (P, S)
+    offsets ``nx``, ``ny`` from the obstacle to each pedestrian, their length ``dist`` and the ``gap`` left
+    (``k = U0 / R``). The push is along the offset, so only its size depends on the obstacle's shape."""
+    mag = k * np.exp(-gap / p.r) / np.maximum(dist, 1e-12)
+    ax += np.einsum("ps,ps->p", mag, nx)
+    ay += np.einsum("ps,ps->p", mag, ny)
+
+
+def _add_group_cohesion(acc, p, px, py, group, walking) -> None:
+    """Adds the pull toward each group's centroid to ``acc`` (P,2), in place.
+
+    Only walking members count, for the centroid as for the pull: a member who stands neither drags the
+    others nor is dragged, and one left walking alone feels nothing."""
+    member = (group >= 0) & walking
+    if not np.any(member):
+        return
+    g = np.where(member, group, 0)
+    ng = int(g.max()) + 1
+    cnt = np.bincount(g[member], minlength=ng).astype(np.float64)
+    cx = np.bincount(g[member], weights=px[member], minlength=ng) / np.maximum(cnt, 1.0)
+    cy = np.bincount(g[member], weights=py[member], minlength=ng) / np.maximum(cnt, 1.0)
+    gx, gy = cx[g] - px, cy[g] - py
+    dc = np.sqrt(gx * gx + gy * gy)
+    pull = p.group_strength * np.maximum(dc - p.group_radius, 0.0) / np.maximum(dc, 1e-12)
+    pull = np.where(member & (cnt[g] > 1), pull, 0.0)
+    acc[:, 0] += pull * gx
+    acc[:, 1] += pull * gy
 
 
 def target_velocities(p: SocialForceParams, vel: np.ndarray, acc: np.ndarray, speed: np.ndarray,

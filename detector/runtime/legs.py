@@ -167,12 +167,42 @@ def detect_legs(ranges: np.ndarray, cos_phi: np.ndarray, sin_phi: np.ndarray, in
         return _EMPTY
     rv = r[idx]
     x, y = rv * cos_phi[idx], rv * sin_phi[idx]
+    # every step below works on whole arrays of segments (one entry per segment): no loop over segments
+    starts, ends, n = _segments(idx, rv, p.jump_distance)
+    mx, my, extent, shape, convex = _segment_shapes(x, y, rv, starts, ends, n, increment, p)
+    stands_out, occlusion = _open_ends(idx, rv, starts, ends, n, p.occluded_weight)
+    shape = shape * occlusion
+    convex &= stands_out
 
-    # segments: runs of neighbouring valid beams without a range jump
-    brk = np.flatnonzero((np.diff(idx) != 1) | (np.abs(np.diff(rv)) > p.jump_distance)) + 1
+    # centres: from the visible surface back along the ray
+    push = 1.0 + p.center_offset / np.maximum(np.hypot(mx, my), 1e-9)
+    cx, cy = mx * push, my * push
+
+    xy, sc = _candidates(cx, cy, extent, shape, convex, n, p)
+    keep = sc > 0
+    xy, sc = xy[keep], sc[keep]
+    if sc.size == 0:
+        return _EMPTY
+    keep = suppress_near(xy, sc, p.nms_radius)
+    return xy[keep], sc[keep]
+
+
+def _segments(idx: np.ndarray, rv: np.ndarray, jump_distance: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(starts, ends, n)``: first and last position (in the valid beams ``idx``) and point count of every
+    segment, a run of neighbouring valid beams without a range jump. A gap in ``idx`` (an invalid beam)
+    breaks a run too: nothing says that the points on either side of it belong to one object."""
+    brk = np.flatnonzero((np.diff(idx) != 1) | (np.abs(np.diff(rv)) > jump_distance)) + 1
     starts = np.concatenate(([0], brk))
     ends = np.concatenate((brk - 1, [idx.size - 1]))
-    n = ends - starts + 1
+    return starts, ends, ends - starts + 1
+
+
+def _segment_shapes(x, y, rv, starts, ends, n, increment, p):
+    """``(mx, my, extent, shape, convex)`` per segment: the mean of its points, its visible width, its
+    curvature score and whether it is not concave.
+
+    Curvature is measured as the bulge from the chord relative to the width, so that it is a property of
+    the shape (a half circle, a flat wall), not of the distance or the leg's size."""
     mx, my = np.add.reduceat(x, starts) / n, np.add.reduceat(y, starts) / n
     mr = np.add.reduceat(rv, starts) / n
     ax, ay = x[starts], y[starts]
@@ -188,11 +218,16 @@ def detect_legs(ranges: np.ndarray, cos_phi: np.ndarray, sin_phi: np.ndarray, in
     dip = -np.minimum.reduceat(d, starts) / extent
     shape = np.where(n >= 3, _gauss(bulge, p.leg_curvature, p.curvature_sigma), p.sparse_weight)
     convex = dip <= p.max_concavity
+    return mx, my, extent, shape, convex
 
-    # A person stands out in front of what is behind: at each end the next beam returns nothing or lies
-    # farther. A stretch of wall seen at a grazing angle (broken up at every beam) has a nearer neighbour at
-    # one end; so does a leg half hidden behind the other leg. Too few points to judge the curvature: both
-    # ends must be open; otherwise one open end will do, at occluded_weight.
+
+def _open_ends(idx, rv, starts, ends, n, occluded_weight):
+    """``(stands_out, occlusion)`` per segment: whether it may be a person at all, and its score factor.
+
+    A person stands out in front of what is behind: at each end the next beam returns nothing or lies
+    farther. A stretch of wall seen at a grazing angle (broken up at every beam) has a nearer neighbour at
+    one end; so does a leg half hidden behind the other leg. Too few points to judge the curvature: both
+    ends must be open; otherwise one open end will do, at occluded_weight."""
     first, last = idx[starts], idx[ends]
     prev_open = np.ones(starts.size, bool)
     prev_open[1:] = (idx[starts[1:] - 1] != first[1:] - 1) | (rv[starts[1:] - 1] > rv[starts[1:]])
@@ -200,25 +235,38 @@ def detect_legs(ranges: np.ndarray, cos_phi: np.ndarray, sin_phi: np.ndarray, in
     next_open[:-1] = (idx[ends[:-1] + 1] != last[:-1] + 1) | (rv[ends[:-1] + 1] > rv[ends[:-1]])
     open_ends = prev_open.astype(np.int8) + next_open
     stands_out = np.where(n >= 3, open_ends >= 1, open_ends == 2)
-    shape = shape * np.where(open_ends == 2, 1.0, p.occluded_weight)
-    convex &= stands_out
+    return stands_out, np.where(open_ends == 2, 1.0, occluded_weight)
 
-    # centres: from the visible surface back along the ray
-    push = 1.0 + p.center_offset / np.maximum(np.hypot(mx, my), 1e-9)
-    cx, cy = mx * push, my * push
 
+def _candidates(cx, cy, extent, shape, convex, n, p):
+    """Every person hypothesis before NMS, ``(xy (M, 2), scores (M,))``: leg pairs, then unpaired legs, then
+    (with ``blob_weight``) blobs. Unpaired legs and blobs are weaker evidence of a person than a pair, hence
+    their weights; the blob mask is computed either way (it costs a few comparisons)."""
     leg = convex & (extent >= p.min_leg_width) & (extent <= p.max_leg_width)
     blob = convex & (n >= 3) & (extent > p.max_leg_width) & (extent <= p.max_blob_width)
     li = np.flatnonzero(leg)
     leg_xy = np.stack([cx[li], cy[li]], axis=1)
     leg_s = _gauss(extent[li], p.leg_width, p.width_sigma) * shape[li]
+    pair_xy, pair_s, paired = _pair_legs(leg_xy, leg_s, p.pair_distance)
+    xy = [pair_xy, leg_xy[~paired]]
+    sc = [pair_s, p.single_weight * leg_s[~paired]]
+    if p.blob_weight > 0:
+        bi = np.flatnonzero(blob)
+        xy.append(np.stack([cx[bi], cy[bi]], axis=1))
+        sc.append(p.blob_weight * shape[bi])
+    return np.concatenate(xy), np.concatenate(sc)
 
-    # pairs, best first; each leg in one pair at most
+
+def _pair_legs(leg_xy: np.ndarray, leg_s: np.ndarray, pair_distance: float):
+    """``(xy (m, 2), scores (m,), paired (L,) bool)``: legs paired into persons, best pair first, each leg
+    in one pair at most (greedy: a person has two legs, and the strongest evidence should claim them).
+
+    The loop runs over the close pairs only, a handful per scan."""
     out_xy, out_s = [], []
-    paired = np.zeros(li.size, bool)
-    if li.size >= 2:
+    paired = np.zeros(leg_s.size, bool)
+    if leg_s.size >= 2:
         dist = np.hypot(leg_xy[:, None, 0] - leg_xy[None, :, 0], leg_xy[:, None, 1] - leg_xy[None, :, 1])
-        i, j = np.nonzero(np.triu(dist <= p.pair_distance, 1))
+        i, j = np.nonzero(np.triu(dist <= pair_distance, 1))
         if i.size:
             ps = np.sqrt(leg_s[i] * leg_s[j])
             for k in np.argsort(-ps, kind="stable").tolist():
@@ -227,19 +275,7 @@ def detect_legs(ranges: np.ndarray, cos_phi: np.ndarray, sin_phi: np.ndarray, in
                     paired[a] = paired[b] = True
                     out_xy.append(0.5 * (leg_xy[a] + leg_xy[b]))
                     out_s.append(ps[k])
-    xy = [np.asarray(out_xy).reshape(-1, 2), leg_xy[~paired]]
-    sc = [np.asarray(out_s, np.float64), p.single_weight * leg_s[~paired]]
-    if p.blob_weight > 0:
-        bi = np.flatnonzero(blob)
-        xy.append(np.stack([cx[bi], cy[bi]], axis=1))
-        sc.append(p.blob_weight * shape[bi])
-    xy, sc = np.concatenate(xy), np.concatenate(sc)
-    keep = sc > 0
-    xy, sc = xy[keep], sc[keep]
-    if sc.size == 0:
-        return _EMPTY
-    keep = suppress_near(xy, sc, p.nms_radius)
-    return xy[keep], sc[keep]
+    return np.asarray(out_xy).reshape(-1, 2), np.asarray(out_s, np.float64), paired
 
 
 class LegDetector:
