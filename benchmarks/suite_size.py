@@ -40,7 +40,7 @@ from typing import Sequence
 import numpy as np
 
 from benchmarks.bench.methods import Detections, Method, default_methods, run_method
-from benchmarks.bench.scoring import GroundTruth, detection_recordings, ground_truth, score
+from benchmarks.bench.scoring import ScoredTruth, detection_recordings, score, scored_truth
 from benchmarks.bench.suite import BURN_IN, default_cache_dir, open_suite, suite_sequences
 from crowdsim.sensor.scanner import get_scanner
 from detector.eval.evaluation import DEFAULT_MIN_BEAMS
@@ -69,7 +69,7 @@ def draws(num_recordings: int, n: int, num_resamples: int, seed: int) -> np.ndar
 class Sizer:
     """The AP0.5 half-width of a suite of ``n`` recordings, for one method's detections on the suite."""
 
-    def __init__(self, res, dets: Detections, gt: GroundTruth):
+    def __init__(self, res, dets: Detections, gt: ScoredTruth):
         self.counted = gt.counted_per_recording()
         self.group = detection_recordings(dets, gt.recording)
         self.curve = res[0.5].curve
@@ -134,7 +134,7 @@ def _names(text: str) -> list[str]:
     return [m.strip() for m in text.split(",") if m.strip()]
 
 
-def _run_one(m: Method, seqs, gt: GroundTruth, beam_angles, scan_period):
+def _run_one(m: Method, seqs, gt: ScoredTruth, beam_angles, scan_period):
     """``m`` streamed over ``seqs`` at stride 1 and scored against their ground truth ``gt`` as the bench does:
     (detector, detections, scores, wall s)."""
     det = m.build("float32", "cpu", beam_angles, scan_period)
@@ -173,7 +173,7 @@ def measure_widths(seqs, args, beam_angles, scan_period) -> dict:
     """Each sizing method run once, then the size search: ``{"methods": {name: figures}, "recordings_needed":
     n or None, "recordings_needed_by_sqrt_law": {name: n}}``, printed as it goes."""
     G = len(seqs)
-    gt = ground_truth(seqs, args.min_beams)
+    gt = scored_truth(seqs, args.min_beams)
     sizers, out = {}, {"methods": {}}
     for m in args.sizing:
         _, dets, res, wall = _run_one(m, seqs, gt, beam_angles, scan_period)
@@ -219,7 +219,7 @@ def measure_cost(seqs, args, n_star: int | None, beam_angles, scan_period) -> di
     sub = seqs[:args.cost_recordings]
     print(f"\ncost, measured on {len(sub)} recordings at stride 1 (float32, cpu, {torch.get_num_threads()} "
           "torch threads):")
-    out, total, gt = {}, 0.0, ground_truth(sub, args.min_beams)
+    out, total, gt = {}, 0.0, scored_truth(sub, args.min_beams)
     for m in args.costing:
         det, _, _, wall = _run_one(m, sub, gt, beam_angles, scan_period)
         once = is_stateless(det)

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.bench.methods import Detections
-from benchmarks.bench.scoring import GroundTruth, ground_truth, score
+from benchmarks.bench.scoring import ScoredTruth, score, scored_truth
 from benchmarks.bench.suite import load_sequences
 from crowdsim.sensor.scanner import get_scanner
 from detector.runtime.legs import SEARCH_SPACE, LegParams, detect_legs
@@ -36,10 +36,10 @@ def objective_data(root: Path, split: str, min_beams: int):
     """The split's recordings, their annotated scans and the bench's ground truth of them."""
     seqs = load_sequences(root / split, with_beams=True)
     scans = [s.scans[s.annotated_rows] for s in seqs]
-    return seqs, np.concatenate(scans), ground_truth(seqs, min_beams)
+    return seqs, np.concatenate(scans), scored_truth(seqs, min_beams)
 
 
-def ap_of(params: LegParams, scans: np.ndarray, gt: GroundTruth, phi: np.ndarray, radius: float = 0.5) -> float:
+def ap_of(params: LegParams, scans: np.ndarray, gt: ScoredTruth, phi: np.ndarray, radius: float = 0.5) -> float:
     """AP at ``radius`` of the leg detector with ``params`` on ``scans (S, N)`` against ``gt``."""
     cos, sin, inc = np.cos(phi), np.sin(phi), float((phi[-1] - phi[0]) / (phi.size - 1))
     dets = Detections()

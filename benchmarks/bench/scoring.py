@@ -1,7 +1,7 @@
 """The bench's scores: ground truth, the DROW protocol, and how sure each score is.
 
-* :class:`GroundTruth`: the scored scans' persons and don't-care masks, built once per data set
-  (:func:`ground_truth`); :class:`Dataset` carries it beside the recordings.
+* :class:`ScoredTruth`: the scored scans' persons and don't-care masks, built once per data set
+  (:func:`scored_truth`); :class:`Dataset` carries it beside the recordings.
 * :func:`score`: one method's :class:`benchmarks.bench.methods.Detections` against it, through
   :func:`detector.eval.evaluation.evaluate_frames` (the one place where per-scan detections and ground truth
   are stacked for :func:`detector.eval.evaluation.evaluate`), at :data:`RADII`.
@@ -35,7 +35,7 @@ Key = tuple[str, int, str]
 # ground truth, once per data set
 # ----------------------------------------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
-class GroundTruth:
+class ScoredTruth:
     """The DROW-protocol ground truth of a data set's scored scans, in order (every recording's in turn).
 
     Fields:
@@ -78,7 +78,7 @@ class GroundTruth:
         return zip(dets.xy, dets.cls, self.persons, self.ignore)
 
 
-def ground_truth(seqs: Sequence[BenchSequence], min_beams: int) -> GroundTruth:
+def scored_truth(seqs: Sequence[BenchSequence], min_beams: int) -> ScoredTruth:
     """The ground truth of every annotated (scored) scan of ``seqs``, in order; persons hit by fewer than
     ``min_beams`` beams are don't-care (none without beam counts, or with ``min_beams = 0``)."""
     persons, ignore, recording = [], [], []
@@ -90,24 +90,24 @@ def ground_truth(seqs: Sequence[BenchSequence], min_beams: int) -> GroundTruth:
                           else np.zeros(len(p), bool))
         recording.append(np.full(len(s.annotated_rows), k, np.int64))
     rec = np.concatenate(recording) if recording else np.zeros(0, np.int64)
-    return GroundTruth(tuple(persons), tuple(ignore), rec, len(seqs))
+    return ScoredTruth(tuple(persons), tuple(ignore), rec, len(seqs))
 
 
 @dataclass(frozen=True, eq=False)
 class Dataset:
     """One data set the bench scores: ``"sim"`` (the suite) or ``"DROW <split>"``, its recordings and their
-    ground truth (built once, :func:`ground_truth`)."""
+    ground truth (built once, :func:`scored_truth`)."""
 
     name: str
     seqs: tuple[BenchSequence, ...]
     simulated: bool
-    gt: GroundTruth
+    gt: ScoredTruth
 
     @classmethod
     def of(cls, name: str, seqs: Sequence[BenchSequence], simulated: bool, min_beams: int) -> Dataset:
         """The data set with its ground truth (``min_beams`` for the simulated suite; real DROW has no beam
         counts, so there everyone counts)."""
-        return cls(name, tuple(seqs), simulated, ground_truth(seqs, min_beams if simulated else 0))
+        return cls(name, tuple(seqs), simulated, scored_truth(seqs, min_beams if simulated else 0))
 
     @property
     def num_scans(self) -> int:
@@ -117,7 +117,7 @@ class Dataset:
 # ----------------------------------------------------------------------------------------------
 # scoring
 # ----------------------------------------------------------------------------------------------
-def score(dets: Detections, gt: GroundTruth) -> EvalResult:
+def score(dets: Detections, gt: ScoredTruth) -> EvalResult:
     """``dets`` against ``gt`` under the DROW protocol at :data:`RADII` (don't-care persons through the
     evaluation's ignore mask), one detection list per scored scan."""
     if len(dets.xy) != gt.num_frames:

@@ -74,12 +74,12 @@ def test_ground_truth_ignore_mask_from_beam_counts():
     seq = suites.BenchSequence("s", np.zeros((2, 4), np.float32), np.arange(2), np.array([0, 1]),
                                [np.array([[2.0, 0.0], [3.0, 0.5]]), np.array([[1.0, -0.5]])],
                                [np.array([5, 1]), np.array([0])])
-    gt = scoring.ground_truth([seq], min_beams=3)
+    gt = scoring.scored_truth([seq], min_beams=3)
     assert [p.tolist() for p in gt.persons] == [[[2.0, 0.0], [3.0, 0.5]], [[1.0, -0.5]]]    # per scored scan
     assert [m.tolist() for m in gt.ignore] == [[False, True], [True]]
     assert gt.recording.tolist() == [0, 0] and gt.counted_per_recording().tolist() == [1]
     assert (gt.num_persons, gt.num_ignored, gt.num_counted) == (3, 2, 1)
-    assert not any(m.any() for m in scoring.ground_truth([seq], min_beams=0).ignore)
+    assert not any(m.any() for m in scoring.scored_truth([seq], min_beams=0).ignore)
     # scored in the laser frame: a detection at 3 (cos 0.5, sin 0.5) lies on the don't-care person (dropped),
     # one at (2, 0) on the counted one (a hit)
     dets = methods.Detections()
@@ -88,7 +88,7 @@ def test_ground_truth_ignore_mask_from_beam_counts():
     res = scoring.score(dets, gt)
     assert res[0.3].num_gt == 1 and res[0.3].num_dropped == 1 and res[0.3].peak_f1 == 1.0
     assert res[0.3].curve.det_indices.tolist() == [1] and res[0.3].curve.is_tp.tolist() == [True]
-    everyone = scoring.score(dets, scoring.ground_truth([seq], min_beams=0))
+    everyone = scoring.score(dets, scoring.scored_truth([seq], min_beams=0))
     assert everyone[0.3].num_gt == 3 and everyone[0.3].num_dropped == 0
     with pytest.raises(RuntimeError, match="1 scans with detections but 2 scored scans"):
         scoring.score(methods.Detections(xy=dets.xy[:1], cls=dets.cls[:1]), gt)

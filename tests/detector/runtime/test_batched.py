@@ -219,7 +219,7 @@ def test_detect_recordings_batched_scores_equal_the_per_call_scores(detectors, s
     per_call.batched = False
     batched.batched = True            # on the CPU runners keep the one-stream calls (Detector.batched): force it
     assert not det.batched or det.device.type == "cuda"
-    gt = scoring.ground_truth(suite, min_beams=3)
+    gt = scoring.scored_truth(suite, min_beams=3)
     results = []
     for runner, slots in ((per_call, 64), (batched, 4)):
         dets = methods.Detections()
