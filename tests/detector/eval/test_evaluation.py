@@ -16,16 +16,14 @@ from scipy.spatial.distance import cdist
 
 from detector.eval.evaluation import (EvalResult, PRCurve, _score_order, ap_f1_eer, evaluate, evaluate_frames,
                                    precision_recall)
-from testpaths import GOLDEN
+from testpaths import golden_arrays
 
-GOLDEN = GOLDEN / "golden_eval.npz"
 TAGS = [("r03", 0.3), ("r05", 0.5)]
 
 
 @pytest.fixture(scope="module")
 def g():
-    with np.load(GOLDEN) as z:
-        return {k: z[k] for k in z.files}
+    return golden_arrays("golden_eval.npz")
 
 
 def _inputs(g):

@@ -12,15 +12,14 @@ from golden_tolerance import assert_cutouts_match_golden, differing_windows
 import detector.nets.cutout as cutout_module
 from detector.nets import _fp
 from detector.nets.cutout import CutoutConfig, num_cutouts, scans_to_cutout, scans_to_cutout_torch
-from testpaths import GOLDEN
+from testpaths import golden_arrays
 
 ATOL = 1e-6
 
 
 @pytest.fixture(scope="module")
 def g():
-    with np.load(GOLDEN / "golden_io.npz") as f:
-        return {k: f[k] for k in f.files}
+    return golden_arrays("golden_io.npz")
 
 
 def _golden_cases(g):

@@ -8,7 +8,7 @@ import torch.nn.functional as F
 
 from detector.nets.loss import detection_loss
 from detector.nets.models import DrSpaam
-from testpaths import GOLDEN
+from testpaths import GOLDEN, golden_arrays
 
 
 
@@ -17,8 +17,7 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 @pytest.fixture(scope="module")
 def g():
-    with np.load(GOLDEN / "golden_io.npz") as f:
-        return {k: f[k] for k in f.files}
+    return golden_arrays("golden_io.npz")
 
 
 @pytest.mark.parametrize("fast", [True, False])

@@ -9,7 +9,7 @@ import torch
 
 from benchmarks.perf_nets import dense_attend   # the published attention, written out densely
 from detector.nets.models import DrowNet, DrSpaam, SpatialAttentionMemory, dense_similarity
-from testpaths import GOLDEN
+from testpaths import GOLDEN, golden_arrays
 
 CLS_ATOL, REG_ATOL = 1e-5, 1e-4
 # Attention weights after ten frames: the templates feed back into the next frame's logits (dot
@@ -28,8 +28,7 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 @pytest.fixture(scope="module")
 def g():
-    with np.load(GOLDEN / "golden_io.npz") as f:
-        return {k: f[k] for k in f.files}
+    return golden_arrays("golden_io.npz")
 
 
 def _state(name):

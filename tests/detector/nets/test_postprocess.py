@@ -7,7 +7,6 @@ import sys
 
 import numpy as np
 import pytest
-from testpaths import GOLDEN
 from scipy import ndimage
 from golden_tolerance import XY_ATOL, XY_RTOL
 
@@ -19,8 +18,8 @@ from detector.nets.postprocess import (
     postprocess,
     regressed_centres,
 )
+from testpaths import golden_arrays
 
-GOLDEN = GOLDEN / "golden_io.npz"
 PREDS = ["dr_spaam_w17", "dr_spaam_w11", "drow3", "oracle"]
 # drow3_pred_cls: the no-return rays 9, 60, 215, 221, 445 have identical cutouts and scores, and nms
 # keeps all five; the reference's order among them comes from an unstable argsort (golden README).
@@ -29,8 +28,7 @@ DROW3_TIED_RAYS = [9, 60, 215, 221, 445]
 
 @pytest.fixture(scope="module")
 def g():
-    with np.load(GOLDEN) as z:
-        return {k: z[k] for k in z.files}
+    return golden_arrays("golden_io.npz")
 
 
 def golden_preds(g, p):

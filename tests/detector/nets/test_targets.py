@@ -8,7 +8,7 @@ from detector.data.drow import laser_phi
 from detector.nets.targets import DROW_LABELS, flip_targets, regression_targets
 from testpaths import GOLDEN
 
-GOLDEN = GOLDEN / "golden_io.npz"
+GOLDEN_IO = GOLDEN / "golden_io.npz"
 
 
 def to_rphi(xy: np.ndarray) -> np.ndarray:
@@ -17,7 +17,7 @@ def to_rphi(xy: np.ndarray) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def golden():
-    with np.load(GOLDEN) as z:
+    with np.load(GOLDEN_IO) as z:
         return {k: z[k] for k in ("scans", "phi", "persons_xy", "oracle_target_cls", "oracle_target_reg")}
 
 

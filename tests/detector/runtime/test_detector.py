@@ -15,7 +15,7 @@ from detector.nets.cutout import scans_to_cutout
 from detector.runtime.detector import Detector
 from detector.runtime.modelfile import build_model
 from detector.nets.postprocess import PostprocessConfig
-from testpaths import GOLDEN
+from testpaths import GOLDEN, golden_arrays
 
 STATE = {"DR-SPAAM": GOLDEN / "golden_dr_spaam_state.pt", "DROW3": GOLDEN / "golden_drow3_state.pt"}
 TAG = {"DR-SPAAM": "dr_spaam", "DROW3": "drow3"}
@@ -23,8 +23,7 @@ TAG = {"DR-SPAAM": "dr_spaam", "DROW3": "drow3"}
 
 @pytest.fixture(scope="module")
 def g():
-    with np.load(GOLDEN / "golden_io.npz") as d:
-        return {k: d[k] for k in d.files}
+    return golden_arrays("golden_io.npz")
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")

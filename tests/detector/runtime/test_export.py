@@ -16,15 +16,14 @@ from detector.runtime.detector import Detector
 from detector.runtime.export import export_onnx, quantize_int8
 from detector.runtime.onnx import OnnxNetwork, describe, read_metadata
 from onnx_checks import ATOL, assert_streams_agree
-from testpaths import GOLDEN
+from testpaths import GOLDEN, golden_arrays
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")
 def g():
-    with np.load(GOLDEN / "golden_io.npz") as d:
-        return {k: d[k] for k in d.files}
+    return golden_arrays("golden_io.npz")
 
 
 def test_golden_drow3_onnx_equals_pytorch_and_the_golden_outputs(g, tmp_path):

@@ -12,7 +12,7 @@ from detector.runtime.export import export_onnx
 from detector.runtime.onnx import describe
 from detector.runtime.protocol import CheckedDetector
 from onnx_checks import ATOL, assert_streams_agree
-from testpaths import GOLDEN
+from testpaths import GOLDEN, golden_arrays
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -20,8 +20,7 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 @pytest.fixture(scope="module")
 def g():
-    with np.load(GOLDEN / "golden_io.npz") as d:
-        return {k: d[k] for k in d.files}
+    return golden_arrays("golden_io.npz")
 
 
 def test_golden_dr_spaam_onnx_streams_its_template(g, tmp_path):

@@ -7,7 +7,6 @@ import json
 
 import numpy as np
 import pytest
-from testpaths import GOLDEN
 
 from benchmarks.bench import cli as bench, suite
 from detector.eval import cli as eval_cli
@@ -16,6 +15,7 @@ from detector.eval.streaming import StreamTiming, detect_recordings
 from detector.runtime.protocol import (BUILTIN, CheckedDetector, DetectorError, DetectorSpec, check_output,
                                installed_detectors, load_factory, parse_detector_arg, parse_detector_option,
                                parse_value, resolve)
+from testpaths import GOLDEN
 
 PLUGINS = {"test-blobs", "test-broken-import", "test-bad-shape", "test-nan-scores", "test-raises"}
 BROKEN = ["test-broken-import", "test-bad-shape", "test-nan-scores", "test-raises"]

@@ -14,13 +14,13 @@ from detector.nets.targets import flip_targets  # noqa: E402
 from detector.train.torch_data import DrowTorchDataset, collate_samples  # noqa: E402
 from testpaths import GOLDEN
 
-GOLDEN = GOLDEN / "golden_io.npz"
+GOLDEN_IO = GOLDEN / "golden_io.npz"
 
 
 @pytest.fixture(scope="module")
 def root(tmp_path_factory):
     """The golden scans as one 10-scan recording, persons annotated on scans 3, 6 and 9."""
-    with np.load(GOLDEN) as z:
+    with np.load(GOLDEN_IO) as z:
         scans, xy = z["scans"], z["persons_xy"]
     rphi = np.stack([np.hypot(xy[..., 0], xy[..., 1]), np.arctan2(xy[..., 1], xy[..., 0])], axis=-1)
     root = tmp_path_factory.mktemp("drow")
