@@ -5,6 +5,16 @@ import pytest
 
 
 @pytest.fixture(scope="module")
+def golden_io():
+    """The published implementation's fixed inputs and its outputs on them (tests/golden/golden_io.npz), as
+    arrays: the oracle of the network, cutout, loss and post-processing tests (a fresh copy per module, as a test
+    may write into them)."""
+    from testpaths import golden_arrays
+
+    return golden_arrays("golden_io.npz")
+
+
+@pytest.fixture(scope="module")
 def one_torch_thread():
     """Run a module's torch work on one thread: deterministic sums, and room for pytest-xdist's workers."""
     import torch

@@ -63,6 +63,16 @@ def test_base_file_is_valid(tmp_path):
     assert s.pedestrians[2].standing
 
 
+def _refusal(tmp_path, mutate):
+    """The file of ``_base()`` changed by ``mutate``, and the message of load_scenario's ValueError on it."""
+    d = _base()
+    mutate(d)
+    p = _write(tmp_path, d)
+    with pytest.raises(ValueError) as e:
+        load_scenario(p)
+    return p, str(e.value)
+
+
 @pytest.mark.parametrize("mutate, field", [
     (lambda d: d.update(colour="red"), "colour"),
     (lambda d: d["pedestrians"][1].update(sped=1.0), "pedestrians[1]"),
@@ -70,12 +80,7 @@ def test_base_file_is_valid(tmp_path):
     (lambda d: d["map"].update(walls=[]), "map"),
 ])
 def test_unknown_keys_are_rejected(tmp_path, mutate, field):
-    d = _base()
-    mutate(d)
-    p = _write(tmp_path, d)
-    with pytest.raises(ValueError) as e:
-        load_scenario(p)
-    msg = str(e.value)
+    p, msg = _refusal(tmp_path, mutate)
     assert str(p) in msg and "unknown key" in msg and field in msg
 
 
@@ -104,12 +109,7 @@ def test_unknown_keys_are_rejected(tmp_path, mutate, field):
     (lambda d: d["pedestrians"][2].update(standing="yes"), "pedestrians[2].standing"),
 ])
 def test_impossible_values_name_the_field_and_the_file(tmp_path, mutate, field):
-    d = _base()
-    mutate(d)
-    p = _write(tmp_path, d)
-    with pytest.raises(ValueError) as e:
-        load_scenario(p)
-    msg = str(e.value)
+    p, msg = _refusal(tmp_path, mutate)
     assert msg.startswith(f"{p}: {field}"), msg
 
 

@@ -12,20 +12,14 @@ from golden_tolerance import assert_cutouts_match_golden, differing_windows
 import detector.nets.cutout as cutout_module
 from detector.nets import _fp
 from detector.nets.cutout import CutoutConfig, num_cutouts, scans_to_cutout, scans_to_cutout_torch
-from testpaths import golden_arrays
 
 ATOL = 1e-6
 
 
-@pytest.fixture(scope="module")
-def g():
-    return golden_arrays("golden_io.npz")
-
-
-def _golden_cases(g):
+def _golden_cases(golden_io):
     """(name, scans, phi, overrides) for every golden cutout array."""
-    s, phi = g["scans"], g["phi"]
-    pair = g["edge_pair_scans"]
+    s, phi = golden_io["scans"], golden_io["phi"]
+    pair = golden_io["edge_pair_scans"]
     return {
         "cutouts": (s, phi, {}),
         "edge_pair_cutout_joint": (pair, phi, {}),
@@ -34,8 +28,8 @@ def _golden_cases(g):
         "edge_cutout_stride2": (s[-1:], phi, {"stride": 2}),
         "edge_cutout_notfixed": (s, phi, {"fixed": False}),
         # the reference Detector: one scan per call, float32 linspace angles
-        "detector_dr_spaam_cutout_last": (s[-1:], g["detector_scan_phi"], {}),
-        "detector_drow3_cutout_last": (s[-1:], g["detector_scan_phi"], {}),
+        "detector_dr_spaam_cutout_last": (s[-1:], golden_io["detector_scan_phi"], {}),
+        "detector_drow3_cutout_last": (s[-1:], golden_io["detector_scan_phi"], {}),
     }
 
 
@@ -45,19 +39,19 @@ CASES = ["cutouts", "edge_pair_cutout_joint", "edge_pair_cutout_single0", "edge_
 
 
 @pytest.mark.parametrize("name", CASES)
-def test_numpy_matches_golden(g, name):
-    scans, phi, kw = _golden_cases(g)[name]
+def test_numpy_matches_golden(golden_io, name):
+    scans, phi, kw = _golden_cases(golden_io)[name]
     got = scans_to_cutout(scans, phi, **kw)
-    ref = g[name]
+    ref = golden_io[name]
     assert got.shape == ref.shape and got.dtype == np.float32 and got.flags.c_contiguous
     assert_cutouts_match_golden(got, ref)
 
 
-def test_windows_that_differ_from_golden_are_half_angle_roundings(g, monkeypatch):
+def test_windows_that_differ_from_golden_are_half_angle_roundings(golden_io, monkeypatch):
     # Where our cutout differs from the golden one, moving that window's float32 half-angle by one or
     # two ulps (how the golden machine's SIMD arctan rounded it) reproduces the golden window to 1e-6:
     # the cutout itself is exact, only the CPU's arctan differs.
-    scans, phi, ref = g["scans"], g["phi"], g["cutouts"]
+    scans, phi, ref = golden_io["scans"], golden_io["phi"], golden_io["cutouts"]
     windows = differing_windows(scans_to_cutout(scans, phi), ref)
     exact = _fp.arctan
     for p, t in windows:
@@ -79,62 +73,62 @@ def test_windows_that_differ_from_golden_are_half_angle_roundings(g, monkeypatch
         assert fixed, f"window (point {p}, scan {t}) differs from golden for another reason"
 
 
-def test_float32_arctan_is_correctly_rounded(g):
+def test_float32_arctan_is_correctly_rounded(golden_io):
     import math
-    x = (0.5 / np.maximum(g["scans"], 1e-2)).astype(np.float32)
+    x = (0.5 / np.maximum(golden_io["scans"], 1e-2)).astype(np.float32)
     want = np.array([math.atan(float(v)) for v in x.ravel()]).astype(np.float32).reshape(x.shape)
     assert np.array_equal(_fp.arctan(x), want)
 
 
-def test_per_frame_calls_match_golden(g):
-    got = np.concatenate([scans_to_cutout(g["scans"][t:t + 1], g["phi"]) for t in range(10)], axis=1)
-    assert_cutouts_match_golden(got, g["cutouts_per_frame"])
+def test_per_frame_calls_match_golden(golden_io):
+    got = np.concatenate([scans_to_cutout(golden_io["scans"][t:t + 1], golden_io["phi"]) for t in range(10)], axis=1)
+    assert_cutouts_match_golden(got, golden_io["cutouts_per_frame"])
 
 
-def test_area_factor_is_joint_over_the_call(g):
+def test_area_factor_is_joint_over_the_call(golden_io):
     # the second scan of the pair has a close object: it raises s_area for the first scan too
-    joint = scans_to_cutout(g["edge_pair_scans"], g["phi"])
-    single = scans_to_cutout(g["edge_pair_scans"][:1], g["phi"])
+    joint = scans_to_cutout(golden_io["edge_pair_scans"], golden_io["phi"])
+    single = scans_to_cutout(golden_io["edge_pair_scans"][:1], golden_io["phi"])
     assert np.abs(joint[:, :1] - single).max() > 0.5
     # the two golden arrays differ in the same way
-    assert np.abs(g["edge_pair_cutout_joint"][:, :1] - g["edge_pair_cutout_single0"]).max() > 0.5
+    assert np.abs(golden_io["edge_pair_cutout_joint"][:, :1] - golden_io["edge_pair_cutout_single0"]).max() > 0.5
 
 
-def test_float32_phi_differs_from_float64_phi(g):
+def test_float32_phi_differs_from_float64_phi(golden_io):
     # the Detector's float32 angles move the sample indices (golden README): both paths reproduce
-    a = scans_to_cutout(g["scans"][-1:], g["phi"])
-    b = scans_to_cutout(g["scans"][-1:], g["detector_scan_phi"])
+    a = scans_to_cutout(golden_io["scans"][-1:], golden_io["phi"])
+    b = scans_to_cutout(golden_io["scans"][-1:], golden_io["detector_scan_phi"])
     assert np.abs(a - b).max() > 1e-2
 
 
-def test_config_object_and_overrides(g):
-    s, phi = g["scans"][-1:], g["phi"]
+def test_config_object_and_overrides(golden_io):
+    s, phi = golden_io["scans"][-1:], golden_io["phi"]
     cfg = CutoutConfig(stride=2)
     np.testing.assert_array_equal(scans_to_cutout(s, phi, cfg), scans_to_cutout(s, phi, stride=2))
     np.testing.assert_array_equal(scans_to_cutout(s, phi, cfg, stride=1), scans_to_cutout(s, phi))
 
 
 @pytest.mark.parametrize("stride", [1, 2, 3, 4, 7])
-def test_output_shape(g, stride):
-    out = scans_to_cutout(g["scans"][:3], g["phi"], stride=stride, num_points=20)
+def test_output_shape(golden_io, stride):
+    out = scans_to_cutout(golden_io["scans"][:3], golden_io["phi"], stride=stride, num_points=20)
     assert out.shape == (num_cutouts(450, stride), 3, 20) == (-(-450 // stride), 3, 20)
 
 
-def test_not_fixed_equals_fixed_for_one_scan(g):
-    s, phi = g["scans"][4:5], g["phi"]
+def test_not_fixed_equals_fixed_for_one_scan(golden_io):
+    s, phi = golden_io["scans"][4:5], golden_io["phi"]
     np.testing.assert_array_equal(scans_to_cutout(s, phi, fixed=False), scans_to_cutout(s, phi, fixed=True))
 
 
-def test_not_fixed_places_windows_by_newest_scan(g):
-    s, phi = g["scans"], g["phi"]
+def test_not_fixed_places_windows_by_newest_scan(golden_io):
+    s, phi = golden_io["scans"], golden_io["phi"]
     nf = scans_to_cutout(s, phi, fixed=False)
     fx = scans_to_cutout(s, phi, fixed=True)
     np.testing.assert_array_equal(nf[:, -1], fx[:, -1])      # the newest scan is cut the same way
     assert np.abs(nf[:, 0] - fx[:, 0]).max() > 0.1            # the others are not
 
 
-def test_uncentered_is_clipped_range(g):
-    s, phi = g["scans"][-1:], g["phi"]
+def test_uncentered_is_clipped_range(golden_io):
+    s, phi = golden_io["scans"][-1:], golden_io["phi"]
     raw = scans_to_cutout(s, phi, centered=False)
     cen = scans_to_cutout(s, phi)
     r = s[-1][:, None]
@@ -172,30 +166,30 @@ def test_window_wraps_at_plus_minus_pi():
 
 
 @pytest.mark.parametrize("name", CASES)
-def test_torch_matches_numpy(g, name):
+def test_torch_matches_numpy(golden_io, name):
     torch = pytest.importorskip("torch")
-    scans, phi, kw = _golden_cases(g)[name]
+    scans, phi, kw = _golden_cases(golden_io)[name]
     got = scans_to_cutout_torch(torch.from_numpy(scans), torch.from_numpy(phi), **kw)
-    assert got.dtype == torch.float32 and tuple(got.shape) == g[name].shape
+    assert got.dtype == torch.float32 and tuple(got.shape) == golden_io[name].shape
     np.testing.assert_allclose(got.numpy(), scans_to_cutout(scans, phi, **kw), rtol=0, atol=ATOL)
-    assert_cutouts_match_golden(got.numpy(), g[name])
+    assert_cutouts_match_golden(got.numpy(), golden_io[name])
 
 
-def test_torch_batch_has_one_area_factor_per_element(g):
+def test_torch_batch_has_one_area_factor_per_element(golden_io):
     torch = pytest.importorskip("torch")
-    pair = g["edge_pair_scans"]
-    batch = np.stack([g["scans"][:2], pair, g["scans"][8:]])  # (3, 2, 450); only `pair` has s_area > 3
-    got = scans_to_cutout_torch(torch.from_numpy(batch), torch.from_numpy(g["phi"]), stride=2)
+    pair = golden_io["edge_pair_scans"]
+    batch = np.stack([golden_io["scans"][:2], pair, golden_io["scans"][8:]])  # (3, 2, 450); only `pair` has s_area > 3
+    got = scans_to_cutout_torch(torch.from_numpy(batch), torch.from_numpy(golden_io["phi"]), stride=2)
     assert tuple(got.shape) == (3, 225, 2, 56)
     for b in range(3):
-        np.testing.assert_allclose(got[b].numpy(), scans_to_cutout(batch[b], g["phi"], stride=2), rtol=0, atol=ATOL)
+        np.testing.assert_allclose(got[b].numpy(), scans_to_cutout(batch[b], golden_io["phi"], stride=2), rtol=0, atol=ATOL)
 
 
-def test_torch_non_fixed_and_float64_scans(g):
+def test_torch_non_fixed_and_float64_scans(golden_io):
     torch = pytest.importorskip("torch")
-    s = g["scans"][5:].astype(np.float64)
-    got = scans_to_cutout_torch(torch.from_numpy(s), g["phi"], fixed=False, num_points=40)
-    np.testing.assert_allclose(got.numpy(), scans_to_cutout(s, g["phi"], fixed=False, num_points=40),
+    s = golden_io["scans"][5:].astype(np.float64)
+    got = scans_to_cutout_torch(torch.from_numpy(s), golden_io["phi"], fixed=False, num_points=40)
+    np.testing.assert_allclose(got.numpy(), scans_to_cutout(s, golden_io["phi"], fixed=False, num_points=40),
                                rtol=0, atol=ATOL)
 
 
@@ -208,26 +202,26 @@ def test_config_validation(field, value):
         CutoutConfig(**{field: value})
 
 
-def test_bad_inputs(g):
+def test_bad_inputs(golden_io):
     with pytest.raises(ValueError, match="unknown option"):
-        scans_to_cutout(g["scans"], g["phi"], num_cutout_pts=56)
+        scans_to_cutout(golden_io["scans"], golden_io["phi"], num_cutout_pts=56)
     with pytest.raises(ValueError, match="phi"):
-        scans_to_cutout(g["scans"], g["phi"][:-1])
+        scans_to_cutout(golden_io["scans"], golden_io["phi"][:-1])
     with pytest.raises(ValueError, match="scans"):
-        scans_to_cutout(g["scans"][0], g["phi"])
+        scans_to_cutout(golden_io["scans"][0], golden_io["phi"])
     with pytest.raises(ValueError, match="config"):
-        scans_to_cutout(g["scans"], g["phi"], {"stride": 2})
-    bad = g["scans"].copy()
+        scans_to_cutout(golden_io["scans"], golden_io["phi"], {"stride": 2})
+    bad = golden_io["scans"].copy()
     bad[3, 17] = np.nan
     with pytest.raises(ValueError, match=r"scans\[3, 17\] = .*nan"):
-        scans_to_cutout(bad, g["phi"])
+        scans_to_cutout(bad, golden_io["phi"])
     with pytest.raises(ValueError, match="increase"):
-        scans_to_cutout(g["scans"], g["phi"][::-1])
+        scans_to_cutout(golden_io["scans"], golden_io["phi"][::-1])
     torch = pytest.importorskip("torch")
     with pytest.raises(ValueError, match="finite"):
-        scans_to_cutout_torch(torch.from_numpy(bad), g["phi"])
+        scans_to_cutout_torch(torch.from_numpy(bad), golden_io["phi"])
     with pytest.raises(ValueError, match=r"\(T, N\)"):
-        scans_to_cutout_torch(torch.zeros(5), g["phi"])
+        scans_to_cutout_torch(torch.zeros(5), golden_io["phi"])
 
 
 def test_import_is_torch_free():

@@ -8,20 +8,15 @@ import torch.nn.functional as F
 
 from detector.nets.loss import detection_loss
 from detector.nets.models import DrSpaam
-from testpaths import GOLDEN, golden_arrays
+from testpaths import GOLDEN
 
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
-@pytest.fixture(scope="module")
-def g():
-    return golden_arrays("golden_io.npz")
-
-
 @pytest.mark.parametrize("fast", [True, False])
-def test_golden_loss(g, fast):
+def test_golden_loss(golden_io, fast):
     # DR-SPAAM w17 golden weights, eval mode (no dropout), the 10-frame batch forward (it returns the
     # last frame's predictions), oracle targets of frame 9. N = 450 < max_num_pts = 1000: no crop.
     m = DrSpaam(window_size=17)
@@ -29,12 +24,12 @@ def test_golden_loss(g, fast):
     m.eval()
     m.use_fast_path = fast
     with torch.no_grad():
-        cls, reg, _ = m(torch.from_numpy(g["cutouts"])[None])
-    total, lc, lr = detection_loss(cls, reg, torch.from_numpy(g["oracle_target_cls"])[None],
-                                   torch.from_numpy(g["oracle_target_reg"])[None])
-    assert abs(lc.item() - float(g["loss_eval_cls"])) < 1e-5
-    assert abs(lr.item() - float(g["loss_eval_reg"])) < 1e-5
-    assert abs(total.item() - float(g["loss_eval_total"])) < 1e-5
+        cls, reg, _ = m(torch.from_numpy(golden_io["cutouts"])[None])
+    total, lc, lr = detection_loss(cls, reg, torch.from_numpy(golden_io["oracle_target_cls"])[None],
+                                   torch.from_numpy(golden_io["oracle_target_reg"])[None])
+    assert abs(lc.item() - float(golden_io["loss_eval_cls"])) < 1e-5
+    assert abs(lr.item() - float(golden_io["loss_eval_reg"])) < 1e-5
+    assert abs(total.item() - float(golden_io["loss_eval_total"])) < 1e-5
 
 
 def test_terms_by_hand():

@@ -9,7 +9,7 @@ import torch
 
 from benchmarks.perf_nets import dense_attend   # the published attention, written out densely
 from detector.nets.models import DrowNet, DrSpaam, SpatialAttentionMemory, dense_similarity
-from testpaths import GOLDEN, golden_arrays
+from testpaths import GOLDEN
 
 CLS_ATOL, REG_ATOL = 1e-5, 1e-4
 # Attention weights after ten frames: the templates feed back into the next frame's logits (dot
@@ -24,11 +24,6 @@ SIM_ATOL = 3e-5
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
-
-
-@pytest.fixture(scope="module")
-def g():
-    return golden_arrays("golden_io.npz")
 
 
 def _state(name):
@@ -77,17 +72,17 @@ def test_golden_checkpoints_load_strictly():
 # --- DROW3 -------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("fast", [True, False])
-def test_drow3_matches_golden(g, fast):
+def test_drow3_matches_golden(golden_io, fast):
     m = _drow()
     m.use_fast_path = fast
     with torch.no_grad():
-        cls, reg = m(torch.from_numpy(g["cutouts_per_frame"][:, 9:10])[None])
-        cls10, reg10 = m(torch.from_numpy(g["cutouts"])[None])
+        cls, reg = m(torch.from_numpy(golden_io["cutouts_per_frame"][:, 9:10])[None])
+        cls10, reg10 = m(torch.from_numpy(golden_io["cutouts"])[None])
     assert cls.shape == (1, 450, 1) and reg.shape == (1, 450, 2)
-    np.testing.assert_allclose(_np(torch.sigmoid(cls[0])), g["drow3_pred_cls"], rtol=0, atol=CLS_ATOL)
-    np.testing.assert_allclose(_np(reg[0]), g["drow3_pred_reg"], rtol=0, atol=REG_ATOL)
-    np.testing.assert_allclose(_np(torch.sigmoid(cls10[0])), g["drow3_10scans_pred_cls"], rtol=0, atol=CLS_ATOL)
-    np.testing.assert_allclose(_np(reg10[0]), g["drow3_10scans_pred_reg"], rtol=0, atol=REG_ATOL)
+    np.testing.assert_allclose(_np(torch.sigmoid(cls[0])), golden_io["drow3_pred_cls"], rtol=0, atol=CLS_ATOL)
+    np.testing.assert_allclose(_np(reg[0]), golden_io["drow3_pred_reg"], rtol=0, atol=REG_ATOL)
+    np.testing.assert_allclose(_np(torch.sigmoid(cls10[0])), golden_io["drow3_10scans_pred_cls"], rtol=0, atol=CLS_ATOL)
+    np.testing.assert_allclose(_np(reg10[0]), golden_io["drow3_10scans_pred_reg"], rtol=0, atol=REG_ATOL)
 
 
 def test_drow3_num_scans_check():
@@ -101,7 +96,7 @@ def test_drow3_num_scans_check():
 
 @pytest.fixture(scope="module", params=[(17, True), (11, True), (17, False)],
                 ids=["w17-fast", "w11-fast", "w17-modules"])
-def spaam_run(request, g):
+def spaam_run(request, golden_io):
     """Frame-by-frame run with memory (the Detector path) and the batch run of one model.
 
     The window only matters in the attention, which both paths share, so the module path (the
@@ -109,65 +104,65 @@ def spaam_run(request, g):
     window, fast = request.param
     m = _spaam(window)
     m.use_fast_path = fast
-    cpf = torch.from_numpy(g["cutouts_per_frame"])
+    cpf = torch.from_numpy(golden_io["cutouts_per_frame"])
     seq = []
     with torch.no_grad():
         for t in range(10):
             cls, reg, sim = m(cpf[:, t:t + 1][None], inference=True, return_sim=True)
             seq.append((cls, reg, sim))
-        batch = m(torch.from_numpy(g["cutouts"])[None])
+        batch = m(torch.from_numpy(golden_io["cutouts"])[None])
     return window, m, seq, batch
 
 
-def test_spaam_sequential_matches_golden(g, spaam_run):
+def test_spaam_sequential_matches_golden(golden_io, spaam_run):
     w, _, seq, _ = spaam_run
     assert seq[0][2] is None                                   # the first frame only starts the memory
     for t, (cls, reg, _) in enumerate(seq):
-        np.testing.assert_allclose(_np(torch.sigmoid(cls[0])), g[f"dr_spaam_w{w}_pred_cls"][t], rtol=0,
+        np.testing.assert_allclose(_np(torch.sigmoid(cls[0])), golden_io[f"dr_spaam_w{w}_pred_cls"][t], rtol=0,
                                    atol=CLS_ATOL, err_msg=f"frame {t}")
-        np.testing.assert_allclose(_np(reg[0]), g[f"dr_spaam_w{w}_pred_reg"][t], rtol=0, atol=REG_ATOL,
+        np.testing.assert_allclose(_np(reg[0]), golden_io[f"dr_spaam_w{w}_pred_reg"][t], rtol=0, atol=REG_ATOL,
                                    err_msg=f"frame {t}")
 
 
-def test_spaam_sim_matches_golden(g, spaam_run):
+def test_spaam_sim_matches_golden(golden_io, spaam_run):
     w, _, seq, _ = spaam_run
     sim = _np(seq[-1][2][0])
     assert sim.shape == (450, 450)
     np.testing.assert_allclose(sim.sum(1), 1.0, atol=1e-5)
-    np.testing.assert_allclose(sim, g[f"dr_spaam_w{w}_sim_last"], rtol=0, atol=SIM_ATOL)
-    assert np.all(sim[g[f"dr_spaam_w{w}_neighbor_mask"] == 0] == 0)
+    np.testing.assert_allclose(sim, golden_io[f"dr_spaam_w{w}_sim_last"], rtol=0, atol=SIM_ATOL)
+    assert np.all(sim[golden_io[f"dr_spaam_w{w}_neighbor_mask"] == 0] == 0)
 
 
-def test_spaam_batch_matches_golden(g, spaam_run):
+def test_spaam_batch_matches_golden(golden_io, spaam_run):
     w, _, seq, (cls, reg, sim) = spaam_run
-    np.testing.assert_allclose(_np(cls[0]), g[f"dr_spaam_w{w}_batch_pred_cls_logit"], rtol=0, atol=1e-4)
-    np.testing.assert_allclose(_np(torch.sigmoid(cls[0])), g[f"dr_spaam_w{w}_batch_pred_cls"], rtol=0,
+    np.testing.assert_allclose(_np(cls[0]), golden_io[f"dr_spaam_w{w}_batch_pred_cls_logit"], rtol=0, atol=1e-4)
+    np.testing.assert_allclose(_np(torch.sigmoid(cls[0])), golden_io[f"dr_spaam_w{w}_batch_pred_cls"], rtol=0,
                                atol=CLS_ATOL)
-    np.testing.assert_allclose(_np(reg[0]), g[f"dr_spaam_w{w}_batch_pred_reg"], rtol=0, atol=REG_ATOL)
+    np.testing.assert_allclose(_np(reg[0]), golden_io[f"dr_spaam_w{w}_batch_pred_reg"], rtol=0, atol=REG_ATOL)
     assert sim.shape == (1, 450, 2 * (w // 2) + 1)             # band weights unless asked for dense
     # the batch forward is the sequential run's last frame
     np.testing.assert_allclose(_np(cls), _np(seq[-1][0]), rtol=0, atol=1e-5)
 
 
 @pytest.mark.parametrize("w", [17, 11])
-def test_neighbor_mask_matches_golden(g, w):
+def test_neighbor_mask_matches_golden(golden_io, w):
     m = _spaam(w)
-    np.testing.assert_array_equal(m.neighbor_mask(450).numpy(), g[f"dr_spaam_w{w}_neighbor_mask"])
+    np.testing.assert_array_equal(m.neighbor_mask(450).numpy(), golden_io[f"dr_spaam_w{w}_neighbor_mask"])
 
 
 @pytest.mark.parametrize("w", [17, 11])
-def test_dense_reference_gate_reproduces_golden_sim(g, w):
+def test_dense_reference_gate_reproduces_golden_sim(golden_io, w):
     # The module path with the attention swapped for the explicit masked full softmax reproduces
     # the golden attention of frame 9: this pins down what the band attention has to compute.
     m = _spaam(w)
     m.use_fast_path = False
     m.gate._attend = dense_attend(m.gate)
-    cpf = torch.from_numpy(g["cutouts_per_frame"])
+    cpf = torch.from_numpy(golden_io["cutouts_per_frame"])
     with torch.no_grad():
         for t in range(10):
             cls, _, sim = m(cpf[:, t:t + 1][None], inference=True, return_sim=True)
-    np.testing.assert_allclose(_np(sim[0]), g[f"dr_spaam_w{w}_sim_last"], rtol=0, atol=SIM_ATOL)
-    np.testing.assert_allclose(_np(torch.sigmoid(cls[0])), g[f"dr_spaam_w{w}_pred_cls"][9], rtol=0, atol=CLS_ATOL)
+    np.testing.assert_allclose(_np(sim[0]), golden_io[f"dr_spaam_w{w}_sim_last"], rtol=0, atol=SIM_ATOL)
+    np.testing.assert_allclose(_np(torch.sigmoid(cls[0])), golden_io[f"dr_spaam_w{w}_pred_cls"][9], rtol=0, atol=CLS_ATOL)
 
 
 @pytest.mark.parametrize("n,window,panoramic", [(450, 17, False), (100, 11, False), (100, 11, True),
@@ -283,9 +278,9 @@ def test_folded_weights_follow_parameter_changes():
         torch.testing.assert_close(m(x.double())[0].float(), fast, rtol=1e-4, atol=1e-5)
 
 
-def test_inference_memory_carry_and_reset(g):
+def test_inference_memory_carry_and_reset(golden_io):
     m = _spaam(17)
-    x = torch.from_numpy(g["cutouts_per_frame"][:, :2])[None]
+    x = torch.from_numpy(golden_io["cutouts_per_frame"][:, :2])[None]
     with torch.inference_mode():
         c0, _, s0 = m(x[:, :, :1], inference=True)
         c1, _, s1 = m(x[:, :, 1:2], inference=True)
@@ -323,12 +318,12 @@ def test_training_step_backward():
 
 @pytest.mark.parametrize("native", [True, False], ids=["fast-path", "module-path"])
 @pytest.mark.parametrize("kind", ["spaam", "drow"])
-def test_bfloat16_autocast_inference(g, kind, native, monkeypatch):
+def test_bfloat16_autocast_inference(golden_io, kind, native, monkeypatch):
     # `native` decides which path autocast takes (the fast one needs native bf16 units to pay off)
     import detector.nets.models as dm
     monkeypatch.setattr(dm, "_NATIVE_LOWP", native)
     # 150 of the 450 beams: the emulated bf16 GEMMs (CPUs without bf16 units) are slow
-    x = torch.from_numpy(g["cutouts_per_frame"][150:300, 9:10])[None]
+    x = torch.from_numpy(golden_io["cutouts_per_frame"][150:300, 9:10])[None]
     m = _spaam(17) if kind == "spaam" else _drow()
     with torch.inference_mode():
         ref = m(x)

@@ -18,7 +18,6 @@ from detector.nets.postprocess import (
     postprocess,
     regressed_centres,
 )
-from testpaths import golden_arrays
 
 PREDS = ["dr_spaam_w17", "dr_spaam_w11", "drow3", "oracle"]
 # drow3_pred_cls: the no-return rays 9, 60, 215, 221, 445 have identical cutouts and scores, and nms
@@ -26,24 +25,19 @@ PREDS = ["dr_spaam_w17", "dr_spaam_w11", "drow3", "oracle"]
 DROW3_TIED_RAYS = [9, 60, 215, 221, 445]
 
 
-@pytest.fixture(scope="module")
-def g():
-    return golden_arrays("golden_io.npz")
-
-
-def golden_preds(g, p):
+def golden_preds(golden_io, p):
     """The predictions the golden post-processing used (frame 9). For DR-SPAAM the batch outputs; the
     README states (and test_dr_spaam_batch_equals_sequential_frame9 checks) they equal frame 9 of the
     sequential run bit for bit."""
     if p.startswith("dr_spaam"):
-        return g[f"{p}_batch_pred_cls"], g[f"{p}_batch_pred_reg"]
-    return g[f"{p}_pred_cls"], g[f"{p}_pred_reg"]
+        return golden_io[f"{p}_batch_pred_cls"], golden_io[f"{p}_batch_pred_reg"]
+    return golden_io[f"{p}_pred_cls"], golden_io[f"{p}_pred_reg"]
 
 
-def test_dr_spaam_batch_equals_sequential_frame9(g):
+def test_dr_spaam_batch_equals_sequential_frame9(golden_io):
     for w in ("w11", "w17"):
-        assert np.array_equal(g[f"dr_spaam_{w}_batch_pred_cls"], g[f"dr_spaam_{w}_pred_cls"][9])
-        assert np.array_equal(g[f"dr_spaam_{w}_batch_pred_reg"], g[f"dr_spaam_{w}_pred_reg"][9])
+        assert np.array_equal(golden_io[f"dr_spaam_{w}_batch_pred_cls"], golden_io[f"dr_spaam_{w}_pred_cls"][9])
+        assert np.array_equal(golden_io[f"dr_spaam_{w}_batch_pred_reg"], golden_io[f"dr_spaam_{w}_pred_reg"][9])
 
 
 def _relabel_to_golden(our_xy, gold_xy, tied_rows):
@@ -73,42 +67,42 @@ def _check_nms(our, gold_xy, gold_cls, gold_mask, tied_points=()):
 
 
 @pytest.mark.parametrize("p", PREDS)
-def test_nms_matches_golden(g, p):
-    cls, reg = golden_preds(g, p)
+def test_nms_matches_golden(golden_io, p):
+    cls, reg = golden_preds(golden_io, p)
     tied = DROW3_TIED_RAYS if p == "drow3" else ()
-    our = distance_nms(g["scans"][9], g["phi"], cls[:, 0], reg)
-    perm = _check_nms(our, g[f"{p}_nms_dets_xy"], g[f"{p}_nms_dets_cls"], g[f"{p}_nms_instance_mask"], tied)
+    our = distance_nms(golden_io["scans"][9], golden_io["phi"], cls[:, 0], reg)
+    perm = _check_nms(our, golden_io[f"{p}_nms_dets_xy"], golden_io[f"{p}_nms_dets_cls"], golden_io[f"{p}_nms_instance_mask"], tied)
     if p == "drow3":
         # the tie really is there and really is kept: five rows, same score
-        rows = sorted(int(g["drow3_nms_instance_mask"][i]) - 1 for i in tied)
-        assert len(set(g["drow3_nms_dets_cls"][rows])) == 1 and rows == list(range(rows[0], rows[0] + 5))
+        rows = sorted(int(golden_io["drow3_nms_instance_mask"][i]) - 1 for i in tied)
+        assert len(set(golden_io["drow3_nms_dets_cls"][rows])) == 1 and rows == list(range(rows[0], rows[0] + 5))
     else:
         np.testing.assert_array_equal(perm, np.arange(len(perm)))
     # (N, 1) scores, as the networks give them, are accepted too
-    np.testing.assert_array_equal(distance_nms(g["scans"][9], g["phi"], cls, reg)[2], our[2])
+    np.testing.assert_array_equal(distance_nms(golden_io["scans"][9], golden_io["phi"], cls, reg)[2], our[2])
 
 
 @pytest.mark.parametrize("p", ["dr_spaam", "drow3"])
-def test_nms_matches_golden_detector_path(g, p):
+def test_nms_matches_golden_detector_path(golden_io, p):
     """The end-to-end Detector: float32 linspace phi and its own last predictions."""
-    our = distance_nms(g["scans"][9], g["detector_scan_phi"], g[f"detector_{p}_pred_cls_last"][:, 0],
-                       g[f"detector_{p}_pred_reg_last"])
-    gold_xy = g[f"detector_{p}_dets_xy"].astype(np.float64)
+    our = distance_nms(golden_io["scans"][9], golden_io["detector_scan_phi"], golden_io[f"detector_{p}_pred_cls_last"][:, 0],
+                       golden_io[f"detector_{p}_pred_reg_last"])
+    gold_xy = golden_io[f"detector_{p}_dets_xy"].astype(np.float64)
     tied = ()
     if p == "drow3":
-        c = g["detector_drow3_pred_cls_last"][:, 0]
+        c = golden_io["detector_drow3_pred_cls_last"][:, 0]
         vals, cnt = np.unique(c, return_counts=True)
         tied = np.flatnonzero(np.isin(c, vals[cnt > 1]))
         assert len(tied) == 5
-    _check_nms(our, gold_xy, g[f"detector_{p}_dets_cls"], g[f"detector_{p}_instance_mask"], tied)
+    _check_nms(our, gold_xy, golden_io[f"detector_{p}_dets_cls"], golden_io[f"detector_{p}_instance_mask"], tied)
 
 
 @pytest.mark.parametrize("p", PREDS)
-def test_voting_matches_golden(g, p):
-    cls, reg = golden_preds(g, p)
-    xy, dcls, mask = drow_voting(g["scans"][9], g["phi"], cls, reg)
-    gold_xy, gold_cls, gold_mask = (g[f"{p}_group_dets_xy"], g[f"{p}_group_dets_cls"],
-                                    g[f"{p}_group_instance_mask"])
+def test_voting_matches_golden(golden_io, p):
+    cls, reg = golden_preds(golden_io, p)
+    xy, dcls, mask = drow_voting(golden_io["scans"][9], golden_io["phi"], cls, reg)
+    gold_xy, gold_cls, gold_mask = (golden_io[f"{p}_group_dets_xy"], golden_io[f"{p}_group_dets_cls"],
+                                    golden_io[f"{p}_group_instance_mask"])
     assert gold_cls.shape == (len(gold_xy), 1)
     # we return (K,) scores; the published (K, 1) is dets_cls[:, None]
     assert dcls.shape == (len(gold_xy),) and dcls.dtype == np.float32
@@ -120,12 +114,12 @@ def test_voting_matches_golden(g, p):
     assert gold_mask.min() == 0 and set(np.unique(gold_mask[gold_mask > 0])) == set(range(1, len(xy) + 1))
 
 
-def test_voting_via_postprocess_and_config(g):
-    cls, reg = golden_preds(g, "oracle")
-    a = postprocess(g["scans"][9], g["phi"], cls, reg, PostprocessConfig(method="voting"))
-    np.testing.assert_array_equal(a[2], g["oracle_group_instance_mask"])
-    b = postprocess(g["scans"][9], g["phi"], cls, reg)          # default: nms 0.5
-    np.testing.assert_array_equal(b[2], g["oracle_nms_instance_mask"])
+def test_voting_via_postprocess_and_config(golden_io):
+    cls, reg = golden_preds(golden_io, "oracle")
+    a = postprocess(golden_io["scans"][9], golden_io["phi"], cls, reg, PostprocessConfig(method="voting"))
+    np.testing.assert_array_equal(a[2], golden_io["oracle_group_instance_mask"])
+    b = postprocess(golden_io["scans"][9], golden_io["phi"], cls, reg)          # default: nms 0.5
+    np.testing.assert_array_equal(b[2], golden_io["oracle_nms_instance_mask"])
 
 
 def test_blur_matches_gaussian_filter_and_opencv_kernel():

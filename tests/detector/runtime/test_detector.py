@@ -15,15 +15,10 @@ from detector.nets.cutout import scans_to_cutout
 from detector.runtime.detector import Detector
 from detector.runtime.modelfile import build_model
 from detector.nets.postprocess import PostprocessConfig
-from testpaths import GOLDEN, golden_arrays
+from testpaths import GOLDEN
 
 STATE = {"DR-SPAAM": GOLDEN / "golden_dr_spaam_state.pt", "DROW3": GOLDEN / "golden_drow3_state.pt"}
 TAG = {"DR-SPAAM": "dr_spaam", "DROW3": "drow3"}
-
-
-@pytest.fixture(scope="module")
-def g():
-    return golden_arrays("golden_io.npz")
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -45,13 +40,13 @@ def match_dets(xy, ref_xy, tol=1e-4) -> np.ndarray:
 # --- end to end against the golden reference Detector ------------------------------------------
 
 @pytest.mark.parametrize("model", ["DR-SPAAM", "DROW3"])
-def test_golden_end_to_end(g, model):
+def test_golden_end_to_end(golden_io, model):
     tag = TAG[model]
-    det = Detector(STATE[model], model=model, beam_angles=g["detector_scan_phi"])
-    outs = run_sequence(det, g["scans"])
+    det = Detector(STATE[model], model=model, beam_angles=golden_io["detector_scan_phi"])
+    outs = run_sequence(det, golden_io["scans"])
     xy, cls, mask = outs[-1]
-    ref_xy, ref_cls, ref_mask = (g[f"detector_{tag}_dets_xy"], g[f"detector_{tag}_dets_cls"],
-                                 g[f"detector_{tag}_instance_mask"])
+    ref_xy, ref_cls, ref_mask = (golden_io[f"detector_{tag}_dets_xy"], golden_io[f"detector_{tag}_dets_cls"],
+                                 golden_io[f"detector_{tag}_instance_mask"])
     assert xy.shape == ref_xy.shape and cls.shape == ref_cls.shape and mask.shape == (450,)
     perm = match_dets(xy, ref_xy, tol=1e-5)
     np.testing.assert_allclose(xy, ref_xy[perm], atol=1e-5)
@@ -68,50 +63,50 @@ def test_golden_end_to_end(g, model):
 
 
 @pytest.mark.parametrize("model", ["DR-SPAAM", "DROW3"])
-def test_golden_stages(g, model):
+def test_golden_stages(golden_io, model):
     """Cutout and network outputs of the 10th call equal the reference Detector's recorded ones."""
     tag = TAG[model]
-    det = Detector(STATE[model], model=model, beam_angles=g["detector_scan_phi"])
-    for s in g["scans"][:9]:
+    det = Detector(STATE[model], model=model, beam_angles=golden_io["detector_scan_phi"])
+    for s in golden_io["scans"][:9]:
         det.predict(s)
-    scan = det.check_scan(g["scans"][9])
+    scan = det.check_scan(golden_io["scans"][9])
     ct = det.make_cutout(scan)
-    assert_cutouts_match_golden(ct, g[f"detector_{tag}_cutout_last"])
+    assert_cutouts_match_golden(ct, golden_io[f"detector_{tag}_cutout_last"])
     cls, reg = det.run_network(ct)
-    np.testing.assert_allclose(cls, g[f"detector_{tag}_pred_cls_last"][:, 0], atol=1e-5)
-    np.testing.assert_allclose(reg, g[f"detector_{tag}_pred_reg_last"], atol=1e-4)
+    np.testing.assert_allclose(cls, golden_io[f"detector_{tag}_pred_cls_last"][:, 0], atol=1e-5)
+    np.testing.assert_allclose(reg, golden_io[f"detector_{tag}_pred_reg_last"], atol=1e-4)
 
 
-def test_dr_spaam_carries_template_and_reset_forgets(g):
-    det = Detector(STATE["DR-SPAAM"], model="DR-SPAAM", beam_angles=g["detector_scan_phi"])
-    first = det.predict(g["scans"][0])
-    seq = [det.predict(s) for s in g["scans"][1:]]
-    fresh = Detector(STATE["DR-SPAAM"], model="DR-SPAAM", beam_angles=g["detector_scan_phi"])
-    alone = fresh.predict(g["scans"][9])
+def test_dr_spaam_carries_template_and_reset_forgets(golden_io):
+    det = Detector(STATE["DR-SPAAM"], model="DR-SPAAM", beam_angles=golden_io["detector_scan_phi"])
+    first = det.predict(golden_io["scans"][0])
+    seq = [det.predict(s) for s in golden_io["scans"][1:]]
+    fresh = Detector(STATE["DR-SPAAM"], model="DR-SPAAM", beam_angles=golden_io["detector_scan_phi"])
+    alone = fresh.predict(golden_io["scans"][9])
     assert np.abs(seq[-1][0] - alone[0]).max() > 1e-3        # the template matters
     det.reset()
-    again = det.predict(g["scans"][0])
+    again = det.predict(golden_io["scans"][0])
     np.testing.assert_array_equal(again[0], first[0])
     np.testing.assert_array_equal(again[1], first[1])
 
 
-def test_drow3_is_stateless(g):
-    det = Detector(STATE["DROW3"], model="DROW3", beam_angles=g["detector_scan_phi"])
-    a = det.predict(g["scans"][3])
-    det.predict(g["scans"][4])
-    b = det.predict(g["scans"][3])
+def test_drow3_is_stateless(golden_io):
+    det = Detector(STATE["DROW3"], model="DROW3", beam_angles=golden_io["detector_scan_phi"])
+    a = det.predict(golden_io["scans"][3])
+    det.predict(golden_io["scans"][4])
+    b = det.predict(golden_io["scans"][3])
     np.testing.assert_array_equal(a[0], b[0])
 
 
-def test_drow_ring_buffer(g):
+def test_drow_ring_buffer(golden_io):
     """DROW T: the newest T scans, cut with the newest scan's windows; the first scan fills the gaps."""
-    phi = g["detector_scan_phi"]
+    phi = golden_io["detector_scan_phi"]
     det = Detector(STATE["DROW3"], model="DROW", num_scans=3, beam_angles=phi)
     assert det.num_scans == 3 and det.cutout_config.fixed is False
     assert Detector(STATE["DROW3"], model="DROW", beam_angles=phi).num_scans == 5      # the default
     net = build_model("DROW").eval()
     net.load_state_dict(torch.load(STATE["DROW3"], weights_only=True)["model_state"])
-    scans = g["scans"]
+    scans = golden_io["scans"]
     got = [det.predict(s) for s in scans[:5]]
     for k in (0, 1, 4):
         idx = [max(0, k - 2 + j) for j in range(3)]           # oldest first, clamped to scan 0
@@ -129,47 +124,47 @@ def test_drow_ring_buffer(g):
     np.testing.assert_array_equal(det.predict(scans[4])[0], got[4][0])
 
 
-def test_dr_spaam_observe_equals_call(g):
-    phi = g["detector_scan_phi"]
+def test_dr_spaam_observe_equals_call(golden_io):
+    phi = golden_io["detector_scan_phi"]
     a = Detector(STATE["DR-SPAAM"], model="DR-SPAAM", beam_angles=phi)
     b = Detector(STATE["DR-SPAAM"], model="DR-SPAAM", beam_angles=phi)
-    for s in g["scans"][:3]:
+    for s in golden_io["scans"][:3]:
         a(s)
         b.observe(s)
-    np.testing.assert_array_equal(a.predict(g["scans"][3])[0], b.predict(g["scans"][3])[0])
+    np.testing.assert_array_equal(a.predict(golden_io["scans"][3])[0], b.predict(golden_io["scans"][3])[0])
 
 
-def test_drow_t1_equals_drow3(g):
-    phi = g["detector_scan_phi"]
-    a = Detector(STATE["DROW3"], model="DROW", num_scans=1, beam_angles=phi).predict(g["scans"][5])
-    b = Detector(STATE["DROW3"], model="DROW3", beam_angles=phi).predict(g["scans"][5])
+def test_drow_t1_equals_drow3(golden_io):
+    phi = golden_io["detector_scan_phi"]
+    a = Detector(STATE["DROW3"], model="DROW", num_scans=1, beam_angles=phi).predict(golden_io["scans"][5])
+    b = Detector(STATE["DROW3"], model="DROW3", beam_angles=phi).predict(golden_io["scans"][5])
     np.testing.assert_array_equal(a[0], b[0])
 
 
 # --- input checking --------------------------------------------------------------------------
 
 @pytest.fixture(scope="module")
-def drow3(g):
-    return Detector(STATE["DROW3"], model="DROW3", beam_angles=g["detector_scan_phi"])
+def drow3(golden_io):
+    return Detector(STATE["DROW3"], model="DROW3", beam_angles=golden_io["detector_scan_phi"])
 
 
 @pytest.mark.parametrize("value, pattern", [(np.nan, "nan"), (np.inf, "inf"), (-0.5, "-0.5")])
-def test_bad_range_names_beam_and_value(g, drow3, value, pattern):
-    scan = g["scans"][0].copy()
+def test_bad_range_names_beam_and_value(golden_io, drow3, value, pattern):
+    scan = golden_io["scans"][0].copy()
     scan[123] = value
     with pytest.raises(ValueError, match=rf"beam 123 .*{pattern}"):
         drow3(scan)
 
 
-def test_wrong_length_raises(g, drow3):
+def test_wrong_length_raises(golden_io, drow3):
     with pytest.raises(ValueError, match=r"shape \(450,\).*\(449,\)"):
-        drow3(g["scans"][0][:449])
+        drow3(golden_io["scans"][0][:449])
     with pytest.raises(ValueError, match="shape"):
-        drow3(g["scans"][:2])
+        drow3(golden_io["scans"][:2])
 
 
-def test_far_ranges_are_clipped(g, drow3):
-    scan = g["scans"][0].copy()
+def test_far_ranges_are_clipped(golden_io, drow3):
+    scan = golden_io["scans"][0].copy()
     nr = scan >= 29.99 - 1e-6
     assert nr.sum() >= 3
     far = scan.copy()
@@ -180,38 +175,38 @@ def test_far_ranges_are_clipped(g, drow3):
     np.testing.assert_array_equal(drow3.check_scan(far), scan)
 
 
-def test_beam_angle_options(g):
+def test_beam_angle_options(golden_io):
     a = Detector(STATE["DROW3"], model="DROW3")
     b = Detector(STATE["DROW3"], model="DROW3", fov_deg=224.5)
     c = Detector(STATE["DROW3"], model="DROW3", fov=math.radians(224.5), num_beams=450)
     np.testing.assert_array_equal(a.beam_angles, b.beam_angles)
     np.testing.assert_array_equal(a.beam_angles, c.beam_angles)
     assert a.beam_angles.dtype == np.float64
-    np.testing.assert_allclose(a.beam_angles, g["phi"], atol=1e-12)
-    np.testing.assert_allclose(a.beam_angles, g["detector_scan_phi"], atol=1e-6)
+    np.testing.assert_allclose(a.beam_angles, golden_io["phi"], atol=1e-12)
+    np.testing.assert_allclose(a.beam_angles, golden_io["detector_scan_phi"], atol=1e-6)
     with pytest.raises(ValueError, match="at most one"):
         Detector(STATE["DROW3"], model="DROW3", fov=1.0, fov_deg=50.0)
     with pytest.raises(ValueError, match="increase"):
-        Detector(STATE["DROW3"], model="DROW3", beam_angles=g["phi"][::-1].copy())
+        Detector(STATE["DROW3"], model="DROW3", beam_angles=golden_io["phi"][::-1].copy())
     d = Detector(STATE["DROW3"], model="DROW3", fov_deg=180.0, num_beams=361)
     with pytest.raises(ValueError, match=r"\(361,\)"):
-        d(g["scans"][0])
+        d(golden_io["scans"][0])
 
 
-def test_spatial_stride(g):
-    phi = g["detector_scan_phi"]
+def test_spatial_stride(golden_io):
+    phi = golden_io["detector_scan_phi"]
     det = Detector(STATE["DROW3"], model="DROW3", beam_angles=phi, stride=2)
-    xy, cls, mask = det(g["scans"][9])
+    xy, cls, mask = det(golden_io["scans"][9])
     assert mask.shape == (225,)
-    ct = scans_to_cutout(g["scans"][9:10], phi, stride=2)
-    np.testing.assert_array_equal(det.make_cutout(det.check_scan(g["scans"][9])), ct)
+    ct = scans_to_cutout(golden_io["scans"][9:10], phi, stride=2)
+    np.testing.assert_array_equal(det.make_cutout(det.check_scan(golden_io["scans"][9])), ct)
     assert len(xy) == len(cls) == mask.max()
 
 
-def test_voting_postprocess(g):
-    det = Detector(STATE["DR-SPAAM"], model="DR-SPAAM", beam_angles=g["detector_scan_phi"],
+def test_voting_postprocess(golden_io):
+    det = Detector(STATE["DR-SPAAM"], model="DR-SPAAM", beam_angles=golden_io["detector_scan_phi"],
                    postprocess=PostprocessConfig(method="voting"))
-    xy, cls, mask = run_sequence(det, g["scans"])[-1]
+    xy, cls, mask = run_sequence(det, golden_io["scans"])[-1]
     assert xy.ndim == 2 and len(xy) == len(cls) >= 1 and mask.max() == len(xy)
 
 
@@ -268,7 +263,7 @@ def test_load_model_state_keep_fresh_only_spares_those_keys():
         load_model_state(build_model("DR-SPAAM"), partial, "partial.pt", keep_fresh=("gate.",))
 
 
-def test_checkpoint_roundtrip_weights_only_and_half(tmp_path, g):
+def test_checkpoint_roundtrip_weights_only_and_half(tmp_path, golden_io):
     ref = torch.load(STATE["DR-SPAAM"], weights_only=True)["model_state"]
     opt_state = {"state": {0: {"step": torch.tensor(3.0), "exp_avg": torch.ones(4)}}, "param_groups": [{"lr": 1e-3}]}
     meta = dict(model="DR-SPAAM", model_config={"window_size": 11, "num_scans": 10}, epoch=3, global_step=120,
@@ -303,10 +298,10 @@ def test_checkpoint_roundtrip_weights_only_and_half(tmp_path, g):
     net.load_state_dict(raw_half["model_state"])
     assert net.gate.conv[0].weight.dtype == torch.float32
     # and the Detector loads both; the half one agrees closely
-    phi = g["detector_scan_phi"]
-    a = Detector(full, model="DR-SPAAM", beam_angles=phi).predict(g["scans"][0])
-    b = Detector(half, model="DR-SPAAM", beam_angles=phi).predict(g["scans"][0])
-    c = Detector(STATE["DR-SPAAM"], model="DR-SPAAM", beam_angles=phi).predict(g["scans"][0])
+    phi = golden_io["detector_scan_phi"]
+    a = Detector(full, model="DR-SPAAM", beam_angles=phi).predict(golden_io["scans"][0])
+    b = Detector(half, model="DR-SPAAM", beam_angles=phi).predict(golden_io["scans"][0])
+    c = Detector(STATE["DR-SPAAM"], model="DR-SPAAM", beam_angles=phi).predict(golden_io["scans"][0])
     np.testing.assert_array_equal(a[0], c[0])
     assert np.abs(a[0] - b[0]).max() < 5e-3
 
@@ -351,17 +346,17 @@ BF16_MATCH_RADIUS, BF16_MATCH_FRACTION, BF16_MATCH_CLS = 0.05, 0.65, 0.02
 
 @pytest.mark.filterwarnings("ignore:Detector. precision='bfloat16':RuntimeWarning")
 @pytest.mark.parametrize("model", ["DR-SPAAM", "DROW3"])
-def test_bfloat16_agrees_with_float32(g, model):
+def test_bfloat16_agrees_with_float32(golden_io, model):
     from detector.nets.postprocess import regressed_centres
 
-    phi = g["detector_scan_phi"]
+    phi = golden_io["detector_scan_phi"]
     f32 = Detector(STATE[model], model=model, beam_angles=phi)
     b16 = Detector(STATE[model], model=model, beam_angles=phi, precision="bfloat16")
     # DROW3 is stateless: 2 frames (900 cutouts) suffice. DR-SPAAM carries its template over: with alpha = 0.5
     # an error made k updates ago weighs 0.5^k in it, so by frame 6 the first frame's error weighs 0.5^5 = 3 %
     # and the bf16 error has reached its steady level (the limits above hold on all 10 frames; bf16 is
     # emulated, 10x or more slower than float32, on CPUs without bf16 units)
-    for s in g["scans"][:6] if model == "DR-SPAAM" else g["scans"][:2]:
+    for s in golden_io["scans"][:6] if model == "DR-SPAAM" else golden_io["scans"][:2]:
         p32, p16 = f32.predict(s), b16.predict(s)
         assert p16[0].dtype == np.float32 and p16[1].dtype == np.float32
         assert np.abs(p32[0] - p16[0]).max() < BF16_CLS

@@ -13,29 +13,22 @@ import pytest
 from detector.pretrained import pretrained_path
 from detector.runtime import export
 from detector.runtime.detector import Detector
-from detector.runtime.export import export_onnx, quantize_int8
+from detector.runtime.export import quantize_int8
 from detector.runtime.onnx import OnnxNetwork, describe, read_metadata
-from onnx_checks import ATOL, assert_streams_agree
-from testpaths import GOLDEN, golden_arrays
+from onnx_checks import ATOL, assert_streams_agree, export_golden
+from testpaths import GOLDEN
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
-@pytest.fixture(scope="module")
-def g():
-    return golden_arrays("golden_io.npz")
-
-
-def test_golden_drow3_onnx_equals_pytorch_and_the_golden_outputs(g, tmp_path):
-    src = GOLDEN / "golden_drow3_state.pt"
-    path = export_onnx(src, tmp_path / "drow3.onnx", model="DROW3")
-    phi = g["detector_scan_phi"]
-    ort = Detector(path, beam_angles=phi)
+def test_golden_drow3_onnx_equals_pytorch_and_the_golden_outputs(golden_io, tmp_path):
+    src, path, pt, ort = export_golden("DROW3", golden_io, tmp_path)
+    phi = golden_io["detector_scan_phi"]
     assert ort.backend == "onnxruntime" and ort.model_name == "DROW3" and isinstance(ort.net, OnnxNetwork)
-    assert_streams_agree(Detector(src, model="DROW3", beam_angles=phi), ort, g["scans"])
-    cls, reg = ort.net.run(g["cutouts_per_frame"][:, 9:10])
-    np.testing.assert_allclose(cls, g["drow3_pred_cls"][:, 0], atol=ATOL)
-    np.testing.assert_allclose(reg, g["drow3_pred_reg"], atol=ATOL)
+    assert_streams_agree(pt, ort, golden_io["scans"])
+    cls, reg = ort.net.run(golden_io["cutouts_per_frame"][:, 9:10])
+    np.testing.assert_allclose(cls, golden_io["drow3_pred_cls"][:, 0], atol=ATOL)
+    np.testing.assert_allclose(reg, golden_io["drow3_pred_reg"], atol=ATOL)
     d = describe(path)
     assert [i[0] for i in d["inputs"]] == ["cutout"] and [o[0] for o in d["outputs"]] == ["pred_cls", "pred_reg"]
     assert d["metadata"]["crowdsim.quantization"] == "none"
@@ -45,7 +38,7 @@ def test_golden_drow3_onnx_equals_pytorch_and_the_golden_outputs(g, tmp_path):
     m = method_from_checkpoint("x", path)
     assert m.model == "DROW3"
     row = m.build("bfloat16", "cpu", phi, 0.08)
-    assert row.det.backend == "onnxruntime" and len(row(g["scans"][0])[0]) > 0
+    assert row.det.backend == "onnxruntime" and len(row(golden_io["scans"][0])[0]) > 0
 
     # int8, calibrated on generated scans (a crowdsim-generate split of its own, never the suite)
     from crowdsim.generate import GenerateConfig, generate
@@ -60,14 +53,14 @@ def test_golden_drow3_onnx_equals_pytorch_and_the_golden_outputs(g, tmp_path):
     assert {"QuantizeLinear", "DequantizeLinear"} <= ops
     assert read_metadata(q)["crowdsim.quantization"] == "int8"
     i8 = Detector(q, beam_angles=phi)
-    c8, r8 = i8.predict(g["scans"][9])
-    c32, r32 = ort.predict(g["scans"][9])
+    c8, r8 = i8.predict(golden_io["scans"][9])
+    c32, r32 = ort.predict(golden_io["scans"][9])
     assert np.abs(c8 - c32).max() < 0.1 and np.median(np.abs(r8 - r32)) < 0.05     # close, not equal
     assert not np.array_equal(c8, c32)
 
 
 @pytest.mark.parametrize("name", ["DROW3", "DROW", "DR-SPAAM"])
-def test_shipped_model_onnx_equals_pytorch(name, g, tmp_path):
+def test_shipped_model_onnx_equals_pytorch(name, golden_io, tmp_path):
     """Through the export command, as a user runs it."""
     dst = tmp_path / f"{name}.onnx"
     assert export.main(["--onnx", str(pretrained_path(name)), str(dst)]) == 0
@@ -75,9 +68,9 @@ def test_shipped_model_onnx_equals_pytorch(name, g, tmp_path):
     pt = Detector(pretrained_path(name))
     assert (ort.model_name, ort.num_scans, ort.window_size) == (pt.model_name, pt.num_scans, pt.window_size)
     assert ort.name == pt.name == {"DROW": "DROW (T=5)"}.get(name, name)      # the run's name travels along
-    assert_streams_agree(pt, ort, g["scans"])
-    xy1, cls1, _ = pt(g["scans"][0])
-    xy2, cls2, _ = ort(g["scans"][0])
+    assert_streams_agree(pt, ort, golden_io["scans"])
+    xy1, cls1, _ = pt(golden_io["scans"][0])
+    xy2, cls2, _ = ort(golden_io["scans"][0])
     top = np.argsort(-cls1)[:5]
     np.testing.assert_allclose(np.sort(cls2)[::-1][:5], cls1[top], atol=ATOL)
 

@@ -8,35 +8,26 @@ import numpy as np
 import pytest
 
 from detector.runtime.detector import Detector
-from detector.runtime.export import export_onnx
 from detector.runtime.onnx import describe
 from detector.runtime.protocol import CheckedDetector
-from onnx_checks import ATOL, assert_streams_agree
-from testpaths import GOLDEN, golden_arrays
+from onnx_checks import ATOL, assert_streams_agree, export_golden
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
-@pytest.fixture(scope="module")
-def g():
-    return golden_arrays("golden_io.npz")
-
-
-def test_golden_dr_spaam_onnx_streams_its_template(g, tmp_path):
-    src = GOLDEN / "golden_dr_spaam_state.pt"
-    path = export_onnx(src, tmp_path / "dr_spaam.onnx", model="DR-SPAAM")
-    phi = g["detector_scan_phi"]
-    ort = Detector(path, beam_angles=phi)
+def test_golden_dr_spaam_onnx_streams_its_template(golden_io, tmp_path):
+    src, path, pt, ort = export_golden("DR-SPAAM", golden_io, tmp_path)
+    phi = golden_io["detector_scan_phi"]
     assert ort.window_size == 17 and [i[0] for i in describe(path)["inputs"]] == ["cutout", "template",
                                                                                    "template_valid"]
-    assert_streams_agree(Detector(src, model="DR-SPAAM", beam_angles=phi), ort, g["scans"])
+    assert_streams_agree(pt, ort, golden_io["scans"])
     # the reference's own sequential outputs, template carried over all 10 frames
     ort.reset()
     for t in range(10):
-        cls, reg = ort.net.run(g["cutouts_per_frame"][:, t:t + 1])
-        np.testing.assert_allclose(cls, g["dr_spaam_w17_pred_cls"][t, :, 0], atol=ATOL, err_msg=f"frame {t}")
-        np.testing.assert_allclose(reg, g["dr_spaam_w17_pred_reg"][t], atol=ATOL, err_msg=f"frame {t}")
+        cls, reg = ort.net.run(golden_io["cutouts_per_frame"][:, t:t + 1])
+        np.testing.assert_allclose(cls, golden_io["dr_spaam_w17_pred_cls"][t, :, 0], atol=ATOL, err_msg=f"frame {t}")
+        np.testing.assert_allclose(reg, golden_io["dr_spaam_w17_pred_reg"][t], atol=ATOL, err_msg=f"frame {t}")
     assert ort.net.template.shape == (450, 256, 14)
     # the README's loop with ONNX Runtime alone (numpy cutouts and grouping) gives the Detector's detections
     import onnxruntime
@@ -47,7 +38,7 @@ def test_golden_dr_spaam_onnx_streams_its_template(g, tmp_path):
     sess = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     template, valid = np.zeros((450, 256, 14), np.float32), np.array([False])
     ort.reset()
-    for scan in g["scans"]:
+    for scan in golden_io["scans"]:
         scan = np.minimum(scan, 29.99).astype(np.float32)
         cutout = scans_to_cutout(scan[None], phi, CutoutConfig())
         cls, reg, template = sess.run(None, {"cutout": cutout, "template": template, "template_valid": valid})
@@ -59,7 +50,7 @@ def test_golden_dr_spaam_onnx_streams_its_template(g, tmp_path):
     # batched streams: one row at a time with each slot's template, so bit for bit the one-stream calls; runners
     # are told that it gains nothing (batched = False) and use those
     assert ort.batched is False and CheckedDetector(ort, "x", 450).batched is False
-    alone, scans, want = Detector(path, beam_angles=phi), g["scans"], []
+    alone, scans, want = Detector(path, beam_angles=phi), golden_io["scans"], []
     for k in (0, 4):
         alone.reset()
         want.append([alone(s) for s in scans[k:k + 3]])
@@ -71,7 +62,7 @@ def test_golden_dr_spaam_onnx_streams_its_template(g, tmp_path):
     assert ort.net.template is None                   # the one-stream template, untouched
     # a reset starts over: the first frame again
     ort.reset()
-    np.testing.assert_allclose(ort.net.run(g["cutouts_per_frame"][:, :1])[0], g["dr_spaam_w17_pred_cls"][0, :, 0],
+    np.testing.assert_allclose(ort.net.run(golden_io["cutouts_per_frame"][:, :1])[0], golden_io["dr_spaam_w17_pred_cls"][0, :, 0],
                                atol=ATOL)
     with pytest.raises(ValueError, match="window_size = 11"):
         Detector(path, window_size=11)
