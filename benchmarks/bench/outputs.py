@@ -77,19 +77,31 @@ def header(suite: Suite | None, datasets: Sequence[Dataset], *, min_beams: int, 
             + f"; strides {','.join(map(str, strides))}; {num_methods} methods")
 
 
+def _pct(v: float | None) -> str:
+    """A score in percent, one decimal; "-" where there is none."""
+    return "-" if v is None else f"{100 * v:.1f}"
+
+
+def _aligned(head: list[str], body: list[list[str]], left: int) -> str:
+    """``head``, a rule and ``body`` in columns: the first ``left`` columns left-aligned, the rest right-aligned."""
+    w = [max(len(x[i]) for x in [head, *body]) for i in range(len(head))]
+
+    def line(cells: list[str]) -> str:
+        return "  ".join(c.ljust(w[i]) if i < left else c.rjust(w[i]) for i, c in enumerate(cells))
+
+    return "\n".join([line(head), "  ".join("-" * x for x in w), *map(line, body)])
+
+
 def format_table(rows: list[dict]) -> str:
-    pct = lambda v: "-" if v is None else f"{100 * v:.1f}"  # noqa: E731
     ci = any(r.get("ap_0.5_lo") is not None for r in rows)
     head = ["data", "stride", "method", "AP0.3", "AP0.5"] + (["95 % interval"] if ci else []) + ["peak-F1", "EER",
                                                                                                  "FPS"]
-    body = [[r["data"], str(r["stride"]), r["method"], pct(r["ap_0.3"]), pct(r["ap_0.5"])]
-            + ([f"[{pct(r['ap_0.5_lo'])}, {pct(r['ap_0.5_hi'])}]" if r.get("ap_0.5_lo") is not None else "-"]
+    body = [[r["data"], str(r["stride"]), r["method"], _pct(r["ap_0.3"]), _pct(r["ap_0.5"])]
+            + ([f"[{_pct(r['ap_0.5_lo'])}, {_pct(r['ap_0.5_hi'])}]" if r.get("ap_0.5_lo") is not None else "-"]
                if ci else [])
-            + [pct(r["peak_f1_0.5"]), pct(r["eer_0.5"]), "FAILED" if r.get("status") == FAILED else f"{r['fps']:.1f}"]
+            + [_pct(r["peak_f1_0.5"]), _pct(r["eer_0.5"]), "FAILED" if r.get("status") == FAILED else f"{r['fps']:.1f}"]
             for r in rows]
-    w = [max(len(x[i]) for x in [head, *body]) for i in range(len(head))]
-    line = lambda r: "  ".join(c.ljust(w[i]) if i < 3 else c.rjust(w[i]) for i, c in enumerate(r))  # noqa: E731
-    return "\n".join([line(head), "  ".join("-" * x for x in w), *map(line, body)])
+    return _aligned(head, body, left=3)
 
 
 def format_differences(diffs: list[dict], suite: Suite | None, datasets: Sequence[Dataset], resamples: int,
@@ -118,12 +130,9 @@ def side_by_side(rows: list[dict], datas: list[str]) -> str:
         cells = [str(stride), method]
         for d in datas:
             r = by.get((d, stride, method))
-            pct = lambda v: "-" if v is None else f"{100 * v:.1f}"  # noqa: E731
-            cells += [pct(r["ap_0.5"]), pct(r["peak_f1_0.5"])] if r else ["-", "-"]
+            cells += [_pct(r["ap_0.5"]), _pct(r["peak_f1_0.5"])] if r else ["-", "-"]
         body.append(cells)
-    w = [max(len(x[i]) for x in [head, *body]) for i in range(len(head))]
-    line = lambda r: "  ".join(c.ljust(w[i]) if i < 2 else c.rjust(w[i]) for i, c in enumerate(r))  # noqa: E731
-    return "\n".join([line(head), "  ".join("-" * x for x in w), *map(line, body)])
+    return _aligned(head, body, left=2)
 
 
 def format_times(wall_s: dict[str, Any]) -> str:
