@@ -10,13 +10,14 @@ profiles of ``tests/conftest.py`` (tests/README.md).
 """
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, assume, event, example, given, settings
 from hypothesis import strategies as st
 
 from crowdsim.errors import ScannerError, ScenarioError
@@ -260,24 +261,44 @@ def test_scanner_dicts(data):
 
 
 # --- checkpoints -------------------------------------------------------------------------------------------
+class _Bytes(bytes):
+    """The golden file's bytes with a one-line repr: hypothesis prints a failing example's fixtures too."""
+
+    def __repr__(self) -> str:
+        return f"<the {len(self)} bytes of {DROW3.name}>"
+
+
 @pytest.fixture(scope="module")
 def golden_bytes():
-    return DROW3.read_bytes()
+    return _Bytes(DROW3.read_bytes())
 
 
-@given(st.floats(0, 1), st.lists(st.tuples(st.floats(0, 1), st.integers(1, 255)), max_size=3))
+@functools.cache
+def _golden_weights() -> dict:
+    return torch.load(DROW3, weights_only=True)["model_state"]
+
+
+@given(st.booleans(), st.floats(0, 1), st.lists(st.tuples(st.floats(0, 1), st.integers(1, 255)), max_size=3))
 @settings(suppress_health_check=FUNC_SCOPED, max_examples=max(5, settings().max_examples // 2))
-def test_truncated_or_damaged_checkpoints(golden_bytes, tmp_path, frac, flips):
-    data = bytearray(golden_bytes[:int(frac * (len(golden_bytes) - 1))] if frac < 1 else golden_bytes)
+def test_truncated_or_damaged_checkpoints(golden_bytes, tmp_path, whole, frac, flips):
+    # half the examples keep the whole file (its bytes flipped, or not), half cut it at a drawn byte
+    data = bytearray(golden_bytes if whole or frac == 1 else golden_bytes[:int(frac * (len(golden_bytes) - 1))])
     for where, xor in flips:
         if data:
             data[int(where * (len(data) - 1))] ^= xor
+    event(("whole file" if len(data) == len(golden_bytes) else "truncated")
+          + (", bytes flipped" if bytes(data) != golden_bytes[:len(data)] else ""))
     p = tmp_path / "c.pt"
     p.write_bytes(bytes(data))
     ok, ck = outcome(load_checkpoint, p)
     if len(data) < len(golden_bytes):
         assert not ok                                          # a truncated file never loads
-    if ok:                                                     # then it is whole: a detector builds from it
+    if bytes(data) == golden_bytes:
+        assert ok                                              # an intact file always does
+    if ok:          # damage the loader let through (a flip outside the tensors' data) left every weight intact
+        state, golden = ck["model_state"], _golden_weights()
+        assert state.keys() == golden.keys()
+        assert all(torch.equal(state[k], v) for k, v in golden.items()), "damaged weights loaded"
         assert outcome(Detector, p, model="DROW3")[0]
 
 
@@ -405,8 +426,14 @@ def detector():
 SPECIAL = st.sampled_from([np.nan, np.inf, -np.inf, -1e-9, -5.0, 0.0, 29.99, 1e6])
 
 
-@given(st.integers(0, 460), st.sampled_from(["float32", "float64", "int32", "int64", "bool", "U1"]),
+# the scanner's length most of the time (3 draws in 4), so that the valid-input branch runs in every profile
+LENGTHS = st.one_of(st.just(450), st.just(450), st.just(450), st.integers(0, 460))
+
+
+@given(LENGTHS, st.sampled_from(["float32", "float64", "int32", "int64", "bool", "U1"]),
        st.lists(st.tuples(st.integers(0, 459), SPECIAL), max_size=4), st.booleans())
+@example(450, "float32", [], True).via("the valid branch, whatever the profile draws")
+@example(450, "int64", [(3, 1e6)], True).via("an integer scan, clipped")
 @settings(suppress_health_check=FUNC_SCOPED)
 def test_detector_inputs(detector, n, dtype, specials, run):
     scan = np.full(n, 3.0)
@@ -419,13 +446,17 @@ def test_detector_inputs(detector, n, dtype, specials, run):
         arr = np.nan_to_num(scan, nan=1, posinf=1, neginf=-1).astype(dtype)
     else:
         arr = scan.astype(dtype)
+    # the contract, written out: 450 numbers (not bools), each finite and >= 0
+    valid = (n == 450 and dtype not in ("bool", "U1") and bool(np.isfinite(arr.astype(np.float64)).all())
+             and bool((arr >= 0).all()))
+    event(("valid" + (" and run" if run else "")) if valid else "refused")
     ok, checked = outcome(detector.check_scan, arr)
+    assert ok == valid, (n, dtype, specials, checked)
     if ok:
         assert checked.shape == (450,) and checked.dtype == np.float32
-        assert np.all(checked >= 0) and np.all(checked <= 29.99)
+        assert np.array_equal(checked, np.minimum(arr.astype(np.float64), 29.99).astype(np.float32))
         if run:
             xy, cls, mask = detector(arr)
             assert xy.shape == (len(cls), 2) and np.isfinite(xy).all() and mask.shape == (450,)
     else:
-        assert n != 450 or dtype in ("bool", "U1") or any(i < n and not (np.isfinite(v) and v >= 0)
-                                                          for i, v in specials)
+        assert str(checked).startswith("Detector: scan")

@@ -2,7 +2,8 @@
 
 The learning check is a user's CI test (crowdsim.testing) on a stream that is not in the benchmark suite:
 untrained networks score an AP0.5 of at most 0.01 there, the shipped ones 0.87-0.92 (192 counted persons),
-so a file that was never trained, or saved without its weights, fails.
+each bounded 0.03 below its measured AP: a file that was never trained, saved without its weights, or run
+through a degraded pipeline fails.
 """
 from __future__ import annotations
 
@@ -14,6 +15,17 @@ from detector.runtime.modelfile import canonical_model_name
 from detector.pretrained import PRETRAINED, available, load_pretrained, pretrained_path
 
 BURN_IN = 10     # DR-SPAAM's template and DROW's five scans fill up first
+# AP0.5 of each shipped model on the stream below (float32, one torch thread, x86-64 CPU), measured with
+#   python -c "import torch; torch.set_num_threads(1); from crowdsim.testing import score_detections, \
+#   scenario_stream; from detector.pretrained import load_pretrained; s = list(scenario_stream('crossing', \
+#   seed=11, num_scans=30)); [print(n, score_detections([d(x.ranges)[:2] for x, _ in s][10:], \
+#   [g for _, g in s][10:], radius=0.5, min_beams=3).ap) for n in ('DR-SPAAM', 'DROW3', 'DROW') \
+#   for d in [load_pretrained(n, precision='float32')]]"
+# DR-SPAAM 0.9114, DROW3 0.8705, DROW 0.9162 (192 counted persons). The floor is 0.03 below: float32 summation
+# order on another CPU moves it by far less (the weights rounded to bfloat16 move it by 0.0004), while a
+# detector that merely works does not pass (distance NMS at 1 m instead of 0.5 m: DROW3 0.74, DR-SPAAM 0.79).
+MEASURED_AP = {"DR-SPAAM": 0.9114, "DROW3": 0.8705, "DROW": 0.9162}
+AP_MARGIN = 0.03
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +54,9 @@ def test_shipped_model_has_learned(name, stream, one_torch_thread):
     dets = [det(scan.ranges)[:2] for scan, _ in stream]
     score = score_detections(dets[BURN_IN:], [gt for _, gt in stream][BURN_IN:], radius=0.5, min_beams=3)
     assert score.num_ground_truth > 100
-    assert score.ap > 0.5, f"{name}: AP0.5 {score.ap:.3f} on a crossing stream; has this model learned?"
+    floor = MEASURED_AP[name] - AP_MARGIN
+    assert score.ap >= floor, (f"{name}: AP0.5 {score.ap:.4f} on a crossing stream, measured {MEASURED_AP[name]}: "
+                               "has this model or its detector pipeline lost something?")
 
 
 def test_shipped_ablations_are_what_their_names_say():

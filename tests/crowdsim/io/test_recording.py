@@ -10,9 +10,10 @@ from rerun.chunk import RrdReader
 from crowdsim.env import make_world
 from crowdsim.sensor.ground_truth import Part
 from crowdsim.io.recording import SimRecorder
-from crowdsim.io.render import laser_to_world
+from closed_forms import beam_points_world
 
 FRAMES = 10
+TURNING = (0.3, 1.0)             # the robot's command (v m/s, omega rad/s)
 
 
 def _read(path):
@@ -42,7 +43,7 @@ def recording(tmp_path_factory):
     logged = []
     with SimRecorder(path) as rec:
         for k in range(FRAMES):
-            scan, gt = world.step()
+            scan, gt = world.step(TURNING)          # the scanner turns: its frame is not the world's
             rec.log_world(world, scan, gt)
             det = gt.centers_world[:2] + 0.05
             rec.log_detections("oracle", det, np.linspace(0.9, 0.5, len(det)))
@@ -75,8 +76,9 @@ def test_scan_points_are_the_returned_beams_in_the_world_frame(recording):
     assert len(positions) == FRAMES
     assert [len(p) for p in positions] == [int(np.count_nonzero(s.beam_part != Part.NOTHING)) for s, _ in logged]
     scan, gt = logged[-1]
+    assert abs(gt.scanner_pose[2]) > 0.2                                    # turned: a rotation error shows
     keep = scan.beam_part != Part.NOTHING
-    want = laser_to_world(scan.points(), gt.scanner_pose)[keep]
+    want = beam_points_world(scan.ranges, scan.beam_angles, gt.scanner_pose)[keep]    # written independently
     np.testing.assert_allclose(np.array(positions[-1]), want, atol=1e-5)       # stored as float32
     np.testing.assert_array_equal(class_ids[-1], scan.beam_part[keep])
     assert set(np.concatenate(class_ids).tolist()) >= {int(Part.WALL), int(Part.LEFT_LEG), int(Part.RIGHT_LEG)}

@@ -11,13 +11,15 @@ from crowdsim.sensor.ground_truth import Part
 from crowdsim.io.render import (GOAL_COLOR, PART_COLORS, ROBOT_COLOR, WALL_COLOR, TopDownRenderer, laser_to_world,
                              part_colors, render_scene, save_png, scene_arrays)
 from crowdsim.sensor.measurement import SweepGeometry
+from closed_forms import beam_points_world
 
 
 @pytest.fixture(scope="module")
 def world_scan():
     w = make_world("hall", seed=1, num_pedestrians=8)
     for _ in range(12):
-        scan, gt = w.step()
+        scan, gt = w.step((0.3, 1.0))                  # (v, omega): the scanner turns, its frame is not the world's
+    assert abs(gt.scanner_pose[2]) > 0.2
     return w, scan, gt
 
 
@@ -60,7 +62,7 @@ def test_render_scene_from_a_world_draws_every_layer(world_scan, tmp_path):
     side = (x - 0.5 * w.robot.radius * np.sin(th), y + 0.5 * w.robot.radius * np.cos(th))
     assert _px(img, r, side) == ROBOT_COLOR
     # every returned beam's point is drawn in its part's colour (points are drawn last)
-    pts = laser_to_world(scan.points(), gt.scanner_pose)
+    pts = beam_points_world(scan.ranges, scan.beam_angles, gt.scanner_pose)     # written independently
     drawn = {int(p) for p in np.unique(scan.beam_part) if p != Part.NOTHING}
     assert {int(Part.WALL), int(Part.LEFT_LEG), int(Part.RIGHT_LEG)} <= drawn
     returned = scan.ranges != w.scanner.no_return               # dark or glancing surfaces return nothing
@@ -75,6 +77,27 @@ def test_render_scene_from_a_world_draws_every_layer(world_scan, tmp_path):
     # PNG round trip
     out = render_scene(w, scan, gt, path=tmp_path / "scene.png", renderer=r)
     np.testing.assert_array_equal(np.asarray(Image.open(tmp_path / "scene.png").convert("RGB")), out)
+
+
+def test_laser_to_world_hand_computed_points():
+    # the laser frame: x forward, y left; the pose (x, y, theta) turns it by theta, then moves it to (x, y)
+    pts = np.array([[1.0, 0.0], [0.0, 1.0], [2.0, -1.0]])
+    np.testing.assert_allclose(laser_to_world(pts, (0.0, 0.0, 0.0)), pts, atol=1e-15)
+    np.testing.assert_allclose(laser_to_world(pts, (1.0, 2.0, np.pi / 2)),       # facing +y: forward is +y
+                               [[1.0, 3.0], [0.0, 2.0], [2.0, 4.0]], atol=1e-12)
+    np.testing.assert_allclose(laser_to_world(pts, (0.0, 0.0, np.pi)), -pts, atol=1e-12)
+    np.testing.assert_allclose(laser_to_world(pts, (-1.0, 0.5, -np.pi / 2)),     # facing -y: left is +x
+                               [[-1.0, -0.5], [0.0, 0.5], [-2.0, -1.5]], atol=1e-12)
+    s = np.sqrt(0.5)
+    np.testing.assert_allclose(laser_to_world([[np.sqrt(2.0), 0.0], [0.0, 2.0]], (3.0, -1.0, np.pi / 4)),
+                               [[4.0, 0.0], [3.0 - 2 * s, -1.0 + 2 * s]], atol=1e-12)
+    assert laser_to_world(np.zeros((0, 2)), (1.0, 2.0, 3.0)).shape == (0, 2)
+    # and a scan's points: laser_to_world(scan.points()) is the polar form r (cos, sin)(theta + angle)
+    rng = np.random.default_rng(0)
+    ranges, angles = rng.uniform(0.1, 30.0, 50), rng.uniform(-np.pi, np.pi, 50)
+    pose = (2.5, -4.0, 2.2)
+    laser = np.stack([ranges * np.cos(angles), ranges * np.sin(angles)], axis=1)
+    np.testing.assert_allclose(laser_to_world(laser, pose), beam_points_world(ranges, angles, pose), atol=1e-12)
 
 
 def test_render_scene_from_geometry_scan_and_gt(world_scan):

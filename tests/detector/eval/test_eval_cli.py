@@ -5,14 +5,13 @@ import json
 
 import numpy as np
 import pytest
-import torch
 
 from dettrain_data import write_dataset
 from detector.eval import cli as eval_cli
 from detector.runtime.detector import Detector
-from detector.data.drow import list_recordings
+from detector.data.drow import laser_phi, list_recordings, read_recording
 from detector.data.samples import DrowSamples
-from detector.eval.streaming import ScanPrediction, RecordingPredictions
+from detector.eval.streaming import ScanPrediction, RecordingPredictions, predict_split
 from detector.eval.cli import score_predictions
 from detector.nets.postprocess import PostprocessConfig
 from testpaths import GOLDEN
@@ -78,7 +77,42 @@ def test_cli_end_to_end(data, tmp_path, capsys):
     assert "AP0.5" in text and "overall" in text and all(n in text for n in names)
 
 
-def test_cli_dr_spaam_stride_and_voting(data, tmp_path):
+def _spy_streams(monkeypatch, recs):
+    """Record what every Detector is fed: a list of fresh streams, each ``[(recording, row, scored), ...]``."""
+    rows = {np.asarray(scan, np.float32).tobytes(): (rec.name, row)
+            for rec in recs for row, scan in enumerate(rec.scans)}
+    streams: list[list] = []
+    reset, observe, predict = Detector.reset, Detector.observe, Detector.predict
+
+    def spy_reset(self):
+        streams.append([])
+        return reset(self)
+
+    def spy_observe(self, scan):
+        streams[-1].append((*rows[np.asarray(scan, np.float32).tobytes()], False))
+        return observe(self, scan)
+
+    def spy_predict(self, scan):
+        streams[-1].append((*rows[np.asarray(scan, np.float32).tobytes()], True))
+        return predict(self, scan)
+
+    monkeypatch.setattr(Detector, "reset", spy_reset)
+    monkeypatch.setattr(Detector, "observe", spy_observe)
+    monkeypatch.setattr(Detector, "predict", spy_predict)
+    return streams
+
+
+def _scored(preds, det, method_or_config) -> dict:
+    """The JSON form of the overall scores of cached predictions grouped with a config."""
+    config = PostprocessConfig(method=method_or_config) if isinstance(method_or_config, str) else method_or_config
+    return json.loads(json.dumps(score_predictions(preds, det, config)[0].to_dict()))
+
+
+def test_cli_dr_spaam_stride_and_voting(data, tmp_path, monkeypatch):
+    """--stride 2 --context 2: each annotated scan j is scored after a fresh sequence of the scans j - 2, j (j alone
+    at the start), nothing else is fed; --postprocess voting: the scores are those of the voting, not of NMS."""
+    recs = [read_recording(p) for p in list_recordings(data / "val")]
+    streams = _spy_streams(monkeypatch, recs)
     out = tmp_path / "res"
     rc = eval_cli.main([str(data), "--split", "val", "--ckpt", str(DR_SPAAM), "--model", "DR-SPAAM",
                         "--stride", "2", "--context", "2", "--postprocess", "voting", "--out", str(out),
@@ -87,6 +121,19 @@ def test_cli_dr_spaam_stride_and_voting(data, tmp_path):
     res = json.loads((out / "results.json").read_text())
     assert res["stride"] == 2 and res["context"] == 2 and res["window_size"] == 17
     assert res["postprocess"]["method"] == "voting"
+    # the stride took effect: the streams fed, written out by hand (stride 1 would feed j - 1, j)
+    expected = [[(rec.name, j - 2, False)] * (j >= 2) + [(rec.name, j, True)]
+                for rec in recs for j in rec.annotation_index().tolist()]
+    assert [s for s in streams if s] == expected
+    assert len(expected) == 10 and any(len(s) == 2 for s in expected)
+    # the voting took effect: on these predictions voting and NMS give different detections, and the CLI's
+    # scores are the voting's
+    monkeypatch.undo()
+    det = Detector(DR_SPAAM, model="DR-SPAAM", beam_angles=laser_phi(recs[0].num_beams))
+    preds = predict_split(det, data, "val", stride=2, context=2, progress=False)
+    voting, nms = _scored(preds, det, "voting"), _scored(preds, det, "nms")
+    assert voting != nms and voting["0.5"]["num_dets"] != nms["0.5"]["num_dets"]
+    assert res["overall"] == voting
 
 
 def test_cli_tune_postprocess(data, tmp_path):
@@ -97,11 +144,23 @@ def test_cli_tune_postprocess(data, tmp_path):
     res = json.loads((out / "results.json").read_text())
     t = res["tuning"]
     assert t["trials"] == 4 and t["split"] == "val"
-    assert t["best_ap_0_5"] >= t["default_voting_ap_0_5"]
     pp = res["postprocess"]
     assert pp["method"] == "voting"
     assert pp["bin_size"] == t["best_params"]["bin_size"] and pp["vote_radius"] == t["best_params"]["vote_radius"]
     assert pp["bin_size"] in eval_cli.VOTING_BIN_SIZES
+    # the reported numbers are reproduced from the cached predictions: trial 0 is the default voting, the best
+    # trial's AP is its parameters' AP on the tuning split
+    det = Detector(DROW3, model="DROW3", beam_angles=laser_phi(450))
+    val = predict_split(det, data, "val", progress=False)
+    default = PostprocessConfig(method="voting")
+    best = PostprocessConfig(method="voting", **t["best_params"])
+    assert t["default_voting_ap_0_5"] == _scored(val, det, default)["0.5"]["ap"]
+    assert t["best_ap_0_5"] == _scored(val, det, best)["0.5"]["ap"]
+    # on this data the search moves off the default (trial 2 of 4 wins, measured), so that the tuned
+    # configuration, not the default, can be seen to score --split
+    assert t["best_trial"] != 0 and t["best_ap_0_5"] > t["default_voting_ap_0_5"]
+    test = predict_split(det, data, "test", progress=False)
+    assert res["overall"] == _scored(test, det, best) != _scored(test, det, default)
 
 
 def test_cli_errors(data, tmp_path, capsys):

@@ -6,6 +6,7 @@ import sys
 
 import numpy as np
 import pytest
+import torch
 
 from golden_tolerance import assert_cutouts_match_golden, differing_windows
 
@@ -167,7 +168,6 @@ def test_window_wraps_at_plus_minus_pi():
 
 @pytest.mark.parametrize("name", CASES)
 def test_torch_matches_numpy(golden_io, name):
-    torch = pytest.importorskip("torch")
     scans, phi, kw = _golden_cases(golden_io)[name]
     got = scans_to_cutout_torch(torch.from_numpy(scans), torch.from_numpy(phi), **kw)
     assert got.dtype == torch.float32 and tuple(got.shape) == golden_io[name].shape
@@ -176,7 +176,6 @@ def test_torch_matches_numpy(golden_io, name):
 
 
 def test_torch_batch_has_one_area_factor_per_element(golden_io):
-    torch = pytest.importorskip("torch")
     pair = golden_io["edge_pair_scans"]
     batch = np.stack([golden_io["scans"][:2], pair, golden_io["scans"][8:]])  # (3, 2, 450); only `pair` has s_area > 3
     got = scans_to_cutout_torch(torch.from_numpy(batch), torch.from_numpy(golden_io["phi"]), stride=2)
@@ -186,7 +185,6 @@ def test_torch_batch_has_one_area_factor_per_element(golden_io):
 
 
 def test_torch_non_fixed_and_float64_scans(golden_io):
-    torch = pytest.importorskip("torch")
     s = golden_io["scans"][5:].astype(np.float64)
     got = scans_to_cutout_torch(torch.from_numpy(s), golden_io["phi"], fixed=False, num_points=40)
     np.testing.assert_allclose(got.numpy(), scans_to_cutout(s, golden_io["phi"], fixed=False, num_points=40),
@@ -217,7 +215,6 @@ def test_bad_inputs(golden_io):
         scans_to_cutout(bad, golden_io["phi"])
     with pytest.raises(ValueError, match="increase"):
         scans_to_cutout(golden_io["scans"], golden_io["phi"][::-1])
-    torch = pytest.importorskip("torch")
     with pytest.raises(ValueError, match="finite"):
         scans_to_cutout_torch(torch.from_numpy(bad), golden_io["phi"])
     with pytest.raises(ValueError, match=r"\(T, N\)"):

@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from benchmarks.perf_nets import dense_attend   # the published attention, written out densely
+from closed_forms import band_attention          # the same, one cutout at a time, sharing no code with the model
 from detector.nets.models import DrowNet, DrSpaam, SpatialAttentionMemory, dense_similarity
 from testpaths import GOLDEN
 
@@ -169,15 +170,19 @@ def test_dense_reference_gate_reproduces_golden_sim(golden_io, w):
                                                 (40, 17, True), (9, 17, True), (5, 17, False),
                                                 (64, 8, False), (1, 3, False)])
 def test_band_attention_equals_masked_full_softmax(n, window, panoramic):
+    """The band attention against the SPEC's softmax over each cutout's window, written as a loop over the
+    cutouts (closed_forms.band_attention: no code shared with the model's band columns or neighbor_mask)."""
     gen = torch.Generator().manual_seed(n * 100 + window)
     gate = SpatialAttentionMemory(window_size=window, panoramic_scan=panoramic).eval()
     emb_x = torch.randn(2, n, 128, generator=gen, dtype=torch.float64) * 3
     emb_t = torch.randn(2, n, 128, generator=gen, dtype=torch.float64) * 3
     memory = torch.randn(2, n, 256, 14, generator=gen, dtype=torch.float64)
     atten, band = gate._attend(emb_x, emb_t, memory)
-    ref_atten, ref_band = dense_attend(gate)(emb_x, emb_t, memory)
-    torch.testing.assert_close(band, ref_band, rtol=0, atol=1e-12)
-    torch.testing.assert_close(atten, ref_atten, rtol=0, atol=1e-12)
+    ref_atten, ref_band = band_attention(emb_x.numpy(), emb_t.numpy(), memory.numpy(), window, panoramic)
+    np.testing.assert_allclose(band.numpy(), ref_band, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(atten.numpy(), ref_atten, rtol=0, atol=1e-12)
+    # the benchmark's dense baseline (perf_nets.dense_attend) computes the same
+    torch.testing.assert_close(dense_attend(gate)(emb_x, emb_t, memory)[1], band, rtol=0, atol=1e-12)
     dense = gate.dense_similarity(band)
     torch.testing.assert_close(dense.sum(-1), torch.ones(2, n, dtype=torch.float64))
     mask = gate.neighbor_mask(n).double()
@@ -333,6 +338,9 @@ def test_bfloat16_autocast_inference(golden_io, kind, native, monkeypatch):
     dcls = (torch.sigmoid(out[0]) - torch.sigmoid(ref[0])).abs().max().item()
     dreg = (out[1] - ref[1]).abs().max().item()
     assert dcls < 0.05 and dreg < 0.25, (dcls, dreg)
+    # and bfloat16 really was used: its rounding (8 mantissa bits) moved the scores by 1.8e-3 to 3.2e-3 here
+    # (measured on both paths and networks), float32 alone moves them by 0 (the same kernels) or ~1e-6
+    assert dcls > 1e-4, f"autocast ran in float32: |d score| = {dcls}"
 
 
 @pytest.mark.parametrize("kwargs", [{"window_size": 0}, {"alpha": 1.5}, {"num_pts": 4}, {"dropout": 1.0}])

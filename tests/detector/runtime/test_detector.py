@@ -14,7 +14,7 @@ from detector.runtime.checkpoint import CheckpointError, load_checkpoint, save_c
 from detector.nets.cutout import scans_to_cutout
 from detector.runtime.detector import Detector
 from detector.runtime.modelfile import build_model
-from detector.nets.postprocess import PostprocessConfig
+from detector.nets.postprocess import PostprocessConfig, distance_nms, drow_voting
 from testpaths import GOLDEN
 
 STATE = {"DR-SPAAM": GOLDEN / "golden_dr_spaam_state.pt", "DROW3": GOLDEN / "golden_drow3_state.pt"}
@@ -204,10 +204,28 @@ def test_spatial_stride(golden_io):
 
 
 def test_voting_postprocess(golden_io):
-    det = Detector(STATE["DR-SPAAM"], model="DR-SPAAM", beam_angles=golden_io["detector_scan_phi"],
-                   postprocess=PostprocessConfig(method="voting"))
-    xy, cls, mask = run_sequence(det, golden_io["scans"])[-1]
-    assert xy.ndim == 2 and len(xy) == len(cls) >= 1 and mask.max() == len(xy)
+    """postprocess=voting: the Detector's detections are DROW's voting (drow_voting, checked against the published
+    code in test_postprocess.py) of its own predictions, which on this scan differ from distance NMS's."""
+    phi, scans = golden_io["detector_scan_phi"], golden_io["scans"]
+    det = Detector(STATE["DR-SPAAM"], model="DR-SPAAM", beam_angles=phi, postprocess=PostprocessConfig(method="voting"))
+    seen = []                                   # the raw predictions each call grouped
+
+    def run_network(cutout):
+        seen.append(Detector.run_network(det, cutout))
+        return seen[-1]
+
+    det.run_network = run_network
+    xy, cls, mask = run_sequence(det, scans)[-1]
+    scan, (pred_cls, pred_reg) = det.check_scan(scans[9]), seen[-1]
+    assert len(seen) == 10
+    c = PostprocessConfig()
+    voted = drow_voting(scan, phi, pred_cls, pred_reg, bin_size=c.bin_size, blur_sigma=c.blur_sigma,
+                        x_range=c.x_range, y_range=c.y_range, vote_radius=c.vote_radius, min_score=c.min_score)
+    suppressed = distance_nms(scan, phi, pred_cls, pred_reg, min_dist=c.min_dist)
+    for ours, want in ((xy, voted[0]), (cls, voted[1]), (mask, voted[2])):
+        np.testing.assert_array_equal(ours, want)
+    assert len(voted[0]) != len(suppressed[0])                  # 108 detections against 68: the case tells them apart
+    assert len(xy) == len(cls) == mask.max() >= 1
 
 
 def test_option_errors():

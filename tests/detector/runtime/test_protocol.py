@@ -81,14 +81,25 @@ def test_wrapper_counts_scans_and_names_the_failure():
     det = DetectorSpec("r", "test-raises").build(PHI, 0.08)
     assert not det.batched and det._observe is None
     scan = np.full(450, 5.0)
+    scan[200:204] = 2.0                      # one narrow blob: one detection
     det.observe(scan)                        # no observe(): a call whose result is dropped
-    det(scan)
+    first = det(scan)
+    assert len(first[0]) == 1
     det(scan)
     with pytest.raises(DetectorError, match=r"detector 'r' at scan 3 of its stream: __call__\(\) raised "
                                             r"RuntimeError: internal buffer overflow"):
         det(scan)
+    # reset() starts a new stream, in the wrapper and in the plug-in: its first three scans work again, with
+    # the detections of a fresh stream, and the fourth fails again, counted from the reset
     det.reset()
-    assert det.scans_fed == 0 and len(det(scan)[0]) >= 0
+    assert det.scans_fed == 0
+    for k in range(3):
+        xy, scores = det(scan)
+        np.testing.assert_array_equal(xy, first[0])
+        np.testing.assert_array_equal(scores, first[1])
+    assert det.scans_fed == 3
+    with pytest.raises(DetectorError, match=r"detector 'r' at scan 3 of its stream"):
+        det(scan)
 
 
 # --- the stream runner: one stream at a time, or batched -----------------------------------------------------
@@ -157,6 +168,7 @@ def test_leg_detector_batched_equals_single_on_the_suite_scans():
     single.batched = False
     a = detect_recordings(single, [seq], 2, 0)
     b = detect_recordings(CheckedDetector(det, "legs", 450), [seq], 2, 0)
+    assert len(a) == len(b) == 1 and len(a[0]) == len(b[0]) == 8               # one entry per annotated scan
     assert all(np.array_equal(x[0], y[0]) and np.array_equal(x[1], y[1]) for x, y in zip(a[0], b[0]))
     assert sum(len(x[0]) for x in a[0]) > 0
 

@@ -1,17 +1,15 @@
 """The torch adapter of the DROW samples: cutouts, left-right flip, collate."""
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
+import torch
 
-torch = pytest.importorskip("torch")
-cutout = pytest.importorskip("detector.nets.cutout", reason="detector.nets.cutout (another helper's module) not written yet")
-
-from detector.data.drow import laser_phi, write_recording  # noqa: E402
-from detector.data.samples import DrowSamples  # noqa: E402
-from detector.nets.targets import flip_targets  # noqa: E402
-from detector.train.torch_data import DrowTorchDataset, collate_samples  # noqa: E402
+from detector.data.drow import laser_phi, write_recording
+from detector.data.samples import DrowSamples
+from detector.nets import cutout
+from detector.nets.targets import flip_targets
+from detector.train.torch_data import DrowTorchDataset, collate_samples
 from testpaths import GOLDEN
 
 GOLDEN_IO = GOLDEN / "golden_io.npz"

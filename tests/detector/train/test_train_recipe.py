@@ -41,13 +41,14 @@ def run(data, out, *extra, callback=None):
 
 def test_chunks_are_consecutive_scans_cut_one_by_one_with_one_crop(data):
     samples = DrowSamples(data, "train", num_scans=1, all_scans=True)
-    items = ChunkItems(samples, CutoutConfig(fixed=True), length=6, burn_in=2, seed=0, crop_points=40,
+    # chunks of 7 in 30 scans: 4 chunks per recording and 2 spare scans, so that the borders can move
+    items = ChunkItems(samples, CutoutConfig(fixed=True), length=7, burn_in=2, seed=0, crop_points=40,
                        flip_prob=0.0)
-    assert len(items) == 2 * (30 // 6)
+    assert len(items) == 2 * (30 // 7) and items._spare.tolist() == [2, 2]
     for index in (0, 7):
         rows = items.rows(0, index)
         it = items[(0, index)]
-        assert np.array_equal(rows, np.arange(rows[0], rows[0] + 6))
+        assert np.array_equal(rows, np.arange(rows[0], rows[0] + 7))
         recs = {samples[int(i)].recording for i in rows}
         assert len(recs) == 1                                               # never across recordings
         scans = np.stack([samples[int(i)].scans[0] for i in rows])
@@ -55,11 +56,30 @@ def test_chunks_are_consecutive_scans_cut_one_by_one_with_one_crop(data):
         starts = [s for s in range(450 - 40 + 1) if np.array_equal(full[s:s + 40], it["input"].numpy())]
         assert starts, "every frame cut out on its own, the same window for all"
         annotated = np.array([samples[int(i)].annotated for i in rows])
-        assert it["supervised"].tolist() == (annotated & (np.arange(6) >= 2)).tolist()
+        assert it["supervised"].tolist() == (annotated & (np.arange(7) >= 2)).tolist()
         assert (it["target_cls"][~it["supervised"]] == -1).all()           # no loss there
         assert torch.equal(items[(0, index)]["input"], it["input"])         # deterministic per key
-    # the chunk borders move between epochs (the spare scans are at the start or the end)
-    assert any(items.rows(e, 0)[0] != items.rows(0, 0)[0] for e in range(1, 6)) or items._spare[0] == 0
+
+
+def test_chunk_borders_move_between_epochs(data):
+    """Each epoch draws one offset per recording in [0, spare]: the chunks stay consecutive, inside their
+    recording and apart from each other, and over a few epochs every offset 0..spare occurs."""
+    samples = DrowSamples(data, "train", num_scans=1, all_scans=True)
+    items = ChunkItems(samples, CutoutConfig(fixed=True), length=7, burn_in=2, seed=0, crop_points=40,
+                       flip_prob=0.0)
+    starts = np.concatenate([[0], np.cumsum(samples.counts)])
+    assert samples.counts.tolist() == [30, 30] and items._spare.tolist() == [2, 2]
+    for r in range(2):
+        chunks = [i for i in range(len(items)) if starts[r] <= items.rows(0, i)[0] < starts[r + 1]]
+        assert len(chunks) == 4
+        offsets = set()
+        for epoch in range(12):
+            rows = np.concatenate([items.rows(epoch, i) for i in chunks])
+            offset = int(rows[0] - starts[r])
+            assert np.array_equal(rows, starts[r] + offset + np.arange(4 * 7))   # back to back, no overlap
+            assert rows[-1] < starts[r + 1]                                       # inside the recording
+            offsets.add(offset)
+        assert offsets == {0, 1, 2}, f"recording {r}: the chunk borders never move: offsets {offsets}"
 
 
 def test_cut_windows():
@@ -90,13 +110,46 @@ def test_forward_frames_equals_the_streamed_frames():
         torch.testing.assert_close(c3[:, 2], drow(x[:, :, 2:3])[0], rtol=0, atol=1e-5)
 
 
+def _detach_templates(net):
+    """A hook that detaches the gate's carried template before every frame (truncated backpropagation, the
+    property's negation): the test's reference, reaching into the gate's private ``_memory`` on purpose."""
+    def detach(gate, args):
+        if gate._memory is not None:
+            gate._memory = gate._memory.detach()
+    return net.gate.register_forward_pre_hook(detach)
+
+
 def test_sequence_loss_reaches_the_gate_through_earlier_frames():
     torch.manual_seed(1)
-    net = build_model("DR-SPAAM", window_size=5).train()
-    x = torch.rand(1, 20, 3, 56) * 2 - 1
-    cls, _, _ = net.forward_frames(x)
-    cls[:, 2].sum().backward()
-    assert net.gate.conv[0].weight.grad.abs().sum() > 0
+    net = build_model("DR-SPAAM", window_size=5)
+    x = torch.rand(1, 20, 4, 56) * 2 - 1
+    # eval mode (BatchNorm's running statistics): the frames meet only in the carried template, so the last
+    # frame's loss depends on the first frame's input through the template alone
+    net.eval()
+    xg = x.clone().requires_grad_(True)
+    net.forward_frames(xg)[0][:, -1].sum().backward()
+    assert xg.grad[:, :, 0].abs().sum() > 0 and xg.grad[:, :, 1:].abs().sum() > 0
+    hook = _detach_templates(net)
+    xg = x.clone().requires_grad_(True)
+    net.forward_frames(xg)[0][:, -1].sum().backward()
+    hook.remove()
+    assert xg.grad[:, :, :-1].abs().sum() == 0                              # the negation: no path back
+    # training mode, as the trainer runs it: the gate's gradient from the last frame's loss holds the earlier
+    # updates' share, which a run with the template detached after every frame lacks
+    net.train()
+
+    def gate_grad(detached):
+        net.zero_grad()
+        hook = _detach_templates(net) if detached else None
+        torch.manual_seed(2)                                                # the same dropout masks
+        net.forward_frames(x)[0][:, -1].sum().backward()
+        if hook is not None:
+            hook.remove()
+        return net.gate.conv[0].weight.grad.clone()
+
+    full, truncated = gate_grad(False), gate_grad(True)
+    assert truncated.abs().sum() > 0                                        # the last update's own share
+    assert (full - truncated).abs().sum() > 0.05 * truncated.abs().sum(), "nothing through the earlier frames"
 
 
 # --- diagnostics ---------------------------------------------------------------------------------
@@ -212,7 +265,6 @@ def test_ablations_are_named_and_load_by_their_metadata(data, tmp_path):
     from benchmarks.bench.methods import checkpoint_row_name
 
     assert checkpoint_row_name(str(tmp_path / "am.pt")) == "DR-AM"          # crowdsim-bench --ckpt PATH
-    pytest.importorskip("onnxruntime")
     from detector.runtime.export import export_onnx
     from detector.runtime.onnx import read_metadata
 
