@@ -5,20 +5,30 @@ Example::
     crowdsim-sim --scenario hall --seconds 30 --rerun run.rrd --png scene.png
     crowdsim-sim --scenario hall --seconds 30 --mcap run.mcap      # a ROS 2 bag (crowdsim.io.ros2)
 
-Bad input (unknown scenario or scanner, unreadable file, bad numbers) prints one line naming the problem
-and exits with status 2, without a traceback.
+Bad input (unknown scenario or scanner, unreadable file, bad numbers, a run too long to hold) prints one line
+naming the problem and exits with status 2, without a traceback, before the world is built or anything is
+written. Outputs (``--rerun``, ``--png``, ``--mcap``): missing folders are made; an output is never the
+scenario or scanner file; an existing file is replaced only when it is an earlier output of crowdsim (a
+rerun recording of application ``crowdsim``, a PNG tagged ``Software: crowdsim``, a bag whose ``crowdsim``
+metadata names this command) and ``--force`` is given. A failure removes what the run started writing; on
+Ctrl-C the rerun recording so far is kept, closed and readable.
 """
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
+import uuid
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
 PROG = "crowdsim-sim"
+MAX_SECONDS = 86_400.0          # one simulated day: 1.08 million DROW scans
+MAX_SCANS = 2_000_000           # whatever the scanner's period: the per-scan summaries are held in memory
+MAX_PEDESTRIANS = 1_000         # the presets hold tens
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -27,38 +37,99 @@ def _parser() -> argparse.ArgumentParser:
     p = ArgumentParser(prog=PROG, description=__doc__.split("\n")[0].replace("``", ""))
     p.add_argument("--scenario", default="hall",
                    help="scenario preset, a shipped example (lobby, care_aisle) or a scenario .toml/.json file")
-    p.add_argument("--seconds", type=float, default=30.0, help="simulated seconds to run")
+    p.add_argument("--seconds", type=float, default=30.0, help=f"simulated seconds to run (at most {MAX_SECONDS:g})")
     p.add_argument("--scanner", default="drow", help="scanner preset (drow, s300_full, jrdb_like) or a .toml/.json file")
-    p.add_argument("--pedestrians", type=int, default=None, help="override the scenario's number of pedestrians")
+    p.add_argument("--pedestrians", type=int, default=None,
+                   help=f"override the scenario's number of pedestrians (at most {MAX_PEDESTRIANS})")
     p.add_argument("--seed", type=int, default=0, help="random seed of the world")
     p.add_argument("--rerun", type=Path, default=None, metavar="RUN.rrd", help="write a rerun recording here")
     p.add_argument("--png", type=Path, default=None, metavar="SCENE.png", help="save a top-down image of the last scan")
     p.add_argument("--mcap", type=Path, default=None, metavar="RUN.mcap",
                    help="write a ROS 2 bag (LaserScan, odometry, TF, ground truth; see crowdsim.io.ros2) here")
+    p.add_argument("--force", action="store_true", help="replace earlier outputs of crowdsim-sim")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return p
 
 
+def _rrd_is_ours(path: Path) -> bool:
+    from rerun.chunk import RrdReader
+
+    return any(str(r.application_id).startswith("crowdsim") for r in RrdReader(path).recordings())
+
+
+def _png_is_ours(path: Path) -> bool:
+    from PIL import Image
+
+    with Image.open(path) as im:
+        return str(getattr(im, "text", {}).get("Software", "")).startswith("crowdsim")
+
+
+def _mcap_is_ours(path: Path) -> bool:
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return any(m.name == "crowdsim" and m.metadata.get("command") == PROG
+                   for m in make_reader(f).iter_metadata())
+
+
+OUTPUTS = (("--rerun", "rerun", ".rrd", _rrd_is_ours), ("--png", "png", ".png", _png_is_ours),
+           ("--mcap", "mcap", ".mcap", _mcap_is_ours))
+
+
+def _input_files(args: argparse.Namespace) -> list[Path]:
+    """The files the run reads (a scenario or scanner given as a file)."""
+    return [Path(v) for v in (args.scenario, args.scanner) if Path(v).suffix in (".toml", ".json") or Path(v).is_file()]
+
+
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
-    """Parse and check every option and output path, without building a world.
+    """Parse and check every option and output path, without building a world or writing anything.
 
     Raises:
         UsageError: naming the option and the value.
     """
-    from detector.cli import check_int, check_number, check_output_file
+    from detector.cli import check_int, check_new_output_file, check_number
 
     args = _parser().parse_args(argv)
-    check_number("--seconds", args.seconds, lo=0.0, lo_open=True)
+    check_number("--seconds", args.seconds, lo=0.0, hi=MAX_SECONDS, lo_open=True)
     if args.pedestrians is not None:
-        check_int("--pedestrians", args.pedestrians, lo=0)
+        check_int("--pedestrians", args.pedestrians, lo=0, hi=MAX_PEDESTRIANS)
     check_int("--seed", args.seed, lo=0)
-    if args.rerun is not None:
-        check_output_file("--rerun", args.rerun, suffix=".rrd")
-    if args.png is not None:
-        check_output_file("--png", args.png, suffix=".png")
-    if args.mcap is not None:
-        check_output_file("--mcap", args.mcap, suffix=".mcap")
+    inputs = _input_files(args)
+    for option, dest, suffix, ours in OUTPUTS:
+        if getattr(args, dest) is not None:
+            check_new_output_file(option, getattr(args, dest), suffix=suffix, inputs=inputs, force=args.force,
+                                  ours=ours, prog=PROG)
     return args
+
+
+def _num_scans(args: argparse.Namespace, scanner) -> int:
+    """Scans of the run: ``--seconds`` over the scanner's period, bounded by :data:`MAX_SCANS`."""
+    from detector.cli import UsageError
+
+    steps = max(1, int(round(args.seconds / scanner.scan_period)))
+    if steps > MAX_SCANS:
+        raise UsageError(f"--seconds = {args.seconds:g}: {steps:,} scans of scanner {scanner.name!r} (one per "
+                         f"{scanner.scan_period:g} s): must be <= {MAX_SCANS:,} scans")
+    return steps
+
+
+def _world(args: argparse.Namespace, scanner):
+    """The world; a scenario that cannot hold ``--pedestrians`` names the option."""
+    from crowdsim.errors import ScenarioError, not_text
+    from crowdsim.scenes.presets import resolve_scenario
+    from crowdsim.sim.world import World
+    from detector.cli import UsageError
+
+    try:
+        scenario = resolve_scenario(args.scenario, args.seed, args.pedestrians)
+    except UnicodeDecodeError as e:
+        raise not_text(args.scenario, e) from None
+    except ScenarioError as e:
+        if args.pedestrians is None:
+            raise
+        resolve_scenario(args.scenario, args.seed)         # the scenario's own error first, if it has one
+        raise UsageError(f"--pedestrians = {args.pedestrians}: {e}") from None
+    return World(scenario, scanner=scanner, seed=args.seed)
 
 
 def _summary_table(rows: list[tuple[str, np.ndarray]]) -> str:
@@ -74,7 +145,8 @@ def _summary_table(rows: list[tuple[str, np.ndarray]]) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     from detector.cli import run_main
 
-    return run_main(PROG, _run, argv, interrupted="the rerun recording so far is closed and readable")
+    return run_main(PROG, _run, argv, interrupted="the rerun recording so far is closed and readable; a partial "
+                                                   "--mcap is removed")
 
 
 def _run(argv: Sequence[str] | None) -> int:
@@ -82,60 +154,78 @@ def _run(argv: Sequence[str] | None) -> int:
 
     from tqdm import tqdm
 
-    from crowdsim.env import make_world
     from crowdsim.sensor.ground_truth import NO_OBJECT, AgentClass
     from crowdsim.sensor.scanner import get_scanner
+    from detector.cli import Outputs
 
     scanner = get_scanner(args.scanner)
-    world = make_world(args.scenario, scanner, seed=args.seed, num_pedestrians=args.pedestrians)
+    steps = _num_scans(args, scanner)
+    world = _world(args, scanner)
     scenario = world.scenario
+    with Outputs() as made:
+        for option, dest, _, _ in OUTPUTS:
+            if getattr(args, dest) is not None:
+                made.probe(option, getattr(args, dest))      # before the work: the folder can take it
+        recorder = rrd_tmp = None
+        if args.rerun is not None:
+            from crowdsim.io.recording import SimRecorder
 
-    steps = max(1, int(round(args.seconds / scanner.scan_period)))
-    print(f"{PROG}: {getattr(scenario, 'name', args.scenario)} (seed {args.seed}, {len(scenario.pedestrians)} "
-          f"pedestrians), scanner {scanner.name}, {steps} scans ({steps * scanner.scan_period:.2f} s)", flush=True)
-    recorder = None
-    if args.rerun is not None:
-        from crowdsim.io.recording import SimRecorder
+            # into a hidden temporary, renamed when closed: --rerun is the complete recording or untouched
+            rrd_tmp = made.add(args.rerun.with_name(f".{args.rerun.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp"))
+            recorder = SimRecorder(rrd_tmp, fov=scanner.fov)
+        bag = None
+        if args.mcap is not None:
+            from crowdsim.io.ros2 import McapBagFile
 
-        recorder = SimRecorder(args.rerun, fov=scanner.fov)
-    bag = None
-    if args.mcap is not None:
-        from crowdsim.io.ros2 import McapBagFile
-
-        bag = McapBagFile(args.mcap, world, {"scenario": str(args.scenario), "seed": str(args.seed),
-                                             "command": "crowdsim-sim"})
-    in_view = np.zeros(steps, dtype=np.int64)
-    persons_in_view = np.zeros(steps, dtype=np.int64)
-    hit = np.zeros(steps, dtype=np.int64)
-    beams_on = np.zeros(steps, dtype=np.int64)
-    collisions = 0
-    scan = gt = None
-    t0 = time.perf_counter()
-    sim_seconds = 0.0
-    try:
-        for k in tqdm(range(steps), desc=f"{PROG} {getattr(scenario, 'name', args.scenario)}", unit="scan",
-                      disable=args.no_progress, file=sys.stderr):
-            ts = time.perf_counter()
-            scan, gt = world.step()
-            sim_seconds += time.perf_counter() - ts
-            view = gt.in_view(scanner.fov)
-            in_view[k] = np.count_nonzero(view)
-            persons_in_view[k] = np.count_nonzero(view & (gt.classes == int(AgentClass.PERSON)))
-            hit[k] = np.count_nonzero(gt.beam_hits > 0)
-            beams_on[k] = np.count_nonzero((gt.beam_object != NO_OBJECT) & (gt.beam_return == 0))
-            collisions += bool(world.robot_collided)
-            if recorder is not None:
-                recorder.log_world(world, scan, gt)
+            bag = McapBagFile(made.add(args.mcap), world, {"scenario": str(args.scenario), "seed": str(args.seed),
+                                                           "command": PROG})
+        print(f"{PROG}: {getattr(scenario, 'name', args.scenario)} (seed {args.seed}, {len(scenario.pedestrians)} "
+              f"pedestrians), scanner {scanner.name}, {steps} scans ({steps * scanner.scan_period:.2f} s)", flush=True)
+        in_view = np.zeros(steps, dtype=np.int64)
+        persons_in_view = np.zeros(steps, dtype=np.int64)
+        hit = np.zeros(steps, dtype=np.int64)
+        beams_on = np.zeros(steps, dtype=np.int64)
+        collisions = 0
+        scan = gt = None
+        t0 = time.perf_counter()
+        sim_seconds = 0.0
+        try:
+            for k in tqdm(range(steps), desc=f"{PROG} {getattr(scenario, 'name', args.scenario)}", unit="scan",
+                          disable=args.no_progress, file=sys.stderr):
+                ts = time.perf_counter()
+                scan, gt = world.step()
+                sim_seconds += time.perf_counter() - ts
+                view = gt.in_view(scanner.fov)
+                in_view[k] = np.count_nonzero(view)
+                persons_in_view[k] = np.count_nonzero(view & (gt.classes == int(AgentClass.PERSON)))
+                hit[k] = np.count_nonzero(gt.beam_hits > 0)
+                beams_on[k] = np.count_nonzero((gt.beam_object != NO_OBJECT) & (gt.beam_return == 0))
+                collisions += bool(world.robot_collided)
+                if recorder is not None:
+                    recorder.log_world(world, scan, gt)
+                if bag is not None:
+                    bag.write_world(world, scan, gt)
             if bag is not None:
-                bag.write_world(world, scan, gt)
-        if bag is not None:
-            bag.close()        # complete: moved into place
-    finally:
+                bag.close()        # complete: moved into place
+        except KeyboardInterrupt:
+            if recorder is not None:                       # what was recorded so far stays, closed and readable
+                recorder.close()
+                os.replace(rrd_tmp, made.add(args.rerun))
+                made.keep(args.rerun)
+                recorder = None
+            raise
+        finally:
+            if recorder is not None:
+                recorder.close()
+            if bag is not None:
+                bag.abort()        # a partial bag is removed (nothing to do after close)
         if recorder is not None:
-            recorder.close()
-        if bag is not None:
-            bag.abort()        # a partial bag is removed (nothing to do after close)
-    wall = time.perf_counter() - t0
+            os.replace(rrd_tmp, made.add(args.rerun))
+        wall = time.perf_counter() - t0
+        if args.png is not None:
+            from crowdsim.io.render import render_scene
+
+            render_scene(world, scan, gt, path=made.add(args.png), annotate_image=True)
 
     print(f"{steps} scans ({steps * scanner.scan_period:.2f} s simulated, scanner {scanner.name}, "
           f"{len(gt.ids)} agents): {steps / max(sim_seconds, 1e-12):.1f} scans/s simulated, "
@@ -152,9 +242,6 @@ def _run(argv: Sequence[str] | None) -> int:
     if bag is not None:
         print(f"ROS 2 bag: {args.mcap} (ros2 bag play --clock {args.mcap}; or open it in Foxglove)")
     if args.png is not None:
-        from crowdsim.io.render import render_scene
-
-        render_scene(world, scan, gt, path=args.png, annotate_image=True)
         print(f"image of the last scan: {args.png}")
     return 0
 

@@ -168,6 +168,14 @@ class CrowdEnv(gym.Env):
 
     `gymnasium.make("crowdsim:crowdsim/Crowd-v0")` imports `crowdsim` itself, so it needs no prior import.
 
+    ## Checking
+
+    `gymnasium.utils.env_checker.check_env` passes with warnings as errors on the environment itself:
+    `check_env(gymnasium.make("crowdsim/Crowd-v0").unwrapped)` (or `check_env(CrowdEnv())`), as Gymnasium
+    recommends. On `gymnasium.make`'s wrapped environment it passes too, with one warning only, Gymnasium's
+    own for every wrapped environment ("is different from the unwrapped version"); nothing of this
+    environment's (both tested).
+
     ## Version History
 
     * v0: Initial version.

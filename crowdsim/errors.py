@@ -9,7 +9,7 @@ Data-set errors are the detector layer's (:class:`detector.data.drow.DrowFormatE
 """
 from __future__ import annotations
 
-__all__ = ["ScenarioError", "ScannerError"]
+__all__ = ["ScenarioError", "ScannerError", "not_text"]
 
 
 class ScenarioError(ValueError):
@@ -18,3 +18,11 @@ class ScenarioError(ValueError):
 
 class ScannerError(ValueError):
     """A scanner (file, dict or preset name) that cannot be built; names the source and the field."""
+
+
+def not_text(path: object, e: UnicodeDecodeError, what: str = "scenario") -> ScenarioError:
+    """The error for a scenario file that is not text (a binary file given by mistake), naming the file and
+    the first byte that is not UTF-8, instead of the codec's words alone."""
+    bad = e.object[e.start:e.start + 1] if isinstance(e.object, (bytes, bytearray)) else b""
+    return ScenarioError(f"{path}: not a text {what} file: byte {e.start} ({bad!r}) is not UTF-8; a {what} file is "
+                         "TOML or JSON text")

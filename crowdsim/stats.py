@@ -22,6 +22,18 @@ given (``changes over 0.5 m`` is also given as its range over recordings, as pub
   ``.wp``/``.wa``/``.wc`` lines exist, even empty); **wheelchair and walker users** likewise from ``.wc`` and
   ``.wa``; **annotations beyond 10 m / 15 m**: share of all annotated objects farther from the laser.
 - **odometry per scan**: mean translation between consecutive ``.odom2`` poses, cm.
+- **mean valid reading**: the mean and sd of every valid reading, every scan.
+- **invalid near annotated objects / elsewhere**: on annotated scans, the invalid share of the beams whose
+  direction lies within the angle a 0.5 m circle around any annotated object subtends,
+  ``|phi_beam - phi_obj| <= arcsin(0.5 / r)`` (every beam when ``r <= 0.5``), and of the other beams.
+
+Input and output. Every recording is read once (one reached through two paths is refused); its seqs must be
+whole numbers that increase, as every reader of the format requires, and a malformed line is named by its
+number. ``--json`` is never one of the inputs (whatever the path's spelling or links) nor inside an input
+folder (a folder given, a recording's folder, the data set root above a split); an existing file is replaced
+only when it is an earlier ``--json`` of this command (its ``"format": "crowdsim-stats/1"``) and ``--force``
+is given. A missing folder is made; a folder that cannot take the file is refused before the work; a failure
+removes what was made; the table is printed once the file is written.
 
 It streams: each ``.csv`` is parsed block by block (pyarrow's streaming CSV reader) and only running sums,
 a histogram of the jitter (0.1 mm bins) and two scans of context are kept, so memory does not grow with
@@ -31,7 +43,9 @@ identities), so it is not computed.
 from __future__ import annotations
 
 import argparse
+import json
 import math
+import os
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,7 +57,7 @@ from detector.data import drow
 from detector.data.jsonio import write_json_atomic
 
 PROG = "crowdsim-stats"
-__all__ = ["DatasetStats", "dataset_stats", "find_recordings", "DROW_V2", "main"]
+__all__ = ["DatasetStats", "dataset_stats", "find_recordings", "find_all_recordings", "DROW_V2", "main"]
 
 INVALID_FROM = 29.95        # readings at or above are no return (DROW writes 29.96, sometimes 29.98 / 29.99)
 FLICKER_MAX = 2             # scans
@@ -52,6 +66,7 @@ NEAR = 10.0                 # m: "under 10 m"
 BIG_CHANGE = 0.5            # m
 SPIKE_JUMP = 0.3            # m
 SPIKE_BACK = 0.1            # m
+NEAR_OBJECT = 0.5           # m: radius of the circle around an annotated object that makes a beam "near" it
 JITTER_BIN = 1e-4           # m: the median's resolution
 JITTER_BINS = 300_001       # up to 30 m
 BLOCK_BYTES = 16 << 20
@@ -74,6 +89,9 @@ DROW_V2: dict[str, tuple[float | None, str]] = {
     "aid_users_per_annotated_scan": (1.05, "1.05 (test)"),
     "annotations_beyond_10m": (0.073, "7.3 %"),
     "annotations_beyond_15m": (0.009, "0.9 %"),
+    "mean_valid_reading_m": (5.07, "5.07 m (sd 3.54)"),
+    "invalid_near_objects": (0.0829, "8.29 %"),
+    "invalid_elsewhere": (0.1266, "12.66 %"),
 }
 
 
@@ -102,6 +120,26 @@ def find_recordings(path: str | Path) -> list[Path]:
     if not found:
         raise StatsError(f"{p}: no DROW recordings (*.bag.csv) in it or in its split folders")
     return found
+
+
+def find_all_recordings(paths: Sequence[str | Path]) -> list[Path]:
+    """:func:`find_recordings` of every path, in order; a recording that two paths reach (a root and its
+    split, the same folder twice, a link to it) is refused rather than counted twice.
+
+    Raises:
+        StatsError: a path without recordings, or a recording reached twice (naming both paths).
+    """
+    seen: dict[str, str] = {}
+    out = []
+    for p in paths:
+        for csv in find_recordings(p):
+            key = os.path.realpath(csv)
+            if key in seen:
+                raise StatsError(f"{csv}: reached twice, through PATH {seen[key]!r} and {str(p)!r}: give every "
+                                 "recording once")
+            seen[key] = str(p)
+            out.append(csv)
+    return out
 
 
 # ----------------------------------------------------------------------------------------------
@@ -135,6 +173,12 @@ class DatasetStats:
     beyond_15: int = 0
     odom_sum: float = 0.0
     odom_steps: int = 0
+    valid_sum: float = 0.0               # sum and sum of squares of the valid readings, m, m^2
+    valid_sq: float = 0.0
+    near_beams: int = 0                  # beams near annotated objects / elsewhere on annotated scans,
+    near_invalid: int = 0                # and how many of them are invalid
+    else_beams: int = 0
+    else_invalid: int = 0
 
     def summary(self) -> dict[str, Any]:
         """The statistics (shares as fractions, None where nothing was measured) and the counts."""
@@ -148,6 +192,8 @@ class DatasetStats:
             k = int(np.searchsorted(np.cumsum(self.jitter), (total + 1) // 2))
             median = round(k * JITTER_BIN * 1000.0, 1)
         cs = self.change_shares
+        n_valid = self.readings - self.invalid
+        mean = self.valid_sum / n_valid if n_valid else None
         return {
             "scan_rate_hz": float(np.mean(self.rates)) if self.rates else None,
             "invalid_share": share(self.invalid, self.readings),
@@ -166,6 +212,10 @@ class DatasetStats:
             "aid_users_per_annotated_scan": share(self.walkers + self.wheelchairs, self.annotated_scans),
             "annotations_beyond_10m": share(self.beyond_10, objects),
             "annotations_beyond_15m": share(self.beyond_15, objects),
+            "mean_valid_reading_m": mean,
+            "sd_valid_reading_m": math.sqrt(max(self.valid_sq / n_valid - mean * mean, 0.0)) if n_valid else None,
+            "invalid_near_objects": share(self.near_invalid, self.near_beams),
+            "invalid_elsewhere": share(self.else_invalid, self.else_beams),
             "counts": {"recordings": self.recordings, "scans": self.scans, "readings": self.readings,
                        "annotated_scans": self.annotated_scans, "persons": self.persons, "walkers": self.walkers,
                        "wheelchairs": self.wheelchairs},
@@ -206,6 +256,46 @@ class _Runs:
         acc.invalid_flicker += int(closed[closed <= FLICKER_MAX].sum())
 
 
+def _malformed(csv: Path, ncols: int, e: Exception, after: int = 0) -> StatsError:
+    """What pyarrow refused, by line: the first line (after line ``after``) whose field count differs from
+    line 1's or that holds a field that is not a number; pyarrow's words where no line is found."""
+    with open(csv, "rb") as f:
+        for k, line in enumerate(f, 1):
+            text = line.rstrip(b"\r\n")
+            if k <= after or not text:           # (pyarrow skips empty lines)
+                continue
+            fields = text.split(b",")
+            if len(fields) != ncols:
+                return StatsError(f"{csv}: line {k}: {len(fields)} fields, line 1 has {ncols} (seq,time,r_0,...)")
+            for j, x in enumerate(fields):
+                try:
+                    float(x)
+                except ValueError:
+                    return StatsError(f"{csv}: line {k}: field {j + 1} = {x.decode('ascii', 'replace')[:24]!r}: "
+                                      "not a number")
+    return StatsError(f"{csv}: after line {after}: {str(e).splitlines()[0]}")
+
+
+def _check_seqs(csv: Path, block: np.ndarray, line0: int, last: int | None) -> np.ndarray:
+    """The block's seqs (int64): whole numbers, each greater than the one before (``last``: the previous
+    block's last), as every reader of the DROW format requires; ``line0`` is the block's first line."""
+    col, t = block[:, 0], block[:, 1]
+    bad = np.flatnonzero(~np.isfinite(col) | (col != np.floor(col)) | ~np.isfinite(t))
+    if bad.size:
+        k = int(bad[0])
+        what = "seq" if not (np.isfinite(col[k]) and col[k] == np.floor(col[k])) else "time"
+        raise StatsError(f"{csv}: line {line0 + k}: {what} = {float(block[k, 0 if what == 'seq' else 1])!r}: "
+                         + ("not a whole number" if what == "seq" else "not a finite number"))
+    seqs = col.astype(np.int64)
+    prev = np.r_[last if last is not None else np.iinfo(np.int64).min, seqs[:-1]]
+    bad = np.flatnonzero(seqs <= prev)
+    if bad.size:
+        k = int(bad[0])
+        raise StatsError(f"{csv}: line {line0 + k}: seq {seqs[k]} after {prev[k]}: seqs must increase "
+                         "(a repeated or out-of-order scan)")
+    return seqs
+
+
 def _blocks(csv: Path) -> Iterator[np.ndarray]:
     """The ``.csv`` as ``(rows, 2 + N)`` float64 blocks, streamed."""
     import pyarrow as pa
@@ -227,7 +317,7 @@ def _blocks(csv: Path) -> Iterator[np.ndarray]:
                                parse_options=pcsv.ParseOptions(delimiter=","),
                                convert_options=pcsv.ConvertOptions(column_types={n: pa.float64() for n in names}))
     except pa.ArrowInvalid as e:                 # the first block is read at once
-        raise StatsError(f"{csv}: in the first {BLOCK_BYTES} bytes: {str(e).splitlines()[0]}") from None
+        raise _malformed(csv, ncols, e) from None
     rows = 0
     while True:
         try:
@@ -235,20 +325,45 @@ def _blocks(csv: Path) -> Iterator[np.ndarray]:
         except StopIteration:
             return
         except pa.ArrowInvalid as e:
-            raise StatsError(f"{csv}: after line {rows}: {str(e).splitlines()[0]}") from None
+            raise _malformed(csv, ncols, e, after=rows) from None
         if batch.num_rows:
             rows += batch.num_rows
             yield np.stack([c.to_numpy(zero_copy_only=False) for c in batch.columns], axis=1)
 
 
-def _add_scans(csv: Path, acc: DatasetStats) -> np.ndarray:
-    """The range statistics of one recording; returns its seqs."""
+def _annotated_objects(csv: Path) -> dict[int, np.ndarray]:
+    """Annotated seq -> ``(k, 2)`` ``(r, phi)`` of every annotated object of any class (``k = 0``: none)."""
+    try:
+        ann_seqs, ann = drow.read_annotations(drow.recording_prefix(csv))
+    except ValueError as e:
+        raise StatsError(str(e)) from None
+    return {int(s): np.concatenate([ann[k][i] for k in ann]) for i, s in enumerate(ann_seqs)}
+
+
+def _add_near(seqs: np.ndarray, valid: np.ndarray, objects: dict[int, np.ndarray], acc: DatasetStats) -> None:
+    """Invalid readings near annotated objects and elsewhere on the annotated scans among ``seqs``."""
+    phi = drow.laser_phi(valid.shape[1])
+    for k in np.flatnonzero(np.isin(seqs, np.fromiter(objects, np.int64, len(objects)))):
+        obj = objects[int(seqs[k])]
+        r = obj[:, 0]
+        half = np.where(r > NEAR_OBJECT, np.arcsin(NEAR_OBJECT / np.maximum(r, NEAR_OBJECT)), np.inf)
+        near = (np.abs(np.angle(np.exp(1j * (phi[None, :] - obj[:, 1:2])))) <= half[:, None]).any(axis=0)
+        inv = ~valid[k]
+        acc.near_beams += int(np.count_nonzero(near))
+        acc.near_invalid += int(np.count_nonzero(inv & near))
+        acc.else_beams += int(near.size - np.count_nonzero(near))
+        acc.else_invalid += int(np.count_nonzero(inv & ~near))
+
+
+def _add_scans(csv: Path, acc: DatasetStats, objects: dict[int, np.ndarray] | None = None) -> np.ndarray:
+    """The range statistics of one recording (``objects``: its annotated objects, :func:`_annotated_objects`);
+    returns its seqs."""
     runs = None
     ctx = None                                   # the last two rows of ranges before this block
     seqs, first_t, last_t, n_scans = [], None, None, 0
     near_pairs0, near_big0 = acc.near_pairs, acc.near_big
     for block in _blocks(csv):
-        seqs.append(block[:, 0].astype(np.int64))
+        seqs.append(_check_seqs(csv, block, n_scans + 1, int(seqs[-1][-1]) if seqs else None))
         if first_t is None:
             first_t = float(block[0, 1])
         last_t = float(block[-1, 1])
@@ -264,6 +379,12 @@ def _add_scans(csv: Path, acc: DatasetStats) -> np.ndarray:
         valid = finite & (r > 0) & (r < INVALID_FROM)
         acc.readings += r.size
         acc.invalid += int(r.size - np.count_nonzero(valid))
+        # per scan, then scan after scan (np.add.accumulate adds in order): the same sums whatever the block size
+        rv = np.where(valid, r, 0.0)
+        acc.valid_sum = float(np.add.accumulate(np.r_[acc.valid_sum, rv.sum(axis=1)])[-1])
+        acc.valid_sq = float(np.add.accumulate(np.r_[acc.valid_sq, (rv * rv).sum(axis=1)])[-1])
+        if objects:
+            _add_near(seqs[-1], valid, objects, acc)
         if finite.any():
             acc.smallest = min(acc.smallest, float(np.min(r[finite])))
         runs.add(~valid, acc)
@@ -324,7 +445,7 @@ def dataset_stats(paths: Sequence[str | Path], progress: bool = False) -> Datase
     Raises:
         StatsError: a path without recordings, or a malformed file (naming the file and line).
     """
-    csvs = [c for p in paths for c in find_recordings(p)]
+    csvs = find_all_recordings(paths)
     acc = DatasetStats()
     bar = None
     if progress:
@@ -333,7 +454,7 @@ def dataset_stats(paths: Sequence[str | Path], progress: bool = False) -> Datase
         bar = tqdm(total=len(csvs), unit="recording", desc=PROG, file=sys.stderr, dynamic_ncols=True)
     try:
         for csv in csvs:
-            seqs = _add_scans(csv, acc)
+            seqs = _add_scans(csv, acc, _annotated_objects(csv))
             _add_annotations(csv, seqs, acc)
             acc.recordings += 1
             if bar is not None:
@@ -364,6 +485,9 @@ _ROWS = (  # key, label, how to show it
     ("aid_users_per_annotated_scan", "wheelchair and walker users per annotated scan", "f2"),
     ("annotations_beyond_10m", "annotations beyond 10 m", "pct"),
     ("annotations_beyond_15m", "annotations beyond 15 m", "pct"),
+    ("mean_valid_reading_m", "mean valid reading", "m"),
+    ("invalid_near_objects", "no-return readings near annotated objects", "pct2"),
+    ("invalid_elsewhere", "  elsewhere on annotated scans", "pct2"),
 )
 
 
@@ -383,6 +507,8 @@ def format_table(summary: dict[str, Any]) -> str:
         if key == "changes_over_0p5m_under_10m" and summary.get("changes_over_0p5m_range"):
             lo, hi = summary["changes_over_0p5m_range"]
             ours += f" ({100 * lo:.1f}-{100 * hi:.1f})"
+        if key == "mean_valid_reading_m" and summary.get("sd_valid_reading_m") is not None:
+            ours += f" (sd {summary['sd_valid_reading_m']:.2f})"
         rows.append((label, ours, DROW_V2[key][1]))
     head = ("statistic", "this data", "DROW v2")
     w = [max(len(r[i]) for r in [head, *rows]) for i in range(3)]
@@ -401,7 +527,9 @@ def _parser() -> argparse.ArgumentParser:
                        "beside the published figures of the real DROW v2.")
     p.add_argument("paths", nargs="+", type=Path, metavar="PATH",
                    help="data set roots (every split), split folders or recordings (.bag.csv)")
-    p.add_argument("--json", type=Path, default=None, metavar="FILE", help="also write the statistics here")
+    p.add_argument("--json", type=Path, default=None, metavar="FILE",
+                   help="also write the statistics here (never one of the inputs, nor inside their folders)")
+    p.add_argument("--force", action="store_true", help="replace an earlier --json of crowdsim-stats")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return p
 
@@ -413,18 +541,60 @@ def main(argv: Sequence[str] | None = None) -> int:
     return run_main(PROG, _run, argv, interrupted="nothing was written")
 
 
+JSON_FORMAT = f"{PROG}/1"
+
+
+def _json_is_ours(path: Path) -> bool:
+    """An earlier ``--json`` of this command (also one written before it carried its ``format``)."""
+    from detector.cli import json_written_by
+
+    if json_written_by(PROG)(path):
+        return True
+    if path.stat().st_size > 64 << 20:
+        return False
+    obj = json.loads(path.read_text(encoding="utf-8"))
+    return isinstance(obj, dict) and set(obj) == {"paths", "statistics", "drow_v2"}
+
+
+def _inputs(paths: Sequence[Path], csvs: Sequence[Path]) -> tuple[list[Path], list[Path]]:
+    """What the command reads: the paths given and every file of every recording; and the input folders,
+    inside which nothing is written: the folders given, each recording's folder, and the data set root
+    above a split folder."""
+    from detector.data.manifest import MANIFEST_FILE, PLAN_FILE, recording_files
+
+    files = list(paths)
+    folders = [p for p in paths if p.is_dir()]
+    for csv in csvs:
+        prefix = drow.recording_prefix(csv)
+        files += recording_files(csv.parent, prefix.name[: -len(".bag")]).values()
+        folders.append(csv.parent)
+        root = csv.parent.parent
+        if csv.parent.name in drow.SPLITS or (root / MANIFEST_FILE).exists() or (root / PLAN_FILE).exists():
+            folders.append(root)
+    return files, folders
+
+
 def _run(argv: Sequence[str] | None) -> int:
-    from detector.cli import check_output_file
+    from detector.cli import Outputs, UsageError, check_new_output_file
 
     args = _parser().parse_args(argv)
-    if args.json is not None:
-        check_output_file("--json", args.json)
-    acc = dataset_stats(args.paths, progress=not args.no_progress)    # (every path found before any is read)
-    summary = acc.summary()
+    csvs = find_all_recordings(args.paths)            # every path found before any is read
+    with Outputs() as made:
+        if args.json is not None:
+            files, folders = _inputs(args.paths, csvs)
+            check_new_output_file("--json", args.json, inputs=files, folders=folders, force=args.force,
+                                  ours=_json_is_ours, prog=PROG)
+            made.probe("--json", args.json)           # a folder that cannot take it: found before the work
+        acc = dataset_stats(csvs, progress=not args.no_progress)
+        summary = acc.summary()
+        if args.json is not None:
+            try:
+                write_json_atomic(made.add(args.json), {
+                    "format": JSON_FORMAT, "paths": [str(p) for p in args.paths], "statistics": summary,
+                    "drow_v2": {k: v[0] for k, v in DROW_V2.items()}}, indent=1)
+            except OSError as e:
+                raise UsageError(f"--json = {str(args.json)!r}: cannot be written: {e.strerror or e}") from None
     print(format_table(summary))
-    if args.json is not None:
-        write_json_atomic(args.json, {"paths": [str(p) for p in args.paths], "statistics": summary,
-                                      "drow_v2": {k: v[0] for k, v in DROW_V2.items()}}, indent=1)
     return 0
 
 

@@ -5,6 +5,12 @@
   work starts, so that a typo never costs a finished run (STYLE.md sections 5 and 6). They raise
   :class:`UsageError` (a ``ValueError``), whose message names the option and the value in the project's form
   ``<option> = <value>: <why>``.
+* The output rules every command shares, each in one place: an output is never one of the command's inputs
+  nor inside an input data set's folder (:func:`check_not_input`); an existing file is replaced only when
+  this command wrote it and ``--force`` is given (:func:`check_replaceable`; :func:`check_new_output_file`
+  applies all the rules to one file, :func:`json_written_by` tells a command's own JSON); every failure,
+  Ctrl-C included, removes what the run started writing (:class:`Outputs`), and a folder that cannot take
+  a file is found before the work (:meth:`Outputs.probe`).
 * :class:`ArgumentParser` raises :class:`UsageError` instead of printing the usage and exiting, so that a
   script's ``parse_args`` can be called (and tested) without side effects; :class:`HelpFormatter` shows each
   option's default once: not for required options, flags, or options whose help already says what the
@@ -29,8 +35,8 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 __all__ = ["UsageError", "check_int", "check_number", "parse_int_list", "check_output_dir", "check_output_file",
-           "check_input_file",
-           "ArgumentParser", "HelpFormatter", "run_main", "error_text", "torch_summary"]
+           "check_input_file", "check_not_input", "check_replaceable", "check_new_output_file", "json_written_by",
+           "Outputs", "ArgumentParser", "HelpFormatter", "run_main", "error_text", "torch_summary"]
 
 
 class UsageError(ValueError):
@@ -104,6 +110,21 @@ def _nearest_existing(path: Path) -> Path:
     return p
 
 
+def _check_links(name: str, path: Path) -> None:
+    """``path`` and the folders above it hold no symbolic link loop and no link to a missing target (both
+    would otherwise surface later as a misleading "File exists")."""
+    import errno
+
+    for q in (path, *path.parents):
+        if os.path.islink(q) and not os.path.exists(q):
+            try:
+                os.stat(q)
+            except OSError as e:
+                if e.errno == errno.ELOOP:
+                    raise _bad(name, str(path), f"{q} is a symbolic link loop") from None
+            raise _bad(name, str(path), f"{q} is a symbolic link to the missing {os.readlink(q)}")
+
+
 def _check_creatable(name: str, path: Path) -> None:
     """The folders missing above ``path`` can be made: the nearest existing ancestor is a writable folder."""
     anc = _nearest_existing(path.parent if path.parent != path else path)
@@ -120,6 +141,7 @@ def check_output_dir(name: str, path: str | os.PathLike) -> Path:
         UsageError: the path is a file, lies below a file, or its folder is not writable.
     """
     p = Path(path)
+    _check_links(name, p)
     if p.exists():
         if not p.is_dir():
             raise _bad(name, str(p), "exists and is not a folder")
@@ -143,6 +165,7 @@ def check_output_file(name: str, path: str | os.PathLike, suffix: str | None = N
         raise _bad(name, str(p), "is a folder; give a file name" + (f" ending in {suffix}" if suffix else ""))
     if suffix is not None and not p.name.endswith(suffix):
         raise _bad(name, str(p), f"must be a file name ending in {suffix}")
+    _check_links(name, p)
     if p.exists():
         if not p.is_file():
             raise _bad(name, str(p), "exists and is not a regular file")
@@ -168,6 +191,195 @@ def check_input_file(name: str, path: str | os.PathLike) -> Path:
         raise _bad(name, str(p), "is not readable")
     return p
 
+
+
+def _real(path: str | os.PathLike) -> str:
+    return os.path.realpath(os.path.abspath(os.fspath(path)))
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    """``a`` and ``b`` name the same file or folder: resolved (links, ``..``), or the same inode (hard links)."""
+    if _real(a) == _real(b):
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def _inside(path: Path, folder: Path) -> bool:
+    r, f = _real(path), _real(folder)
+    return r == f or r.startswith(f.rstrip(os.sep) + os.sep)
+
+
+def check_not_input(name: str, path: str | os.PathLike, inputs: Sequence[str | os.PathLike] = (), *,
+                    folders: Sequence[str | os.PathLike] = ()) -> Path:
+    """An output path that is none of the command's ``inputs`` (files or folders it reads) and lies inside
+    none of the input data sets' ``folders``, compared resolved (symbolic links, ``..``, ``.``) and, for files
+    that exist, by identity (hard links). Nothing is created.
+
+    Raises:
+        UsageError: naming the option, the path and the input it would overwrite.
+    """
+    p = Path(path)
+    for q in inputs:
+        if _same_file(p, Path(q)):
+            raise _bad(name, str(p), f"is the input {q}: an output never replaces one of the command's inputs")
+    for f in folders:
+        if _inside(p, Path(f)):
+            raise _bad(name, str(p), f"lies inside the input data set folder {f}: write the output elsewhere")
+    return p
+
+
+def _is_ours(ours: Callable[[Path], bool], p: Path) -> bool:
+    try:
+        return bool(ours(p))
+    except Exception:  # noqa: BLE001 - a file the probe cannot read is not this command's
+        return False
+
+
+def check_replaceable(name: str, path: str | os.PathLike, *, force: bool = False,
+                      ours: Callable[[Path], bool] | None = None, prog: str | None = None) -> Path:
+    """An output path that may be written: it does not exist, or it is an earlier output of this command
+    (``ours(path)`` is true; without ``ours`` any regular file counts) and ``force`` is given.
+
+    Raises:
+        UsageError: it exists and this command did not write it (never replaced, even with ``--force``), or
+            it is this command's and ``--force`` is missing.
+    """
+    p = Path(path)
+    if not os.path.lexists(p):
+        return p
+    who = prog or "this command"
+    if not p.is_file() or (ours is not None and not _is_ours(ours, p)):
+        raise _bad(name, str(p), f"exists and was not written by {who}: it is never replaced (not even with "
+                                 "--force); choose another name")
+    if not force:
+        raise _bad(name, str(p), f"exists (an earlier output of {who}); --force replaces it")
+    return p
+
+
+def check_new_output_file(name: str, path: str | os.PathLike, *, suffix: str | None = None,
+                          inputs: Sequence[str | os.PathLike] = (), folders: Sequence[str | os.PathLike] = (),
+                          force: bool = False, ours: Callable[[Path], bool] | None = None,
+                          prog: str | None = None) -> Path:
+    """Every rule for one output file, before the work: :func:`check_output_file`, :func:`check_not_input`
+    and :func:`check_replaceable`, in that order. Nothing is created.
+
+    Raises:
+        UsageError: naming the option, the path and the rule.
+    """
+    p = check_output_file(name, path, suffix=suffix)
+    check_not_input(name, p, inputs, folders=folders)
+    return check_replaceable(name, p, force=force, ours=ours, prog=prog)
+
+
+def json_written_by(prog: str, *, max_bytes: int = 64 << 20) -> Callable[[Path], bool]:
+    """An ``ours`` probe for :func:`check_replaceable`: a JSON object whose ``"format"`` starts with
+    ``"<prog>/"`` (how every command of the project marks its JSON); larger files than ``max_bytes`` are not."""
+    import json
+
+    def ours(p: Path) -> bool:
+        if p.stat().st_size > max_bytes:
+            return False
+        obj = json.loads(p.read_text(encoding="utf-8"))
+        return isinstance(obj, dict) and str(obj.get("format", "")).startswith(f"{prog}/")
+
+    return ours
+
+
+class Outputs:
+    """What one run of a command writes, so that a failure removes it: every failure (an error, Ctrl-C)
+    leaves the file system as the run found it, but for files it replaced with ``--force`` (written
+    atomically, so either the old or the complete new one).
+
+    ::
+
+        with Outputs() as made:
+            made.probe("--json", path)          # before the work: the folder takes a file (made if missing)
+            ...                                 # the work
+            write_json_atomic(made.add(path), result)
+
+    :meth:`folder_for` and :meth:`probe` make the missing folders above a path; :meth:`add` records a file the
+    run writes. Leaving the block by an exception removes, newest first, every recorded file that did not
+    exist when it was recorded and every folder the run made that is empty again; a normal exit keeps all.
+    """
+
+    def __init__(self) -> None:
+        self._files: list[Path] = []
+        self._folders: list[Path] = []
+
+    def folder_for(self, path: str | os.PathLike) -> Path:
+        """Make the missing folders above ``path`` (recorded); returns ``path``."""
+        p = Path(path)
+        missing = []
+        q = p.parent
+        while not q.exists() and q != q.parent:
+            missing.append(q)
+            q = q.parent
+        for q in reversed(missing):
+            q.mkdir()
+            self._folders.append(q)
+        return p
+
+    def folder(self, path: str | os.PathLike) -> Path:
+        """Make the folder ``path`` and those above it where missing (recorded); returns ``path``."""
+        p = Path(path)
+        self.folder_for(p / "x")
+        return p
+
+    def add(self, path: str | os.PathLike) -> Path:
+        """Record a file this run writes (removed on failure unless it existed before); returns ``path``."""
+        p = Path(path)
+        if not os.path.lexists(p):
+            self._files.append(p)
+        return p
+
+    def keep(self, path: str | os.PathLike) -> None:
+        """Keep ``path`` even on failure (what an interrupted run leaves on purpose, e.g. a closed recording)."""
+        self._files = [f for f in self._files if f != Path(path)]
+
+    def probe(self, name: str, path: str | os.PathLike) -> Path:
+        """Make the folders above ``path`` and create and delete a hidden file there: a folder that cannot
+        take the output (read-only, ``/proc``, a full disk's metadata) is found before the work.
+
+        Raises:
+            UsageError: naming the option and the path, with the system's reason.
+        """
+        import uuid
+
+        p = Path(path)
+        try:
+            self.folder_for(p)
+            tmp = p.with_name(f".{p.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.probe")
+            with open(tmp, "xb"):
+                pass
+            tmp.unlink()
+        except OSError as e:
+            raise _bad(name, str(p), f"cannot be written: {e.strerror or e}") from None
+        return p
+
+    def remove(self) -> None:
+        """Remove what was recorded (what a failure does)."""
+        for f in reversed(self._files):
+            try:
+                f.unlink()
+            except FileNotFoundError:
+                pass
+        for d in reversed(self._folders):
+            try:
+                d.rmdir()
+            except OSError:
+                pass
+        self._files.clear()
+        self._folders.clear()
+
+    def __enter__(self) -> "Outputs":
+        return self
+
+    def __exit__(self, exc_type: Any, *exc: Any) -> None:
+        if exc_type is not None:
+            self.remove()
 
 
 class HelpFormatter(argparse.RawDescriptionHelpFormatter):
@@ -230,7 +442,8 @@ def run_main(prog: str, body: Callable[[Sequence[str] | None], int | None], argv
         os.dup2(devnull, sys.stdout.fileno())   # so that the interpreter's final flush stays quiet
         return 1
     except KeyboardInterrupt:
-        print(f"\n{prog}: interrupted" + (f"; {interrupted}" if interrupted else ""), file=sys.stderr)
+        # no blank line first: a progress bar ends its own line when it closes
+        print(f"{prog}: interrupted" + (f"; {interrupted}" if interrupted else ""), file=sys.stderr)
         return 130
     except (ValueError, OSError) as e:
         print(f"{prog}: error: {error_text(prog, e)}", file=sys.stderr)

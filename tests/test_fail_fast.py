@@ -424,17 +424,20 @@ def test_generate_ctrl_c_with_two_workers_stops_at_once(tmp_path, to):
     while not re.search(r"\| *[1-9]\d*/200000 ", seen):   # the bar has moved: the workers are simulating
         seen += p.stderr.read(1)
         assert p.poll() is None, seen
-    t0 = time.monotonic()
     if to == "group":
         os.killpg(p.pid, signal.SIGINT)
     else:
         p.send_signal(signal.SIGINT)
-    err = p.communicate(timeout=60)[1]
-    waited = time.monotonic() - t0
+    err = seen + p.communicate(timeout=60)[1]
     assert p.returncode == 130 and "Traceback" not in err
     assert err.rstrip().endswith("crowdsim-generate: interrupted; finished recordings are kept, run the same "
                                  "command again to resume")
-    assert waited < 10, waited                         # measured: 0.1-0.2 s; the recordings need minutes
+    # it did not wait for the recordings in flight (deterministically, without a clock): had it waited, they
+    # would have been simulated to their end and written (a .csv each, checked below), and the bar would
+    # have reached its total; it stopped far short of it (the recordings need minutes, the timeout above is
+    # only the guard against a hang)
+    counts = [int(c) for c in re.findall(r"\| *(\d+)/200000 ", err)]
+    assert counts and max(counts) < 200000, counts
     # a worker may still be on its way out (``[python]``: exiting, its command line gone) when ps looks:
     # give the group a few seconds to be gone, which is still "at once" beside minutes of simulation
     deadline = time.monotonic() + 5.0

@@ -27,20 +27,38 @@ Ranges (:func:`crowdsim.io.ros2.ranges_from_ros`): +-inf, NaN and values outside
 (29.96 m for DROW).
 
 Times: seconds relative to the first scan, at each scan's reference time (the middle of its selected
-beams: ``header.stamp`` plus that beam's index times ``time_increment``); ``--time log`` uses the bag's
-receive times instead of the header stamps, for drivers that stamp badly. Stamps must increase.
+beams: ``header.stamp`` plus that beam's index times ``time_increment``), so the time column starts at 0.0
+(``crowdsim-generate``'s starts at the first scan's simulation time, one scan period after the episode start:
+0.08 s for DROW; readers of the DROW format use only differences); ``--time log`` uses the bag's receive
+times instead of the header stamps, for drivers that stamp badly. Stamps must increase.
+
+The laser's mounting (``/tf_static``, composed in 3D along its chain of static transforms): an upside-down
+laser (its z axis within 5 deg of pointing down, e.g. rolled 180 deg) sees beam angle ``a`` at ``-a`` from
+above, so its beams are mirrored before fitting, with or without odometry; the recording is the scan seen
+from above, like every DROW scan. ``--write-scanner`` takes ``mounting_height`` from the laser's height
+above the root of that chain (``base_footprint`` / ``base_link``: on the floor by REP 105), and says so;
+without a transform for the laser it keeps the drow preset's 0.37 m and says that.
 
 Odometry (``.odom2``, the laser's pose): ``nav_msgs/Odometry`` (``--odom-topic``; the only one by default;
 ``--no-odom`` skips it) gives the pose of its child frame (e.g. ``base_link``), linearly interpolated to each
 scan's reference time (scans outside the odometry's time span get no line); ``/tf_static`` gives the laser's
-pose on that frame, composed on top. A tilted or upside-down laser is refused (the DROW pose is planar).
+pose on that frame (seen from above: the direction of its x axis), composed on top. A laser tilted between
+5 and 175 deg is refused with odometry (the DROW pose is planar); without it its ranges are taken as they are.
 
-Bad input (no LaserScan topic, a grid that does not fit, a damaged or truncated bag, an output that exists
-without ``--force``) prints one line and exits with status 2; nothing is written.
+Outputs: ``OUT/<name>.bag.*`` and the ``--write-scanner`` file are never the bag or the ``--scanner`` file, nor
+inside a ROS 2 bag's folder, nor in a ``crowdsim-generate`` data set (whose manifest lists what it holds); an
+existing recording is replaced only with ``--force``, an existing scanner file only when this command wrote
+it (its first line says so) and ``--force`` is given. Everything is written into a hidden folder inside OUT
+and renamed into place at the end, so a failure (or Ctrl-C) leaves nothing, not even the folders it made.
+
+Bad input (no LaserScan topic, a grid that does not fit, a non-finite grid or range limit, a damaged or
+truncated bag, an output that exists without ``--force``) prints one line and exits with status 2; nothing
+is written.
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import struct
@@ -86,7 +104,10 @@ class BagScans:
     ``angle_increment``, ``time_increment``, ``scan_time``, ``range_min``, ``range_max``), ``ranges`` (S, n)
     float32 as published, ``odom_topic`` (or None), ``odom_stamps`` (M,) int64 ns and ``odom_poses`` (M, 3)
     float64 (x, y, theta) of its child frame ``odom_frame``, ``laser_on_base`` (3,) the laser's planar pose on
-    that frame (from ``/tf_static``); the odometry fields are None without odometry.
+    that frame (from ``/tf_static``); the odometry fields are None without odometry. ``mount``: where
+    ``/tf_static`` puts the laser (in ``odom_frame``, or in the root of its static chain without odometry;
+    None when it has no transform for the laser frame); an upside-down laser's beams are mirrored.
+    ``height``: (the root frame of the laser's static chain, the laser's height above it, m), or None.
     """
 
     topic: str
@@ -104,16 +125,23 @@ class BagScans:
     odom_stamps: np.ndarray | None = None
     odom_poses: np.ndarray | None = None
     laser_on_base: np.ndarray | None = None
+    mount: LaserMount | None = None
+    height: tuple[str, float] | None = None
 
     @property
     def num_beams(self) -> int:
         return int(self.ranges.shape[1])
 
+    @property
+    def upside_down(self) -> bool:
+        return self.mount is not None and self.mount.upside_down
+
     def grid(self) -> str:
         """The grid in words, for messages."""
         last = self.angle_min + (self.num_beams - 1) * self.angle_increment
         return (f"{self.num_beams} beams from {math.degrees(self.angle_min):.4f} to {math.degrees(last):.4f} deg "
-                f"by {math.degrees(self.angle_increment):.6f} deg")
+                f"by {math.degrees(self.angle_increment):.6f} deg"
+                + (" (the laser upside down: mirrored, seen from above)" if self.upside_down else ""))
 
 
 def _stamp_ns(header: Any) -> int:
@@ -146,30 +174,78 @@ def _choose(bag: Path, kind: str, option: str, found: list[str], wanted: str | N
     raise ConvertError(f"{bag}: several {kind} topics {found}: choose one with {option}")
 
 
-def _laser_on_base(bag: Path, transforms: dict[str, tuple[str, Any]], base: str, laser: str) -> np.ndarray:
-    """The laser frame's planar pose (x, y, yaw) in ``base`` from static transforms {child: (parent, tf)}."""
-    from crowdsim.sim.robot import compose
+def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product of quaternions (x, y, z, w)."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
 
-    pose = np.zeros(3)
-    frame = laser
-    seen = {laser}
+
+def _rotation(q: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation matrix of a unit quaternion (x, y, z, w)."""
+    x, y, z, w = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+@dataclass(frozen=True)
+class LaserMount:
+    """Where ``/tf_static`` puts the laser frame in ``frame`` (the odometry's child frame, or the root of the
+    laser's static chain): ``xyz`` (3,) m, ``planar`` (3,) its (x, y, yaw) seen from above (the yaw of its
+    x axis), ``tilt`` (rad) of its z axis from the vertical, and whether it is upside down (``tilt`` within
+    :data:`MAX_TILT` of 180 deg: seen from above, beam angle ``a`` of the message points at ``-a``)."""
+
+    frame: str
+    xyz: np.ndarray
+    planar: np.ndarray
+    tilt: float
+
+    @property
+    def upside_down(self) -> bool:
+        return self.tilt >= math.pi - MAX_TILT
+
+    @property
+    def level(self) -> bool:
+        return self.tilt <= MAX_TILT or self.upside_down
+
+
+def _laser_mount(bag: Path, transforms: dict[str, tuple[str, Any]], laser: str, base: str | None) -> LaserMount | None:
+    """The laser frame's pose in ``base`` (None: the root of its chain) from the static transforms
+    {child: (parent, tf)}, composed in 3D. None when /tf_static has no transform for the laser and no ``base``
+    is asked for.
+
+    Raises:
+        ConvertError: ``base`` given and not reached, a loop, a quaternion that is not a rotation.
+    """
+    t, q = np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0])        # the laser in the current frame
+    frame, seen = laser, {laser}
+    if base is None and laser not in transforms:
+        return None
     while frame != base:
         if frame not in transforms:
+            if base is None:
+                break                                      # the chain's root
             raise ConvertError(f"{bag}: /tf_static has no transform chain from the odometry's frame {base!r} "
                                f"to the laser frame {laser!r} (stopped at {frame!r}); use --no-odom")
         parent, tf = transforms[frame]
-        yaw, tilt = _yaw(tf.rotation)
-        if not tilt <= MAX_TILT:
-            raise ConvertError(f"{bag}: /tf_static {parent!r} -> {frame!r} tilts the laser by "
-                               f"{math.degrees(tilt):.1f} deg (upside down or not level): the DROW odometry is "
-                               "planar; use --no-odom")
-        step = np.array([float(tf.translation.x), float(tf.translation.y), yaw])
-        pose = compose(step, pose)                     # the laser in ``parent``
+        r = tf.rotation
+        qs = np.array([float(r.x), float(r.y), float(r.z), float(r.w)])
+        n = float(np.linalg.norm(qs))
+        if not (n > 0 and math.isfinite(n)):
+            raise ConvertError(f"{bag}: /tf_static {parent!r} -> {frame!r}: rotation {qs.tolist()} is not a rotation")
+        qs /= n
+        step = np.array([float(tf.translation.x), float(tf.translation.y), float(tf.translation.z)])
+        t = step + _rotation(qs) @ t                       # the laser in ``parent``
+        q = _qmul(qs, q)
         frame = parent
         if frame in seen:
             raise ConvertError(f"{bag}: /tf_static has a loop through {frame!r}")
         seen.add(frame)
-    return pose
+    R = _rotation(q)
+    tilt = math.acos(max(-1.0, min(1.0, float(R[2, 2]))))
+    return LaserMount(frame=frame, xyz=t, planar=np.array([t[0], t[1], math.atan2(R[1, 0], R[0, 0])]), tilt=tilt)
 
 
 def read_bag(path: str | Path, scan_topic: str | None = None, odom_topic: str | None = None, *,
@@ -212,22 +288,46 @@ def read_bag(path: str | Path, scan_topic: str | None = None, odom_topic: str | 
                 raise ConvertError("--odom-topic and --no-odom exclude each other")
             scans = _read_scans(bag, reader, topic, time_source)
             odom = None if otopic is None else _read_odometry(bag, reader, otopic, time_source)
+            static: dict[str, tuple[str, Any]] = {}
+            conns = [c for c in reader.connections if c.topic == "/tf_static" and c.msgtype == TF_MESSAGE]
+            for c, _, raw in (reader.messages(connections=conns) if conns else ()):   # (none: every message)
+                for tf in reader.deserialize(raw, c.msgtype).transforms:
+                    static[tf.child_frame_id.lstrip("/")] = (tf.header.frame_id.lstrip("/"), tf.transform)
+            mount = _laser_mount(bag, static, scans["frame"], None if odom is None else odom[0])
+            root = mount if odom is None else _laser_mount(bag, static, scans["frame"], None)
             laser_on_base = None
             if odom is not None:
-                static: dict[str, tuple[str, Any]] = {}
-                conns = [c for c in reader.connections if c.topic == "/tf_static" and c.msgtype == TF_MESSAGE]
-                for c, _, raw in reader.messages(connections=conns):
-                    for tf in reader.deserialize(raw, c.msgtype).transforms:
-                        static[tf.child_frame_id.lstrip("/")] = (tf.header.frame_id.lstrip("/"), tf.transform)
-                laser_on_base = _laser_on_base(bag, static, odom[0], scans["frame"])
+                if not mount.level:
+                    raise ConvertError(f"{bag}: /tf_static tilts the laser {scans['frame']!r} by "
+                                       f"{math.degrees(mount.tilt):.1f} deg on {odom[0]!r} (neither level nor upside "
+                                       "down): the DROW odometry is planar; use --no-odom")
+                laser_on_base = mount.planar
     except ConvertError:
         raise
     except damaged as e:
         raise ConvertError(f"{bag}: cannot read the bag (damaged or truncated?): {type(e).__name__}: {e}") from None
-    return BagScans(topic=topic, odom_topic=None if odom is None else otopic, laser_on_base=laser_on_base,
+    return BagScans(topic=topic, odom_topic=None if odom is None else otopic, laser_on_base=laser_on_base, mount=mount,
+                    height=None if root is None else (root.frame, float(root.xyz[2])),
                     odom_frame=None if odom is None else odom[0],
                     odom_stamps=None if odom is None else odom[1], odom_poses=None if odom is None else odom[2],
                     **{k: v for k, v in scans.items()})
+
+
+def _unusable(m: Any) -> str | None:
+    """Why a LaserScan's grid or range limits cannot be used (a non-finite field, fewer than 2 beams, a zero
+    increment, limits out of order), naming the field; None when they can."""
+    for name in ("angle_min", "angle_increment", "time_increment", "scan_time", "range_min", "range_max"):
+        v = float(getattr(m, name))
+        if not math.isfinite(v):
+            return f"{name} = {v!r}: must be a finite number"
+    if len(m.ranges) < 2:
+        return f"{len(m.ranges)} beams: not a usable beam grid (at least 2)"
+    if float(m.angle_increment) == 0.0:
+        return "angle_increment = 0.0: not a usable beam grid"
+    if not 0.0 <= float(m.range_min) < float(m.range_max):
+        return (f"range_min = {float(m.range_min)!r}, range_max = {float(m.range_max)!r}: must satisfy "
+                "0 <= range_min < range_max")
+    return None
 
 
 def _read_scans(bag: Path, reader: Any, topic: str, time_source: str) -> dict[str, Any]:
@@ -238,6 +338,9 @@ def _read_scans(bag: Path, reader: Any, topic: str, time_source: str) -> dict[st
     for k, (c, log_ns, raw) in enumerate(reader.messages(connections=conns)):
         m = reader.deserialize(raw, c.msgtype)
         g = (len(m.ranges), float(m.angle_min), float(m.angle_increment))
+        why = _unusable(m)
+        if why:
+            raise ConvertError(f"{bag}: {topic} message {k}: {why}")
         if grid is None:
             grid = g
             frame = m.header.frame_id.lstrip("/")
@@ -251,9 +354,6 @@ def _read_scans(bag: Path, reader: Any, topic: str, time_source: str) -> dict[st
         ranges.append(np.asarray(m.ranges, dtype=np.float32))
     if not stamps:
         raise ConvertError(f"{bag}: {topic} holds no messages")
-    if grid[0] < 2 or not (math.isfinite(grid[2]) and grid[2] != 0.0 and math.isfinite(grid[1])):
-        raise ConvertError(f"{bag}: {topic}: not a usable beam grid ({grid[0]} beams, angle_min {grid[1]!r}, "
-                           f"angle_increment {grid[2]!r})")
     st = np.array(stamps, dtype=np.int64)
     bad = np.flatnonzero(np.diff(st) <= 0)
     if bad.size:
@@ -308,8 +408,11 @@ class Selection:
 
 
 def _ccw(bag: BagScans) -> tuple[float, float, bool]:
-    """The grid in counter-clockwise order: first angle, increment (> 0), whether it was reversed."""
+    """The grid in counter-clockwise order seen from above: first angle, increment (> 0), whether it was
+    reversed (an upside-down laser's beam ``a`` points at ``-a``: its grid is mirrored first)."""
     n, a0, inc = bag.num_beams, bag.angle_min, bag.angle_increment
+    if bag.upside_down:
+        a0, inc = -a0, -inc
     if inc > 0:
         return a0, inc, False
     return a0 + (n - 1) * inc, -inc, True
@@ -341,8 +444,9 @@ def fit_grid(bag: BagScans, spec: ScannerSpec, tolerance: float) -> Selection:
 def scanner_of_grid(bag: BagScans, name: str, tolerance: float) -> ScannerSpec:
     """A scanner spec of the bag's own grid: its increment, and the largest run of its beams symmetric about
     the laser's x axis (a crowdsim scanner's beams are ``(i - (N-1)/2) * increment``); its ranges and, from
-    ``time_increment`` and ``scan_time``, its timing (the other fields: the ``drow`` preset's, the mounting
-    height included: edit the file for yours). ConvertError when no beams are symmetric about 0."""
+    ``time_increment`` and ``scan_time``, its timing, and its mounting height from ``/tf_static``
+    (:func:`mounting_height`; the other fields, and the height when the bag does not give it: the ``drow``
+    preset's, edit the file for yours). ConvertError when no beams are symmetric about 0."""
     n = bag.num_beams
     a0, inc, _ = _ccw(bag)
     u = -a0 / inc                                     # where 0 rad falls, in beams
@@ -377,10 +481,22 @@ def scanner_of_grid(bag: BagScans, name: str, tolerance: float) -> ScannerSpec:
                               "rotations_per_scan": rotations, "time_skew": skew,
                               "max_range": range_max, "min_range": max(0.0, float(bag.range_min)),
                               "no_return": 29.96 if range_max < 29.96 else round(range_max + 0.01, 2)}
+    height = mounting_height(bag)
+    if height is not None:
+        fields["mounting_height"] = height[1]
     try:
         return ScannerSpec.from_dict(fields, source=f"the bag's grid ({bag.grid()})")
     except ValueError as e:
         raise ConvertError(str(e)) from None
+
+
+def mounting_height(bag: BagScans) -> tuple[str, float] | None:
+    """(frame, m): the laser's height above the root frame of its ``/tf_static`` chain (``base_footprint`` or
+    ``base_link``, on the floor by REP 105's convention), when the bag has one and it lies in
+    ``ScannerSpec``'s ``(0, 2.5]`` m; else None (the scanner file then keeps the drow preset's 0.37 m)."""
+    if bag.height is None or not 0.0 < bag.height[1] <= 2.5:
+        return None
+    return bag.height[0], round(bag.height[1], 6)
 
 
 def _scanner_toml(spec: ScannerSpec, comment: str) -> str:
@@ -484,23 +600,43 @@ def _default_name(bag: Path) -> str:
     return safe or "recording"
 
 
-def _check_output(path: Path, option: str, force: bool) -> None:
-    if path.exists() and not force:
-        raise ConvertError(f"{option} {str(path)!r} exists; --force replaces it")
-    parent = path.parent
-    while not parent.exists():
-        parent = parent.parent
-    if not parent.is_dir() or not os.access(parent, os.W_OK):
-        raise ConvertError(f"{option} {str(path)!r}: cannot write in {str(parent)!r}")
+RECORDING_SUFFIXES = ("csv", "wp", "wa", "wc", "odom2")
 
 
-def _write_text_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+def _scanner_file_is_ours(path: Path) -> bool:
+    """A scanner file this command wrote: its first line is the comment :func:`_run` puts there."""
+    with open(path, "rb") as f:
+        return f.readline(4096).startswith(f"# written by {PROG} ".encode())
+
+
+def _check_outputs(args: argparse.Namespace, name: str) -> None:
+    """Every output path before the bag is read: none is an input or inside a bag folder, OUT is no folder of a
+    crowdsim-generate data set (its manifest lists what it holds), an existing recording is replaced only with
+    ``--force``, and an existing scanner file only when this command wrote it (and ``--force``).
+
+    Raises:
+        UsageError: naming the option, the path and the rule.
+    """
+    from detector.cli import UsageError, check_new_output_file, check_not_input, check_output_dir
+    from detector.data.manifest import read_metadata
+
+    inputs = [args.bag] + ([Path(args.scanner)] if args.scanner and Path(args.scanner).suffix in (".toml", ".json")
+                           else [])
+    folders = [args.bag] if args.bag.is_dir() else []
+    if args.out.exists() and not args.out.is_dir():
+        raise UsageError(f"OUT = {str(args.out)!r}: is not a folder")
+    check_output_dir("OUT", args.out)
+    check_not_input("OUT", args.out, inputs, folders=folders)
+    for d in (args.out, args.out.parent):
+        if d.is_dir() and read_metadata(d) is not None:
+            raise UsageError(f"OUT = {str(args.out)!r}: {'is' if d == args.out else 'lies in'} the crowdsim-generate "
+                             f"data set {d}, whose manifest lists what it holds: convert into a folder of your own")
+    for suffix in RECORDING_SUFFIXES:
+        check_new_output_file("OUT", args.out / f"{name}.bag.{suffix}", inputs=inputs, folders=folders,
+                              force=args.force, prog=PROG)
+    if args.write_scanner is not None:
+        check_new_output_file("--write-scanner", args.write_scanner, suffix=".toml", inputs=inputs, folders=folders,
+                              force=args.force, ours=_scanner_file_is_ours, prog=PROG)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -511,38 +647,60 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _run(argv: Sequence[str] | None) -> int:
+    import shutil
+
+    from detector.cli import Outputs
+
     args = _parser().parse_args(argv)
     try:
         if not (math.isfinite(args.angle_tolerance) and args.angle_tolerance > 0):
             raise ConvertError(f"--angle-tolerance {args.angle_tolerance!r}: must be a positive number of degrees")
         if args.write_scanner is not None and args.scanner is not None:
             raise ConvertError("--write-scanner and --scanner exclude each other (the scanner is the bag's own)")
+        if args.write_scanner is not None and args.write_scanner.suffix != ".toml":
+            raise ConvertError(f"--write-scanner {str(args.write_scanner)!r}: must end in .toml")
         if not args.bag.exists():
             raise ConvertError(f"{args.bag}: no such bag")
         name = args.name if args.name is not None else _default_name(args.bag)
         if not name or "/" in name or name.startswith("."):
             raise ConvertError(f"--name {name!r}: must be a plain file name")
-        if args.out.exists() and not args.out.is_dir():
-            raise ConvertError(f"OUT {str(args.out)!r} is not a folder")
-        _check_output(args.out / f"{name}.bag.csv", "OUT", args.force)
-        if args.write_scanner is not None:
-            _check_output(args.write_scanner, "--write-scanner", args.force)
-            if args.write_scanner.suffix != ".toml":
-                raise ConvertError(f"--write-scanner {str(args.write_scanner)!r}: must end in .toml")
-            spec = None
-        else:
-            spec = get_scanner(args.scanner or "drow")
+        _check_outputs(args, name)
+        spec = None if args.write_scanner is not None else get_scanner(args.scanner or "drow")
         tol = math.radians(args.angle_tolerance)
-        bag = read_bag(args.bag, args.scan_topic, args.odom_topic, use_odom=not args.no_odom, time_source=args.time)
-        if args.write_scanner is None:
-            res = convert(bag, args.out, name, spec, tol)
-        else:
-            text = _scanner_toml(scanner_of_grid(bag, name, tol),
-                                 f"written by {PROG} from {args.bag.name} ({bag.topic}: {bag.grid()})")
-            spec = ScannerSpec.from_dict(tomllib.loads(text), source=str(args.write_scanner))   # what the file says
-            fit_grid(bag, spec, tol)            # fits by construction; checked before anything is written
-            res = convert(bag, args.out, name, spec, tol)
-            _write_text_atomic(args.write_scanner, text)
+        with Outputs() as made:
+            made.probe("OUT", args.out / f"{name}.bag.csv")           # the folders are made (and removed on failure)
+            if args.write_scanner is not None:
+                made.probe("--write-scanner", args.write_scanner)
+            bag = read_bag(args.bag, args.scan_topic, args.odom_topic, use_odom=not args.no_odom,
+                           time_source=args.time)
+            text = None
+            if args.write_scanner is not None:
+                own = scanner_of_grid(bag, name, tol)
+                height = mounting_height(bag)
+                text = _scanner_toml(own, f"written by {PROG} from {args.bag.name} ({bag.topic}: {bag.grid()}); "
+                                          + (f"mounting_height: the laser above {height[0]!r} in /tf_static"
+                                             if height else "mounting_height: not in the bag's /tf_static, the "
+                                             "drow preset's: edit it"))
+                spec = ScannerSpec.from_dict(tomllib.loads(text), source=str(args.write_scanner))  # what the file says
+                fit_grid(bag, spec, tol)            # fits by construction; checked before anything is written
+            # everything into a hidden folder inside OUT first, then renamed into place (the .csv last): a
+            # failure leaves neither a recording nor a scanner file behind
+            stage = made.folder(args.out / f".{PROG}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+            try:
+                res = convert(bag, stage, name, spec, tol)
+                if text is not None:
+                    (stage / "scanner.toml").write_text(text)
+                    os.replace(stage / "scanner.toml", made.add(args.write_scanner))
+                stale = args.out / f"{name}.bag.odom2"
+                if res.odometry_lines == 0 and stale.exists():     # a replaced recording's odometry must not outlive it
+                    stale.unlink()
+                for suffix in sorted(RECORDING_SUFFIXES, key=lambda x: x == "csv"):
+                    f = stage / f"{name}.bag.{suffix}"
+                    if f.exists():
+                        os.replace(f, made.add(args.out / f.name))
+            finally:
+                shutil.rmtree(stage, ignore_errors=True)
+        res = dataclasses.replace(res, prefix=args.out / f"{name}.bag")
     except OSError as e:                           # (ConvertError and a bad scanner file: run_main says them)
         raise ConvertError(f"{e.filename or args.out}: {e.strerror or e}") from None
     s = res.selection
@@ -551,7 +709,16 @@ def _run(argv: Sequence[str] | None) -> int:
           f"{', reversed' if s.reverse else ''}; angles within {math.degrees(s.max_error):.2g} deg); "
           f"{res.no_return} no-return readings")
     if args.write_scanner is not None:
-        print(f"scanner file of the bag's grid: {args.write_scanner} (use it with --scanner, crowdsim-sim, Detector)")
+        h = mounting_height(bag)
+        print(f"scanner file of the bag's grid: {args.write_scanner} (use it with --scanner, crowdsim-sim, Detector); "
+              + (f"mounting_height {h[1]:g} m (the laser above {h[0]!r} in /tf_static)" if h else
+                 f"mounting_height {spec.mounting_height:g} m (the drow preset's: the bag's /tf_static does not give "
+                 "it; edit the file)"))
+    if bag.upside_down:
+        print(f"laser: upside down in /tf_static ({math.degrees(bag.mount.tilt):.1f} deg from upright): its beams "
+              "are mirrored, so that the recording is the scan seen from above")
+    elif bag.mount is not None and not bag.mount.level:
+        print(f"laser: tilted {math.degrees(bag.mount.tilt):.1f} deg in /tf_static: its ranges are taken as they are")
     if bag.odom_topic is None:
         print("odometry: none (no .odom2)" + (" (--no-odom)" if args.no_odom else ""))
     else:

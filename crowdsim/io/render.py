@@ -440,15 +440,27 @@ def render_scene(source: Any, scan: Any = None, gt: GroundTruth | None = None, *
 
 
 def save_png(path: str | Path, img: np.ndarray) -> Path:
-    """Write an (H, W, 3) uint8 image as PNG with Pillow (a rerun dependency)."""
+    """Write an (H, W, 3) uint8 image as PNG with Pillow (a rerun dependency), tagged ``Software: crowdsim``
+    (how ``crowdsim-sim --png`` knows its own files), atomically: into a hidden temporary beside ``path``,
+    then renamed, so ``path`` is the whole image or untouched. Its folder must exist."""
+    import os
+    import uuid
+
     from PIL import Image  # imported lazily: 20 ms, only needed when saving
+    from PIL.PngImagePlugin import PngInfo
 
     path = Path(path)
     img = np.asarray(img)
     if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
         raise ValueError(f"save_png: expected an (H, W, 3) uint8 image, got {img.dtype} {img.shape}")
+    info = PngInfo()
+    info.add_text("Software", "crowdsim")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
     try:
-        Image.fromarray(np.ascontiguousarray(img)).save(path, format="PNG")
+        Image.fromarray(np.ascontiguousarray(img)).save(tmp, format="PNG", pnginfo=info)
+        os.replace(tmp, path)
     except OSError as e:
-        raise ValueError(f"{path}: cannot write PNG: {e}") from None
+        raise ValueError(f"{path}: cannot write PNG: {e.strerror or e}") from None
+    finally:
+        tmp.unlink(missing_ok=True)
     return path

@@ -12,14 +12,22 @@ Topics (stamps and log times are simulation time, seconds since the episode star
 
 - ``/scan`` (``sensor_msgs/msg/LaserScan``, frame ``laser``): every scan, see below.
 - ``/odom`` (``nav_msgs/msg/Odometry``, frame ``odom``, child ``base_link``): the odometry's estimate of the
-  base pose and the base's twist in ``base_link`` (covariances zero: not modelled).
+  base pose and the base's twist in ``base_link``. Covariances: not modelled, so unknown by the convention of
+  ``sensor_msgs`` (``Imu``): element 0 of both ``pose.covariance`` and ``twist.covariance`` is -1, the rest 0.
 - ``/tf`` (``tf2_msgs/msg/TFMessage``): ``odom -> base_link`` (the odometry) and ``map -> odom`` (the true
-  correction, what a perfect localiser would publish: the identity while odometry is exact).
+  correction, what a perfect localiser would publish: the identity while odometry is exact), one per scan at
+  its reference time; and two more, so that every scan's beams lie inside the transforms a tf2 lookup
+  interpolates between (``laser_geometry`` looks up each scan's first and last beam): one at the first
+  scan's first beam (its ``header.stamp``, 12.5 ms before its reference time for DROW) and one at the last
+  scan's last beam, the base pose there extrapolated from the nearest scan's with the base's twist (constant
+  velocity over half a sweep), the correction held.
 - ``/tf_static`` (``tf2_msgs/msg/TFMessage``, transient-local): ``base_link -> laser``, the scanner offset at
   its mounting height, once.
 - ``/ground_truth/persons``, ``/ground_truth/walkers``, ``/ground_truth/wheelchairs``
   (``geometry_msgs/msg/PoseArray``, frame ``laser``): every agent of the class (the DROW classes), in agent
-  order: its centre on the floor plane (z = 0) and walking direction at the scan's reference time.
+  order: its centre in the scan plane (z = 0 of ``laser``, so ``ScannerSpec.mounting_height`` above the
+  floor, where the scan's points lie; the DROW annotations' plane) and walking direction (yaw) at the
+  scan's reference time.
 - ``/ground_truth/markers`` (``visualization_msgs/msg/MarkerArray``, frame ``laser``): ns ``legs`` id 0, every
   leg as one sphere list; ns ``agents``, one cylinder per agent whose id is the agent's id (stable over the
   run: for trackers), coloured by class.
@@ -41,10 +49,13 @@ LaserScan fields: ``angle_min``/``angle_max`` = the first and last of ``ScannerS
 the rightmost), ``angle_increment``, ``scan_time`` = the scan period (0.08 s for DROW), ``range_min``,
 ``range_max`` = the spec's, ``intensities`` empty (the S300 reports none).
 
-No return. DROW writes 29.96 m (``ScannerSpec.no_return``) where nothing returned; ROS (REP 117) writes +inf.
-Out (:func:`ranges_to_ros`): the no-return value and anything above ``max_range`` (29.95 m) become +inf.
-In (:func:`ranges_from_ros`): +-inf, NaN and anything outside ``[range_min, range_max]`` become the scanner's
-no-return value. Ranges are float32 in ROS, as in the DROW files.
+No return. DROW writes 29.96 m (``ScannerSpec.no_return``) where nothing returned, whatever the cause; ROS
+(REP 117) writes -inf for a detection nearer than ``range_min`` and +inf for no detection within range.
+Out (:func:`ranges_to_ros`): a beam whose echo was nearer than the scanner's ``min_range``
+(``ReturnCause.TOO_NEAR`` in ``Scan.beam_return``) becomes -inf; the other no-return beams (nothing in range,
+too dark, glass, a random dropout: what a real driver cannot tell apart from no echo) and anything above
+``max_range`` (29.95 m) +inf. In (:func:`ranges_from_ros`): +-inf, NaN and anything outside
+``[range_min, range_max]`` become the scanner's no-return value. Ranges are float32 in ROS, as in the DROW files.
 """
 from __future__ import annotations
 
@@ -58,7 +69,7 @@ from typing import Any, BinaryIO, Mapping
 
 import numpy as np
 
-from crowdsim.sensor.ground_truth import AgentClass, GroundTruth
+from crowdsim.sensor.ground_truth import AgentClass, GroundTruth, ReturnCause
 from crowdsim.io.render import class_colors
 from crowdsim.sensor.measurement import Scan
 from crowdsim.sensor.scanner import ScannerSpec
@@ -113,11 +124,16 @@ def first_beam_time(reference_time: float, spec: ScannerSpec) -> float:
     return float(reference_time) - (spec.num_beams - 1) / 2.0 * spec.beam_period
 
 
-def ranges_to_ros(ranges: np.ndarray, spec: ScannerSpec) -> np.ndarray:
-    """DROW-style ranges (N,) (``spec.no_return`` where nothing returned) as ROS ranges (N,) float32 (+inf)."""
+def ranges_to_ros(ranges: np.ndarray, spec: ScannerSpec, beam_return: np.ndarray | None = None) -> np.ndarray:
+    """DROW-style ranges (N,) (``spec.no_return`` where nothing returned) as ROS ranges (N,) float32 by REP 117:
+    +inf where nothing returned, -inf where ``beam_return`` (N,) (``Scan.beam_return``, when given) says the
+    echo was nearer than ``min_range`` (``ReturnCause.TOO_NEAR``)."""
     r = np.asarray(ranges, dtype=np.float64)
     out = r.astype(np.float32)
-    out[(r == spec.no_return) | (r > spec.max_range)] = np.inf
+    none = (r == spec.no_return) | (r > spec.max_range)
+    out[none] = np.inf
+    if beam_return is not None:
+        out[none & (np.asarray(beam_return) == int(ReturnCause.TOO_NEAR))] = -np.inf
     return out
 
 
@@ -163,6 +179,7 @@ def qos_profile_yaml(*, latched: bool, depth: int | None = None) -> str:
 # ----------------------------------------------------------------------------------------------
 _I32, _U32, _STAMP = struct.Struct("<i"), struct.Struct("<I"), struct.Struct("<iI")
 _ZEROS36 = (0.0,) * 36
+_UNKNOWN36 = (-1.0,) + (0.0,) * 35      # a covariance not modelled: -1 in element 0 (sensor_msgs' convention)
 _STRINGS: dict[str, bytes] = {}
 
 
@@ -335,15 +352,15 @@ def _transforms(c: _Cdr, items: list[tuple[int, str, str, tuple[float, ...]]]) -
 
 def _odometry(c: _Cdr, stamp_ns: int, pose7: tuple[float, ...], twist6: tuple[float, ...]) -> dict[str, int]:
     """Encode a ``nav_msgs/Odometry`` (``odom`` -> ``base_link``) into ``c``; returns the offsets of its stamp,
-    pose and twist (covariances: zeros, not modelled)."""
+    pose and twist (covariances: not modelled, unknown: -1 in element 0)."""
     c.header(stamp_ns, ODOM_FRAME)
     c.string(BASE_FRAME)
     off = {"stamp": 4, "pose": c.at(8)}
     c.f64s(pose7)
-    c.f64s(_ZEROS36)
+    c.f64s(_UNKNOWN36)
     off["twist"] = c.at(8)
     c.f64s(twist6)
-    c.f64s(_ZEROS36)
+    c.f64s(_UNKNOWN36)
     return off
 
 
@@ -494,6 +511,7 @@ class McapBagWriter:
                              self._angles, np.zeros(scanner.num_beams, np.float32))
         self._agent_layouts: dict[bytes, tuple] = {}     # the ground truth's layouts, by agent ids and classes
         self._pending: list[tuple] = []
+        self._last: tuple | None = None          # the last scan's times, poses and twist (for the final /tf)
         self._count = 0
         self._finished = False
         self._write_static(walls, pillars)
@@ -550,13 +568,30 @@ class McapBagWriter:
         odom_laser = gt.odom_pose.tolist()
         vx, vy, wz = (float(v) for v in base_twist)
         key = gt.ids.tobytes() + b"|" + np.asarray(gt.classes, dtype=np.int8).tobytes()
-        self._pending.append((to_nanoseconds(scan.time), to_nanoseconds(first_beam_time(scan.time, spec)),
-                              ranges_to_ros(scan.ranges, spec),
-                              _planar(_compose_inverse(gt.scanner_pose.tolist(), odom_laser)),
-                              _planar(_compose_inverse(odom_laser, self._offset)), (vx, vy, 0.0, 0.0, 0.0, wz),
+        t_ns, first_ns = to_nanoseconds(scan.time), to_nanoseconds(first_beam_time(scan.time, spec))
+        map_odom = _compose_inverse(gt.scanner_pose.tolist(), odom_laser)
+        base = _compose_inverse(odom_laser, self._offset)
+        if self._count == 0 and not self._pending and first_ns < t_ns:
+            # the first scan's first beam comes before its transforms: one /tf there, so that tf2 does not
+            # extrapolate into the past at the first stamp
+            self._add("/tf", first_ns, self._extra_tf(first_ns, map_odom, base, (vx, vy, wz), (first_ns - t_ns) * 1e-9))
+        self._last = (t_ns, t_ns + (t_ns - first_ns), map_odom, base, (vx, vy, wz))
+        self._pending.append((t_ns, first_ns, ranges_to_ros(scan.ranges, spec, scan.beam_return),
+                              _planar(map_odom), _planar(base), (vx, vy, 0.0, 0.0, 0.0, wz),
                               gt.centers, gt.headings, gt.legs, gt.leg_radii, key, gt.ids, gt.classes))
         if len(self._pending) >= BATCH_SCANS:
             self.flush()
+
+    @staticmethod
+    def _extra_tf(stamp_ns: int, map_odom: tuple, base: tuple, twist: tuple, dt: float) -> bytes:
+        """A ``/tf`` at ``stamp_ns``: the base pose ``base`` (x, y, theta in ``odom``) moved on for ``dt`` s with
+        its ``twist`` (vx, vy, omega in its own frame), and the correction ``map_odom`` as it is."""
+        x, y, th = base
+        vx, vy, w = twist
+        c, s = math.cos(th), math.sin(th)
+        moved = (x + dt * (c * vx - s * vy), y + dt * (s * vx + c * vy), th + dt * w)
+        return _encoded(_transforms, [(stamp_ns, MAP_FRAME, ODOM_FRAME, _planar(map_odom)),
+                                      (stamp_ns, ODOM_FRAME, BASE_FRAME, _planar(moved))])
 
     def write_world(self, world: Any, scan: Scan, gt: GroundTruth) -> None:
         """:meth:`write` with the base's twist read from ``world.robot``."""
@@ -635,6 +670,10 @@ class McapBagWriter:
         """Write the buffered scans, the last chunk and the summary (indexes, statistics). Idempotent."""
         if not self._finished:
             self.flush()
+            if self._last is not None and self._last[1] > self._last[0]:
+                # the last scan's last beam comes after its transforms: one /tf there
+                t_ns, end_ns, map_odom, base, twist = self._last
+                self._add("/tf", end_ns, self._extra_tf(end_ns, map_odom, base, twist, (end_ns - t_ns) * 1e-9))
             self._finished = True
             self._w.finish()
 

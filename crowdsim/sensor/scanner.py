@@ -29,6 +29,10 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 
+MAX_BEAMS = 100_000        # beams per scan: every array of a scan is this long
+MAX_ROTATIONS = 100        # mirror rotations per delivered scan
+
+
 @dataclass(frozen=True)
 class ScannerSpec:
     """Every property of a scanning 2D lidar. Angles in radians, lengths in metres, times in seconds.
@@ -94,8 +98,11 @@ class ScannerSpec:
                 bad(f.name, "must be finite")
         if not isinstance(self.num_beams, int) or isinstance(self.num_beams, bool) or self.num_beams < 2:
             bad("num_beams", "must be an integer >= 2")
-        if not isinstance(self.rotations_per_scan, int) or self.rotations_per_scan < 1:
-            bad("rotations_per_scan", "must be an integer >= 1")
+        if self.num_beams > MAX_BEAMS:
+            bad("num_beams", f"must be <= {MAX_BEAMS:,} (real 2D lidars have at most a few thousand)")
+        if (not isinstance(self.rotations_per_scan, int) or isinstance(self.rotations_per_scan, bool)
+                or not 1 <= self.rotations_per_scan <= MAX_ROTATIONS):
+            bad("rotations_per_scan", f"must be an integer in [1, {MAX_ROTATIONS}]")
         k = self.spot_rays
         if not isinstance(k, int) or isinstance(k, bool) or k < 1 or k % 2 == 0 or k > 63:
             bad("spot_rays", "must be an odd integer in [1, 63] (the middle ray is the beam's centre ray)")

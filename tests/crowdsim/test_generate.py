@@ -61,7 +61,7 @@ def test_bad_configuration_names_the_field(kwargs, match):
 def test_bad_randomisation_range():
     with pytest.raises(ValueError, match=r"'density' = \(2.0, 1.0\): min 2 is greater than max 1"):
         Randomisation(density=(2.0, 1.0))
-    with pytest.raises(ValueError, match=r"'dropout' = \(0.0, 1.5\): must lie within \[0, 1\]"):
+    with pytest.raises(ValueError, match=r"'dropout' = \(0.0, 1.5\): must lie within \[0, 0.5\]"):
         Randomisation(dropout=(0.0, 1.5))
 
 
@@ -265,3 +265,91 @@ def test_mcap_bags_beside_the_drow_files(tmp_path):
     assert tree_hashes(one) == ref
     assert json.loads((one / "run_log.json").read_text())["recordings_simulated"] == 1
     assert "mcap" not in GenerateConfig().to_dict()          # data sets from before the option still resume
+
+
+# --- issue 26: sizes bounded before work, nothing left by a failed start, never a foreign folder ------------
+TINY = ["--recordings", "2", "--scans", "6", "--scenarios", "corridor", "--split", "1,0,0", "--no-progress"]
+
+
+def _err_line(capsys, *needles):
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert lines and lines[-1].startswith("crowdsim-generate: error: "), lines
+    for n in needles:
+        assert n in lines[-1], lines[-1]
+    return lines
+
+
+@pytest.mark.parametrize("extra, needles", [
+    (["--scans", "99999999999999999999"], ["--scans = 99999999999999999999: must be <= 1,000,000"]),
+    (["--recordings", "100000"], ["--recordings = 100000: must be <= 99,999"]),
+    (["--scans", "300000", "--scanner", "jrdb_like"], ["--scans = 300000", "327,300,000 readings per recording",
+                                                        "must be <= 100,000,000"]),
+    (["--scanner", "{huge}"], ["huge.toml", "'num_beams' = 100000000000: must be <= 100,000"]),
+    (["--scenarios", "hall,,crossing"], ["--scenarios = 'hall,,crossing': item 2 is empty"]),
+    (["--dropout", "1,1"], ["--dropout = (1.0, 1.0): must lie within [0, 0.5]"]),
+])
+def test_sizes_and_lists_are_refused_before_the_banner(tmp_path, capsys, extra, needles):
+    """Issue 26 classes 2, 5 and 11: sizes that failed after the banner (leaving the plan file that then refused
+    the corrected command), an empty --scenarios item dropped, --dropout 1,1 blanking every reading."""
+    huge = tmp_path / "huge.toml"
+    huge.write_text("num_beams = 100000000000\nangle_increment = 1e-12\n")
+    out = tmp_path / "out"
+    assert main([str(out), *TINY, *[a.replace("{huge}", str(huge)) for a in extra]]) == 2
+    lines = _err_line(capsys, *needles)
+    assert len(lines) == 1                                  # no banner: refused before it
+    assert not out.exists()
+
+
+def test_a_failed_fresh_start_leaves_nothing_and_the_retry_runs(tmp_path, capsys, monkeypatch):
+    """Issue 26 class 2: a run that failed before any recording was complete left OUT/.crowdsim-generate.json,
+    which then refused the corrected command ("differs in: scans"). Now it leaves nothing, not even OUT."""
+    def broken(plan, tick=None):
+        raise MemoryError("Unable to allocate 88.8 PiB")
+
+    monkeypatch.setattr(gen, "simulate_recording", broken)
+    out = tmp_path / "new" / "out"
+    assert main([str(out), *TINY]) == 2
+    _err_line(capsys, "Unable to allocate")
+    assert list(tmp_path.iterdir()) == []
+    monkeypatch.undo()
+    assert main([str(out), *TINY[:3], "7", *TINY[4:]]) == 0               # another --scans: a fresh start
+    assert json.loads((out / "manifest.json").read_text())["config"]["scans"] == 7
+
+
+def test_foreign_folders_are_refused_and_its_own_continued(dataset, tmp_path, capsys):
+    """Issue 26 class 9: pointed at an existing DROW folder or a user's folder, generate mixed its recordings
+    in. A folder with files and no manifest or plan of crowdsim-generate is refused; its own is continued."""
+    drow_like = tmp_path / "DROW-v2"
+    drow.write_recording(drow_like / "train", "lab", np.arange(3), np.arange(3) * 0.08, np.ones((3, 450)), None, [])
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("mine")
+    for folder in (drow_like, mine, drow_like / "train"):
+        before = sorted(p.name for p in folder.rglob("*"))
+        assert main([str(folder), *TINY]) == 2
+        _err_line(capsys, f"OUT = {str(folder)!r}: holds other files", "is no data set of crowdsim-generate")
+        assert sorted(p.name for p in folder.rglob("*")) == before
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main([str(empty), *TINY]) == 0                              # an empty folder is a new one
+    root, hashes = dataset
+    copy = tmp_path / "copy"
+    shutil.copytree(root, copy)
+    assert main([str(copy), *ARGS]) == 0                               # its own manifest: continued
+    assert tree_hashes(copy) == hashes
+
+
+def test_a_symlink_loop_is_named_as_one(tmp_path, capsys):
+    """Issue 26 class 10: a symlink loop was called "File exists ... free space"."""
+    loop = tmp_path / "loop"
+    loop.symlink_to(loop)
+    assert main([str(loop), *TINY]) == 2
+    _err_line(capsys, f"OUT = {str(loop)!r}: {loop} is a symbolic link loop")
+
+
+def test_a_binary_scenario_file_is_named(tmp_path, capsys):
+    binary = tmp_path / "scene.toml"
+    binary.write_bytes(b"\xff\xfe\x00binary")
+    assert main([str(tmp_path / "out"), *TINY[:4], "--scenarios", f"hall,{binary}", "--no-progress"]) == 2
+    _err_line(capsys, f"{binary}: not a text scenario file: byte 0 (b'\\xff') is not UTF-8")
+    assert not (tmp_path / "out").exists()

@@ -135,9 +135,9 @@ def test_a_recording_made_by_hand(tmp_path):
 def test_the_command_prints_the_table_beside_drow_v2_and_writes_json(tmp_path, capsys):
     r = np.full((30, 8), 4.0)
     r[:, 0] = 29.96
-    write_recording(tmp_path / "train", "a", np.arange(30), np.arange(30) * 0.08, r, None, [])
+    write_recording(tmp_path / "ds" / "train", "a", np.arange(30), np.arange(30) * 0.08, r, None, [])
     out = tmp_path / "s.json"
-    assert stats.main([str(tmp_path), "--json", str(out), "--no-progress"]) == 0
+    assert stats.main([str(tmp_path / "ds"), "--json", str(out), "--no-progress"]) == 0
     text = capsys.readouterr().out
     assert "no-return readings" in text and "12.5 %" in text and "11.98 %" in text
     data = json.loads(out.read_text())
@@ -162,3 +162,147 @@ def test_a_malformed_line_names_the_file(tmp_path, capsys):
     csv.write_text(csv.read_text() + "3,0.24,1,2,x,4\n")
     assert stats.main([str(tmp_path), "--no-progress"]) == 2
     assert str(csv) in capsys.readouterr().err
+
+
+# --- issue 26: inputs never damaged, outputs checked before the work, messages that name the line ----------
+def _dataset(root, name="a", S=30):
+    r = np.full((S, 8), 4.0)
+    odo = np.column_stack([np.arange(S), np.arange(S) * 0.08, np.zeros(S), np.zeros(S), np.zeros(S)])
+    write_recording(root / "train", name, np.arange(S), np.arange(S) * 0.08, r, None, [], odometry=odo)
+    return root
+
+
+def _one_line(capsys, *needles):
+    out, err = capsys.readouterr()
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("crowdsim-stats: error: "), err
+    for n in needles:
+        assert n in lines[0], lines[0]
+    return out
+
+
+def _tree(root):
+    return {str(p.relative_to(root)): p.read_bytes() if p.is_file() else None for p in root.rglob("*")}
+
+
+@pytest.mark.parametrize("how", ["same", "dotdot", "symlink", "hardlink", "other_odom2"])
+def test_json_never_replaces_an_input(tmp_path, capsys, how):
+    """Issue 26 class 1: --json DATA/train/<rec>.bag.csv replaced the scans it had just read; any existing file
+    was accepted, another data set's .odom2 included."""
+    data, other = _dataset(tmp_path / "d"), _dataset(tmp_path / "other", "b")
+    csv = data / "train" / "a.bag.csv"
+    target = {"same": csv, "dotdot": data / "train" / ".." / "train" / "a.bag.csv",
+              "symlink": tmp_path / "link.json", "hardlink": tmp_path / "hard.json",
+              "other_odom2": other / "train" / "b.bag.odom2"}[how]
+    if how == "symlink":
+        target.symlink_to(csv)
+    if how == "hardlink":
+        import os
+
+        os.link(csv, target)
+    before = _tree(tmp_path)
+    for force in ([], ["--force"]):
+        assert stats.main([str(data), "--json", str(target), "--no-progress", *force]) == 2
+        out = _one_line(capsys, "--json")
+        assert out == ""                                       # refused before any work: no table
+    assert _tree(tmp_path) == before
+
+
+def test_json_inside_an_input_folder_is_refused(tmp_path, capsys):
+    data = _dataset(tmp_path / "d")
+    for path, given in ((data / "s.json", data), (data / "train" / "s.json", data / "train" / "a.bag.csv"),
+                        (data / "s.json", data / "train" / "a.bag")):
+        assert stats.main([str(given), "--json", str(path), "--no-progress"]) == 2
+        _one_line(capsys, "--json", "lies inside the input data set folder")
+    assert not list(tmp_path.rglob("s.json"))
+
+
+def test_json_replaces_only_its_own_with_force(tmp_path, capsys):
+    """Issue 26 class 7: --json replaced any existing file. An earlier --json of this command is replaced with
+    --force; anything else never."""
+    data = _dataset(tmp_path / "d")
+    out = tmp_path / "s.json"
+    assert stats.main([str(data), "--json", str(out), "--no-progress"]) == 0
+    assert json.loads(out.read_text())["format"] == "crowdsim-stats/1"
+    capsys.readouterr()
+    assert stats.main([str(data), "--json", str(out), "--no-progress"]) == 2
+    _one_line(capsys, "exists (an earlier output of crowdsim-stats); --force replaces it")
+    assert stats.main([str(data), "--json", str(out), "--no-progress", "--force"]) == 0
+    capsys.readouterr()
+    mine = tmp_path / "mine.json"
+    mine.write_text('{"format": "crowdsim-eval/1"}')
+    assert stats.main([str(data), "--json", str(mine), "--no-progress", "--force"]) == 2
+    _one_line(capsys, "was not written by crowdsim-stats", "not even with --force")
+    assert mine.read_text() == '{"format": "crowdsim-eval/1"}'
+
+
+def test_json_folders_are_made_and_checked_before_the_work(tmp_path, capsys):
+    """Issue 26 class 8: --json into a missing folder printed the whole table, then failed naming a temporary
+    file. A missing folder is made (as every output's is); one that cannot be is refused before the work."""
+    data = _dataset(tmp_path / "d")
+    assert stats.main([str(data), "--json", str(tmp_path / "new" / "sub" / "s.json"), "--no-progress"]) == 0
+    assert json.loads((tmp_path / "new" / "sub" / "s.json").read_text())["statistics"]["counts"]["scans"] == 30
+    capsys.readouterr()
+    (tmp_path / "file").write_text("x")
+    for bad, why in ((tmp_path / "file" / "s.json", "is a file, not a folder"),
+                     ("/proc/crowdsim-stats-test.json", "cannot be written")):
+        assert stats.main([str(data), "--json", str(bad), "--no-progress"]) == 2
+        assert _one_line(capsys, "--json", why) == ""          # nothing printed: the table comes after the write
+    # a failure of the work removes the folders the check made
+    (data / "train" / "a.bag.csv").write_text("0,0.0,1,2\n1,x,1,2\n")
+    assert stats.main([str(data), "--json", str(tmp_path / "made" / "s.json"), "--no-progress"]) == 2
+    _one_line(capsys, "a.bag.csv: line 2")
+    assert not (tmp_path / "made").exists()
+
+
+@pytest.mark.parametrize("block", [4096, 1 << 24])
+@pytest.mark.parametrize("bad, needle", [
+    ("{s},{t},1,2,x,4,5,6,7,8", "line {line}: field 5 = 'x': not a number"),
+    ("{s},{t},1,2,3", "line {line}: 5 fields, line 1 has 10"),
+    ("{s},{t},1,2,3,4,5,6,7,8,9", "line {line}: 11 fields, line 1 has 10"),
+])
+def test_a_malformed_line_is_named_by_its_number(tmp_path, capsys, monkeypatch, block, bad, needle):
+    """Issue 26 class 10: an error in the first block said "in the first 16777216 bytes", not the line."""
+    monkeypatch.setattr(stats, "BLOCK_BYTES", block)
+    S = 300
+    write_recording(tmp_path, "a", np.arange(S), np.arange(S) * 0.08, np.full((S, 8), 4.0), None, [])
+    csv = tmp_path / "a.bag.csv"
+    lines = csv.read_text().splitlines()
+    k = 250                                                       # line 251: past the first 4096-byte block
+    lines[k] = bad.format(s=k, t=k * 0.08)
+    csv.write_text("\n".join(lines) + "\n")
+    assert stats.main([str(csv), "--no-progress"]) == 2
+    _one_line(capsys, str(csv), needle.format(line=k + 1))
+
+
+@pytest.mark.parametrize("seqs, needle", [
+    ([0, 1, 2, 2, 4], "line 4: seq 2 after 2: seqs must increase"),
+    ([0, 1, 5, 3, 6], "line 4: seq 3 after 5: seqs must increase"),
+])
+def test_repeated_or_out_of_order_seqs_are_refused_in_the_csv(tmp_path, capsys, seqs, needle):
+    """Issue 26 classes 10 and 11: a duplicate seq was blamed on the .wp, and out-of-order seqs (which train
+    and bench refuse) were read."""
+    write_recording(tmp_path, "a", np.arange(5), np.arange(5) * 0.08, np.full((5, 4), 3.0), None, [])
+    csv = tmp_path / "a.bag.csv"
+    rows = [line.split(",", 1)[1] for line in csv.read_text().splitlines()]
+    csv.write_text("".join(f"{s},{r}\n" for s, r in zip(seqs, rows)))
+    assert stats.main([str(tmp_path), "--no-progress"]) == 2
+    _one_line(capsys, "a.bag.csv: " + needle)
+
+
+def test_a_non_integer_seq_is_refused(tmp_path, capsys):
+    write_recording(tmp_path, "a", np.arange(3), np.arange(3) * 0.08, np.full((3, 4), 3.0), None, [])
+    csv = tmp_path / "a.bag.csv"
+    csv.write_text(csv.read_text().replace("\n1,", "\n1.5,", 1))
+    assert stats.main([str(tmp_path), "--no-progress"]) == 2
+    _one_line(capsys, "a.bag.csv: line 2: seq = 1.5: not a whole number")
+
+
+def test_a_recording_reached_twice_is_refused(tmp_path, capsys):
+    """Issue 26 class 11: a root given twice (or a root and its split) was counted twice."""
+    data = _dataset(tmp_path / "d")
+    for argv in ([data, data], [data, data / "train"], [data / "train" / "a.bag.csv", data / "train" / "a.bag"]):
+        assert stats.main([*map(str, argv), "--no-progress"]) == 2
+        _one_line(capsys, "a.bag.csv: reached twice", "give every recording once")
+    with pytest.raises(stats.StatsError, match="reached twice"):
+        stats.dataset_stats([data, data])

@@ -8,6 +8,7 @@ interpolation reproduces) composed with the static transforms by ``crowdsim.sim.
 from __future__ import annotations
 
 import math
+import os
 import shutil
 from pathlib import Path
 
@@ -61,8 +62,11 @@ def _base_pose(t_ns: np.ndarray) -> np.ndarray:
 
 def write_bag(path: Path, ros1: bool, *, ranges: np.ndarray, angle_min: float = -(N_BAG - 1) / 2 * INC,
               increment: float = INC, scan_topics=("/scan",), odom: bool = True, clockwise: bool = False,
-              storage: StoragePlugin = StoragePlugin.SQLITE3, mount=MOUNT) -> Path:
-    """A bag with LaserScans (and /odom, /tf_static) written by rosbags."""
+              storage: StoragePlugin = StoragePlugin.SQLITE3, mount=MOUNT, tf_static: bool | None = None,
+              laser_quat=None, fields: dict | None = None) -> Path:
+    """A bag with LaserScans (and /odom, /tf_static) written by rosbags. ``tf_static`` (default: ``odom``) writes
+    the ``mount`` chain; ``laser_quat`` (x, y, z, w) replaces the rotation of its last transform; ``fields``
+    overrides LaserScan fields of every message."""
     store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
     if ros1:         # rosbags' Noetic store lacks tf2_msgs: its one-line definition
         store.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
@@ -80,13 +84,16 @@ def write_bag(path: Path, ros1: bool, *, ranges: np.ndarray, angle_min: float = 
         return T[cls](x=x, y=y, z=z)
 
     msgs = []       # (log time, topic, msgtype, message)
-    if odom:
+    if odom if tf_static is None else tf_static:
         tfs = [T["geometry_msgs/msg/TransformStamped"](
             header=header(T0, parent), child_frame_id=child,
-            transform=T["geometry_msgs/msg/Transform"](translation=vec("geometry_msgs/msg/Vector3", x, y, 0.3),
-                                                       rotation=quat(yaw)))
-            for parent, child, (x, y, yaw) in mount]
+            transform=T["geometry_msgs/msg/Transform"](
+                translation=vec("geometry_msgs/msg/Vector3", x, y, 0.3),
+                rotation=(T["geometry_msgs/msg/Quaternion"](**dict(zip("xyzw", laser_quat)))
+                          if laser_quat is not None and k == len(mount) - 1 else quat(yaw))))
+            for k, (parent, child, (x, y, yaw)) in enumerate(mount)]
         msgs.append((T0, "/tf_static", "tf2_msgs/msg/TFMessage", T["tf2_msgs/msg/TFMessage"](transforms=tfs)))
+    if odom:
         zero = np.zeros(36)
         for k in range(int((S - 3) * SCAN_NS / ODOM_NS) + 1):
             ns = T0 + k * ODOM_NS
@@ -104,10 +111,12 @@ def write_bag(path: Path, ros1: bool, *, ranges: np.ndarray, angle_min: float = 
             r, a0, inc = ranges[k], angle_min, increment
             if clockwise:
                 r, a0, inc = r[::-1].copy(), angle_min + (len(r) - 1) * increment, -increment
-            m = T["sensor_msgs/msg/LaserScan"](
-                header=header(ns, "/laser" if ros1 else "laser"), angle_min=a0, angle_max=a0 + (len(r) - 1) * inc,
-                angle_increment=inc, time_increment=TIME_INCREMENT, scan_time=0.08, range_min=0.05, range_max=30.0,
-                ranges=np.ascontiguousarray(r, np.float32), intensities=np.zeros(0, np.float32))
+            kw = dict(angle_min=a0, angle_max=a0 + (len(r) - 1) * inc, angle_increment=inc,
+                      time_increment=TIME_INCREMENT, scan_time=0.08, range_min=0.05, range_max=30.0)
+            kw.update(fields or {})
+            m = T["sensor_msgs/msg/LaserScan"](header=header(ns, "/laser" if ros1 else "laser"),
+                                               ranges=np.ascontiguousarray(r, np.float32),
+                                               intensities=np.zeros(0, np.float32), **kw)
             msgs.append((ns + 30_000_000, topic, "sensor_msgs/msg/LaserScan", m))
     writer = Writer1(path) if ros1 else Writer2(path, version=8, storage_plugin=storage)
     conns = {}
@@ -266,9 +275,12 @@ def test_tilted_laser_and_missing_transform(tmp_path, capsys):
     assert main([str(bag), str(tmp_path / "o")]) == 2
     _one_line_error(capsys, "no transform chain", "'base_link'", "'laser'", "--no-odom")
     assert main([str(bag), str(tmp_path / "o"), "--no-odom"]) == 0
-    statics = {"laser": ("base_link", _Transform(0.1, 0.0, (1.0, 0.0, 0.0, 0.0)))}   # rolled 180 deg
-    with pytest.raises(conv.ConvertError, match="upside down"):
-        conv._laser_on_base(Path("b"), statics, "base_link", "laser")
+    s = math.sin(math.radians(30) / 2)
+    statics = {"laser": ("base_link", _Transform(0.1, 0.0, (s, 0.0, 0.0, math.cos(math.radians(30) / 2))))}
+    mount = conv._laser_mount(Path("b"), statics, "laser", "base_link")      # rolled 30 deg: neither level nor
+    assert not mount.level and math.isclose(mount.tilt, math.radians(30))   # upside down
+    rolled = {"laser": ("base_link", _Transform(0.1, 0.0, (1.0, 0.0, 0.0, 0.0)))}      # rolled 180 deg
+    assert conv._laser_mount(Path("b"), rolled, "laser", "base_link").upside_down
 
 
 class _Transform:
@@ -296,3 +308,162 @@ def test_simulated_bag_converts_back_to_its_drow_files(tmp_path):
     assert np.array_equal(back.odometry[:, 0], gen.odometry[:, 0])
     assert np.allclose(back.odometry[:, 2:], gen.odometry[:, 2:], atol=1e-9)
     shutil.rmtree(out)
+
+
+# --- issue 26: outputs never partial, never an input, never foreign; the bag's own mounting -----------------
+def _tree(root: Path) -> set[str]:
+    return {str(p.relative_to(root)) for p in root.rglob("*")}
+
+
+def test_a_failure_after_reading_leaves_nothing_and_the_retry_works(bags, tmp_path, capsys, monkeypatch):
+    """Issue 26 class 2: a --write-scanner that cannot be written left OUT/<name>.bag.*, which then refused the
+    corrected command. Now a folder that cannot take the file is found before the bag is read, a missing one
+    is made, and a failure while writing removes everything, the folders it made included."""
+    _, bag1, _ = bags
+    (tmp_path / "file").write_text("x")
+    out = tmp_path / "out"
+    before = _tree(tmp_path)
+    assert main([str(bag1), str(out), "--write-scanner", str(tmp_path / "file" / "s.toml")]) == 2
+    _one_line_error(capsys, "--write-scanner", "is a file, not a folder")
+    assert _tree(tmp_path) == before
+    real = os.replace
+
+    def fail_on_csv(src, dst):                  # the last rename fails (a full disk, a vanished folder)
+        if str(dst).endswith(".bag.csv"):
+            raise OSError(28, "No space left on device", str(dst))
+        return real(src, dst)
+
+    monkeypatch.setattr(conv.os, "replace", fail_on_csv)
+    assert main([str(bag1), str(out / "deep"), "--write-scanner", str(tmp_path / "new" / "s.toml")]) == 2
+    _one_line_error(capsys, "No space left on device")
+    assert _tree(tmp_path) == before            # no recording file, no scanner file, no folder it made
+    monkeypatch.setattr(conv.os, "replace", real)
+    assert main([str(bag1), str(out / "deep"), "--write-scanner", str(tmp_path / "new" / "s.toml")]) == 0
+    assert (out / "deep" / "run.bag.csv").exists() and (tmp_path / "new" / "s.toml").exists()
+    assert not [p for p in (out / "deep").iterdir() if p.name.startswith(".")]
+
+
+def test_outputs_are_never_inputs_nor_foreign(tmp_path, capsys):
+    """Issue 26 classes 1 and 7: OUT or the scanner file inside a ROS 2 bag's folder, OUT in a crowdsim-generate
+    data set, a scanner file this command did not write: refused before any work."""
+    r = known_scans()[:3]
+    bag2 = write_bag(tmp_path / "ros2bag", False, ranges=r, odom=False)
+    before = _tree(tmp_path)
+    assert main([str(bag2), str(bag2 / "out")]) == 2
+    _one_line_error(capsys, "OUT", "lies inside the input data set folder")
+    assert main([str(bag2), str(tmp_path / "o"), "--write-scanner", str(bag2 / "s.toml")]) == 2
+    _one_line_error(capsys, "--write-scanner", "inside the input data set folder")
+    own = tmp_path / "own.toml"
+    own.write_text("name = 'mine'\n")
+    assert main([str(bag2), str(tmp_path / "o"), "--force", "--write-scanner", str(own)]) == 2
+    _one_line_error(capsys, "--write-scanner", "not written by crowdsim-convert", "not even with --force")
+    assert own.read_text() == "name = 'mine'\n"
+    ds = tmp_path / "ds"
+    (ds / "train").mkdir(parents=True)
+    (ds / "manifest.json").write_text('{"format": "crowdsim-generate/1", "recordings": []}')
+    assert main([str(bag2), str(ds / "train")]) == 2
+    _one_line_error(capsys, "OUT", "lies in the crowdsim-generate data set")
+    assert _tree(tmp_path) == before | {"own.toml", "ds", "ds/train", "ds/manifest.json"}
+    # its own scanner file is replaced with --force (and only then)
+    toml = tmp_path / "g.toml"
+    assert main([str(bag2), str(tmp_path / "g"), "--write-scanner", str(toml)]) == 0
+    assert main([str(bag2), str(tmp_path / "g"), "--write-scanner", str(toml)]) == 2
+    _one_line_error(capsys, "exists", "--force")
+    assert main([str(bag2), str(tmp_path / "g"), "--write-scanner", str(toml), "--force"]) == 0
+
+
+@pytest.mark.parametrize("field, value, needle", [
+    ("angle_increment", math.nan, "angle_increment = nan: must be a finite number"),
+    ("range_max", math.nan, "range_max = nan: must be a finite number"),
+    ("range_min", math.inf, "range_min = inf: must be a finite number"),
+    ("range_min", 40.0, "range_min = 40.0, range_max = 30.0"),
+])
+def test_a_non_finite_grid_or_range_limit_names_the_field(tmp_path, capsys, field, value, needle):
+    """Issue 26 classes 10 and 11: a NaN angle increment was called "the beam grid changes"; a NaN range_max
+    let every reading through as a return."""
+    bag = write_bag(tmp_path / "b.bag", True, ranges=known_scans()[:3], odom=False, fields={field: value})
+    assert main([str(bag), str(tmp_path / "o")]) == 2
+    _one_line_error(capsys, "/scan message 0", needle)
+    assert not (tmp_path / "o").exists()
+
+
+def _flipped(yaw: float = 0.0) -> tuple[float, float, float, float]:
+    """The rotation Rz(yaw) Rx(180 deg) as (x, y, z, w): a laser mounted upside down."""
+    return tuple(conv._qmul(np.array([0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)]), np.array([1.0, 0, 0, 0])))
+
+
+@pytest.mark.parametrize("odom", [False, True])
+def test_an_upside_down_laser_is_mirrored_with_or_without_odometry(tmp_path, capsys, odom):
+    """Issue 26, ROS conventions: an upside-down laser without odometry converted silently in mirrored beam
+    order (and with odometry it was refused). Seen from above its beam ``a`` points at ``-a``: the recording
+    holds the mirrored scan, and the odometry the laser's pose (the direction of its x axis)."""
+    r = known_scans()
+    bag = write_bag(tmp_path / "flip.bag", True, ranges=r, odom=odom, tf_static=True,
+                    laser_quat=_flipped(MOUNT[-1][2][2]))       # the same yaw as the upright mount
+    assert main([str(bag), str(tmp_path / "o")]) == 0
+    assert "upside down" in capsys.readouterr().out
+    rec = drow.read_recording(tmp_path / "o" / "flip.bag")
+    assert np.array_equal(rec.scans, expected_drow(r[:, ::-1]))
+    if odom:
+        mid_ns = round((FIRST + 449 / 2) * float(np.float32(TIME_INCREMENT)) * 1e9)
+        inside, laser = expected_odometry(T0 + SCAN_NS + np.arange(S) * SCAN_NS + mid_ns)
+        assert np.allclose(rec.odometry[:, 2:], laser, atol=1e-9)
+    # a real point seen from above: beam ``a`` of the message at ``-a`` (a return 2 m away at +60 deg in the
+    # laser frame lies at -60 deg)
+    one = np.full((2, N_BAG), 29.0, np.float32)
+    k = int(round((math.radians(60) + (N_BAG - 1) / 2 * INC) / INC))
+    one[:, k] = 2.0
+    bag = write_bag(tmp_path / "pt.bag", True, ranges=one, odom=False, tf_static=True, laser_quat=_flipped())
+    assert main([str(bag), str(tmp_path / "p")]) == 0
+    scans = drow.read_recording(tmp_path / "p" / "pt.bag").scans
+    phi = drow.laser_phi(450)
+    assert np.isclose(phi[int(np.argmin(scans[0]))], -(-(N_BAG - 1) / 2 * INC + k * INC), atol=1e-6)
+
+
+def test_write_scanner_takes_the_mounting_height_from_tf_static(tmp_path, capsys):
+    """Issue 26, ROS conventions: --write-scanner wrote the drow preset's 0.37 m where the bag's /tf_static puts
+    the laser elsewhere (here 0.3 m + 0.3 m above base_link); without a transform it keeps 0.37 and says so."""
+    r = np.round(np.random.default_rng(1).uniform(0.5, 20, (3, 541)), 2).astype(np.float32)
+    bag = write_bag(tmp_path / "h.bag", True, ranges=r, angle_min=-math.radians(135), odom=False, tf_static=True)
+    assert main([str(bag), str(tmp_path / "o"), "--write-scanner", str(tmp_path / "h.toml")]) == 0
+    assert "mounting_height 0.6 m (the laser above 'base_link' in /tf_static)" in capsys.readouterr().out
+    assert ScannerSpec.from_file(tmp_path / "h.toml").mounting_height == pytest.approx(0.6)
+    bag = write_bag(tmp_path / "n.bag", True, ranges=r, angle_min=-math.radians(135), odom=False)
+    assert main([str(bag), str(tmp_path / "p"), "--write-scanner", str(tmp_path / "n.toml")]) == 0
+    assert "mounting_height 0.37 m (the drow preset's" in capsys.readouterr().out
+    assert ScannerSpec.from_file(tmp_path / "n.toml").mounting_height == 0.37
+
+
+def test_the_time_column_starts_at_zero_as_documented(bags, tmp_path):
+    """Issue 26, ROS conventions: the converted time column starts at 0.0 at the first scan (the module
+    docstring says so, and how crowdsim-generate's differs)."""
+    _, bag1, _ = bags
+    assert main([str(bag1), str(tmp_path / "o")]) == 0
+    assert drow.read_recording(tmp_path / "o" / "run.bag").times[0] == 0.0
+    assert "the time column starts at 0.0" in " ".join(conv.__doc__.split())
+
+
+def test_a_crowdsim_bag_gives_back_its_scanner_height(tmp_path):
+    """The mounting height --write-scanner reads is the one a crowdsim bag's /tf_static holds, as
+    mcap-ros2-support's decoder reads it (a DROW scanner mounted at 0.3 m instead of 0.37 m)."""
+    import io
+
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from crowdsim.env import make_world
+    from crowdsim.io.ros2 import McapBagWriter
+
+    world = make_world("corridor", get_scanner("drow").replace(mounting_height=0.3), seed=0)
+    buf = io.BytesIO()
+    with McapBagWriter.for_world(buf, world) as w:
+        for _ in range(3):
+            w.write_world(world, *world.step())
+    bag = tmp_path / "sim.mcap"
+    bag.write_bytes(buf.getvalue())
+    reader = make_reader(io.BytesIO(buf.getvalue()), decoder_factories=[DecoderFactory()])
+    (tf,) = [m for _, ch, _, m in reader.iter_decoded_messages(topics=["/tf_static"])]
+    assert tf.transforms[0].transform.translation.z == 0.3
+    assert main([str(bag), str(tmp_path / "o"), "--write-scanner", str(tmp_path / "s.toml")]) == 0
+    spec = ScannerSpec.from_file(tmp_path / "s.toml")
+    assert spec.mounting_height == 0.3 and spec.num_beams == 450

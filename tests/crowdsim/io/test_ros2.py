@@ -102,7 +102,7 @@ def test_sim_mcap_round_trip(tmp_path, capsys):
         expect = scan.ranges.astype(np.float32)
         nr = scan.ranges == spec.no_return
         assert 20 < nr.sum() < spec.num_beams - 20
-        assert np.array_equal(r[~nr], expect[~nr]) and np.all(np.isposinf(r[nr]))
+        assert np.array_equal(r[~nr], expect[~nr]) and np.all(np.isposinf(r[nr]))    # (min_range 0: none too near)
         assert np.float32(m.angle_min) == np.float32(angles[0]) and np.float32(m.angle_max) == np.float32(angles[-1])
         assert np.float32(m.angle_increment) == np.float32(spec.angle_increment)
         assert np.float32(m.time_increment) == np.float32(spec.beam_period)
@@ -130,7 +130,7 @@ def test_sim_mcap_round_trip(tmp_path, capsys):
         assert np.array_equal([[a.pose.position.x, a.pose.position.y] for a in agents], gt.centers)
         assert all(_ns(a.header.stamp) == t_ns and a.header.frame_id == "laser" for a in ma.markers)
         # odometry and TF (crowdsim-sim: exact odometry, so map -> odom is the identity)
-        _, _, _, tf, _, _ = topics["/tf"][k]
+        _, _, _, tf, _, _ = topics["/tf"][k + 1]         # (the first /tf: at the first scan's first beam)
         frames = [(t.header.frame_id, t.child_frame_id) for t in tf.transforms]
         assert frames == [("map", "odom"), ("odom", "base_link")]
         assert np.allclose(_pose(tf.transforms[0]), 0.0, atol=1e-12)
@@ -183,7 +183,8 @@ def test_tf_chain_with_odometry_drift():
     topics = _by_topic(_read(buf.getvalue()))
     offset = world.robot.scanner_offset
     drift = 0.0
-    for gt, (_, _, _, tf, _, _) in zip(steps, topics["/tf"]):
+    assert len(topics["/tf"]) == len(steps) + 2          # and one each at the first and the last beam
+    for gt, (_, _, _, tf, _, _) in zip(steps, topics["/tf"][1:]):
         map_odom, odom_base = _pose(tf.transforms[0]), _pose(tf.transforms[1])
         laser_odom = compose(odom_base, offset)
         laser_map = compose(map_odom, laser_odom)
@@ -323,3 +324,105 @@ def test_perf_mcap_smoke(tmp_path):
         assert math.isfinite(r[k]) and r[k] > 0
     assert math.isfinite(r["overhead"]) and r["write_share"] > 0
     assert list(tmp_path.iterdir()) == []
+
+
+# --- issue 26: the ROS conventions, each read back through both decoders ------------------------------------
+def _decoded_both(data: bytes):
+    """Per topic, every message as mcap-ros2-support's decoder and as rosbags' deserializer read it."""
+    out: dict[str, list] = {}
+    for topic, log, _, dec, raw, schema in _read(data):
+        out.setdefault(topic, []).append((log, dec, STORE.deserialize_cdr(raw, schema)))
+    return out
+
+
+def _bag(world, steps) -> bytes:
+    buf = io.BytesIO()
+    with ros2.McapBagWriter.for_world(buf, world) as w:
+        for scan, gt in steps:
+            w.write_world(world, scan, gt)
+    return buf.getvalue()
+
+
+def test_rep117_readings_nearer_than_min_range_are_minus_inf():
+    """REP 117: a detection nearer than ``range_min`` is -inf, no detection within range +inf (both were +inf)."""
+    from crowdsim.sensor.ground_truth import ReturnCause
+
+    world = make_world("corridor", get_scanner("drow").replace(min_range=1.5), seed=0)
+    steps = [world.step() for _ in range(5)]
+    near = np.stack([scan.beam_return == int(ReturnCause.TOO_NEAR) for scan, _ in steps])
+    gone = np.stack([scan.ranges == world.scanner.no_return for scan, _ in steps]) & ~near
+    assert near.sum() > 20 and gone.sum() > 20                  # both kinds are there
+    topics = _decoded_both(_bag(world, steps))
+    for k, (scan, _) in enumerate(steps):
+        for m in topics["/scan"][k][1:]:                        # mcap-ros2-support, then rosbags
+            r = np.asarray(m.ranges, dtype=np.float32)
+            assert np.all(np.isneginf(r[near[k]])) and np.all(np.isposinf(r[gone[k]]))
+            ok = ~near[k] & ~gone[k]
+            assert np.array_equal(r[ok], scan.ranges[ok].astype(np.float32)) and np.isfinite(r[ok]).all()
+            assert np.float32(m.range_min) == np.float32(1.5)
+            # and back: every reading that is not a return is the no-return value again
+            back = ros2.ranges_from_ros(r, m.range_min, m.range_max, world.scanner.no_return)
+            assert np.array_equal(back, scan.ranges.astype(np.float32))
+
+
+def test_every_scan_lies_inside_the_transforms_it_needs():
+    """The first LaserScan was stamped 0.0675 s and the first /tf 0.08 s: a tf2 lookup at the first scan's
+    stamp extrapolated into the past. Every scan's first beam (its stamp) and last beam (stamp + (N - 1)
+    time_increment, what laser_geometry looks up) now lie within the /tf stamps, and the added transforms
+    are the nearest scan's pose moved on with the base's twist."""
+    world = make_world("hall", "drow", seed=1)
+    steps = [world.step() for _ in range(6)]
+    data = _bag(world, steps)
+    topics = _decoded_both(data)
+    for j in (1, 2):                                            # mcap-ros2-support, then rosbags
+        tf_stamps = np.array([_ns(m[j].transforms[1].header.stamp) for m in topics["/tf"]])
+        assert np.all(np.diff(tf_stamps) > 0)
+        for log, *ms in topics["/scan"]:
+            m = ms[j - 1]
+            first = _ns(m.header.stamp)
+            last = first + round((len(m.ranges) - 1) * float(m.time_increment) * 1e9)
+            assert tf_stamps[0] <= first and last <= tf_stamps[-1] + 1000     # (float32 time_increment)
+            assert first < log < last
+        assert tf_stamps[0] == _ns(topics["/scan"][0][j].header.stamp)
+    # the added ones: the first and last scan's base pose moved on by half a sweep with the twist (at rest
+    # at the start of a run, moving at its end)
+    half = (world.scanner.num_beams - 1) / 2 * world.scanner.beam_period
+    for tf_k, scan_k, dt in ((0, 1, -half), (-1, -2, half)):
+        lead, ref = topics["/tf"][tf_k][2], topics["/tf"][scan_k][2]
+        od = topics["/odom"][0 if tf_k == 0 else -1][2].twist.twist
+        x, y, th = _pose(ref.transforms[1])
+        c, s = math.cos(th), math.sin(th)
+        want = [x + dt * (c * od.linear.x - s * od.linear.y), y + dt * (s * od.linear.x + c * od.linear.y),
+                th + dt * od.angular.z]
+        assert np.allclose(_pose(lead.transforms[1]), want, atol=1e-12)
+        assert np.allclose(_pose(lead.transforms[0]), _pose(ref.transforms[0]), atol=0)
+    assert np.hypot(od.linear.x, od.linear.y) > 0.05              # the robot moves: the extrapolation matters
+
+
+def test_ground_truth_poses_lie_in_the_scan_plane_as_documented():
+    """The PoseArray ground truth lies at z = 0 of ``laser`` (the scanner's height above the floor, where the
+    scan's points lie); the module docstring said "on the floor plane" and now says this."""
+    world = make_world("aisle", "drow", seed=3)
+    steps = [world.step() for _ in range(3)]
+    topics = _decoded_both(_bag(world, steps))
+    for k, (scan, gt) in enumerate(steps):
+        for cls, topic in ros2.CLASS_TOPICS.items():
+            for pa in topics[topic][k][1:]:
+                assert pa.header.frame_id == "laser"
+                xyz = np.array([[p.position.x, p.position.y, p.position.z] for p in pa.poses]).reshape(-1, 3)
+                assert np.array_equal(xyz[:, :2], gt.centers[gt.classes == int(cls)]) and np.all(xyz[:, 2] == 0.0)
+    doc = " ".join(ros2.__doc__.split())
+    assert "z = 0 of ``laser``, so ``ScannerSpec.mounting_height`` above the floor" in doc
+    assert "on the floor plane" not in doc
+
+
+def test_odometry_covariance_is_unknown_by_convention():
+    """Odometry covariances were all zero (a claim of perfect certainty); not modelled, they are now unknown:
+    -1 in element 0 of the pose and twist covariances (sensor_msgs' convention), as documented."""
+    world = make_world("hall", "drow", seed=0)
+    topics = _decoded_both(_bag(world, [world.step() for _ in range(3)]))
+    for _, *ms in topics["/odom"]:
+        for m in ms:
+            for cov in (np.asarray(m.pose.covariance), np.asarray(m.twist.covariance)):
+                assert cov.shape == (36,) and cov[0] == -1.0 and np.all(cov[1:] == 0.0)
+    assert "element 0 of both ``pose.covariance`` and ``twist.covariance`` is -1" in " ".join(ros2.__doc__.split())
