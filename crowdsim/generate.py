@@ -20,7 +20,12 @@ so every data file and ``manifest.json`` are byte-identical whatever ``--workers
 
 Resuming: a recording is complete once its ``.csv`` exists (detector.data.drow writes it last, every file
 atomically). Re-running the same command skips complete recordings and simulates the rest; the result
-is byte-identical to an uninterrupted run. A different configuration in the same folder is refused.
+is byte-identical to an uninterrupted run. A different configuration in the same folder is refused, and so is
+a folder holding files of anything but this command's own run (the real DROW data, your own files: no
+``manifest.json`` or plan file of it), whose recordings would mix with the new ones. A fresh run that fails
+or is interrupted before any recording is complete leaves nothing behind (not even the folders it made), so
+the corrected command starts afresh. Sizes (``--recordings``, ``--scans``, scans x beams of the scanner per
+recording, the scanner file's fields) are bounded before anything is written, each message giving the bound.
 
 Annotation (SPEC section 5): ``--annotate drow`` (default) annotates DROW's sparse scheme, every 5th scan
 of every 4th batch of 100 scans (5% of scans); ``--annotate all`` every scan. On an annotated scan every
@@ -46,6 +51,11 @@ The sidecar ``<name>.bag.labels.npz`` (S scans, N beams, M candidate agents)::
     agent_id (M,) int64, agent_class (M,) int8   id, AgentClass,
     agent_rphi (M, 2) float64, agent_beams (M,) int32   position and how many beams hit it,
     agent_written (M,) bool                      whether it passed --min-beams and is in the DROW file
+    agent_xy (M, 2) float64                      its centre in the world frame (as scanner_pose)
+    agent_velocity (M, 2) float64                its ground velocity in laser-frame axes, m/s
+    agent_walking (M,) bool, agent_group (M,) int64   walking (else standing); its group, -1 alone
+    agent_occluded (M,) float64                  share of the beams that would hit its legs that something
+                                                 nearer blocked (crowdsim.sensor.occlusion), NaN if none would
 
 so a user can apply their own visibility rule (e.g. ``agent_beams >= 3``) without re-simulating.
 
@@ -75,6 +85,7 @@ import numpy as np
 
 from crowdsim.sim.gait import leg_radius_at
 from crowdsim.sensor.ground_truth import DROW_SUFFIX, AgentClass
+from crowdsim.sensor.occlusion import occluded_share
 from crowdsim.sim.robot import OdometryNoise
 from crowdsim.sensor.scanner import ScannerSpec, get_scanner
 from detector.cli import UsageError
@@ -90,6 +101,11 @@ ANNOTATE_MODES = ("drow", "all")
 ROBOT_MODES = ("parked", "moving", "mixed")
 # DROW's sparse annotation (SPEC section 5): every 5th scan of a 100-scan batch, every 4th batch.
 DROW_BATCH, DROW_BATCH_EVERY, DROW_SCAN_EVERY = 100, 4, 5
+# sizes, checked before anything is written: a recording is simulated in memory (about 20 bytes a reading:
+# the ranges and the per-beam labels), and its names are sim_<5 digits>_...
+MAX_RECORDINGS = 99_999
+MAX_SCANS = 1_000_000                     # per recording (DROW's longest: about 16,000)
+MAX_READINGS = 100_000_000                # scans x beams per recording: about 2 GB while it is simulated
 
 
 # ----------------------------------------------------------------------------------------------
@@ -137,8 +153,10 @@ class Randomisation:
     bias: Range | None = (-0.03, 0.03)
     dropout: Range | None = (0.0, 0.005)
 
+    # dropout: at most half the beams, since a larger share leaves scans that hold next to nothing (1 blanks
+    # every reading)
     _BOUNDS = {"density": (0.0, 10.0, ""), "speed": (0.1, 3.0, ""), "leg_radius": (0.02, 0.2, " m"),
-               "noise": (0.0, 0.5, " m"), "bias": (-0.5, 0.5, " m"), "dropout": (0.0, 1.0, "")}
+               "noise": (0.0, 0.5, " m"), "bias": (-0.5, 0.5, " m"), "dropout": (0.0, 0.5, "")}
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -200,14 +218,16 @@ class GenerateConfig:
         def bad(name: str, why: str) -> None:
             raise ValueError(f"GenerateConfig: field {name!r} = {getattr(self, name)!r}: {why}")
 
-        def integer(name: str, lo: int) -> None:
+        def integer(name: str, lo: int, hi: int | None = None) -> None:
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < lo:
                 bad(name, f"must be an integer >= {lo}")
+            if hi is not None and v > hi:
+                bad(name, f"must be <= {hi:,}")
             object.__setattr__(self, name, int(v))
 
-        integer("recordings", 1)
-        integer("scans", 1)
+        integer("recordings", 1, MAX_RECORDINGS)
+        integer("scans", 1, MAX_SCANS)
         integer("seed", 0)
         integer("min_beams", 0)
         scen = (self.scenarios,) if isinstance(self.scenarios, str) else tuple(str(s) for s in self.scenarios)
@@ -410,7 +430,9 @@ def simulate_recording(plan: RecordingPlan, tick: Callable[[int], None] | None =
     scanner_pose = np.empty((s, 3), np.float64)
     odom = np.empty((s, 5), np.float64)
     seqs = np.arange(s, dtype=np.int64)
-    agents: dict[str, list] = {k: [] for k in ("seq", "id", "cls", "rphi", "beams")}
+    agents: dict[str, list] = {k: [] for k in ("seq", "id", "cls", "rphi", "beams", "xy", "vel", "walking", "group",
+                                               "occluded")}
+    beam_angles = plan.scanner.beam_angles()
     bag = bag_bytes = None
     if plan.mcap:
         from crowdsim.io.ros2 import McapBagWriter
@@ -439,10 +461,21 @@ def simulate_recording(plan: RecordingPlan, tick: Callable[[int], None] | None =
             agents["cls"].append(sel.classes.astype(np.int8))
             agents["rphi"].append(sel.polar())
             agents["beams"].append(sel.beam_hits.astype(np.int32))
+            view = gt.in_view(fov, plan.annotate_range)
+            agents["xy"].append(sel.centers_world)
+            agents["vel"].append(sel.velocities)
+            agents["walking"].append(world.walking[view])
+            agents["group"].append(world.groups[view])
+            agents["occluded"].append(occluded_share(sel.ids, sel.legs, sel.leg_radii, beam_angles, gt.beam_object,
+                                                     scan.exact_ranges, plan.scanner.max_range))
     cat = lambda parts, empty: np.concatenate(parts) if parts else empty  # noqa: E731
     a_seq, a_id = cat(agents["seq"], np.zeros(0, np.int64)), cat(agents["id"], np.zeros(0, np.int64))
     a_cls, a_rphi = cat(agents["cls"], np.zeros(0, np.int8)), cat(agents["rphi"], np.zeros((0, 2)))
     a_beams = cat(agents["beams"], np.zeros(0, np.int32))
+    attrs = {"agent_xy": cat(agents["xy"], np.zeros((0, 2))), "agent_velocity": cat(agents["vel"], np.zeros((0, 2))),
+             "agent_walking": cat(agents["walking"], np.zeros(0, bool)),
+             "agent_group": cat(agents["group"], np.zeros(0, np.int64)),
+             "agent_occluded": cat(agents["occluded"], np.zeros(0))}
     written = a_beams >= plan.min_beams
     annotated_seqs = seqs[ann_mask]
     # Group the written agents by annotated scan and class: annotations[suffix][i] is (k, 2) r, phi.
@@ -455,7 +488,8 @@ def simulate_recording(plan: RecordingPlan, tick: Callable[[int], None] | None =
                "robot_moving": np.bool_(scenario.robot.controller != "parked"), "seqs": seqs,
                "times": times, "beam_object": beam_object, "beam_part": beam_part, "beam_return": beam_return,
                "scanner_pose": scanner_pose, "annotated_seqs": annotated_seqs, "agent_seq": a_seq, "agent_id": a_id,
-               "agent_class": a_cls, "agent_rphi": a_rphi, "agent_beams": a_beams, "agent_written": written}
+               "agent_class": a_cls, "agent_rphi": a_rphi, "agent_beams": a_beams, "agent_written": written,
+               **attrs}
     out = {"seqs": seqs, "times": times, "ranges": ranges, "annotations": annotations,
            "annotated_seqs": annotated_seqs, "odometry": odom, "sidecar": sidecar}
     if bag is not None:
@@ -635,7 +669,92 @@ def generate(out_dir: str | Path, config: GenerateConfig = GenerateConfig(), *, 
             print(f"{PROG}: {msg}", file=sys.stderr)
     t_start = time.time()
     record = _config_record(config)   # resolves the scanner (ValueError on a bad scanner file)
+    check_sizes(config)
+    check_folder_is_ours(out)
     plans = plan_recordings(config)
+    fresh = not (out / MANIFEST_FILE).exists() and not (out / PLAN_FILE).exists()
+    made = _missing_folders(out)
+    try:
+        return _generate(out, config, record, plans, say, t_start, workers=workers, backend=backend,
+                         ray_address=ray_address, progress=progress, on_done=on_done)
+    except BaseException:
+        if fresh:
+            _undo_fresh_start(out, plans, made)
+        raise
+
+
+def _missing_folders(out: Path) -> list[Path]:
+    """``out`` and the folders above it that do not exist yet (deepest first)."""
+    missing, q = [], out
+    while not q.exists() and q != q.parent:
+        missing.append(q)
+        q = q.parent
+    return missing
+
+
+def _undo_fresh_start(out: Path, plans: list[RecordingPlan], made: list[Path]) -> None:
+    """A fresh run that failed (or was interrupted) before any recording was complete leaves nothing: its plan
+    file, the files of its unfinished recordings, the split folders and ``made`` (the folders it created) go,
+    so the corrected command starts afresh. Once a recording is complete everything stays (to resume)."""
+    if not out.is_dir() or any(_is_complete(out, p) for p in plans):
+        return
+    for p in plans:
+        for f in recording_files(out / p.split, p.name).values():
+            f.unlink(missing_ok=True)
+        _remove_stale_temporaries(out, p)
+    (out / PLAN_FILE).unlink(missing_ok=True)
+    for d in [out / s for s in SPLITS] + made:
+        try:
+            d.rmdir()                                # only when empty
+        except OSError:
+            pass
+
+
+def check_sizes(config: GenerateConfig) -> None:
+    """Refuse a recording too large to simulate in memory (:data:`MAX_READINGS` scans x beams), before any work.
+
+    Raises:
+        UsageError: naming ``--scans``, the scanner and the bound.
+    """
+    spec = config.scanner_spec()
+    readings = config.scans * spec.num_beams
+    if readings > MAX_READINGS:
+        raise UsageError(f"--scans = {config.scans}: {config.scans:,} scans x {spec.num_beams:,} beams of scanner "
+                         f"{spec.name!r} = {readings:,} readings per recording: must be <= {MAX_READINGS:,} (a "
+                         "recording is simulated in memory); use more --recordings of fewer scans")
+
+
+def check_folder_is_ours(out: Path) -> None:
+    """``out`` is new, holds no file (empty folders only), or is a data set of this command (its
+    ``manifest.json`` or plan file: continuing its own run); never a folder with files it did not write (the
+    real DROW data, a user's own), whose recordings it would mix with its own.
+
+    Raises:
+        UsageError: naming the folder and one of the foreign files. DatasetError: an unreadable plan file.
+    """
+    from detector.data.manifest import read_metadata
+
+    if not out.is_dir() or read_metadata(out) is not None:
+        return
+    files = []
+    for p in out.rglob("*"):                    # (empty folders, e.g. splits a cleaned run left, hold nothing)
+        if not p.is_dir():
+            files.append(str(p.relative_to(out)))
+            if len(files) > 3:
+                break
+    if not files:
+        return
+    files.sort()
+    shown = ", ".join(files[:3]) + (" and more" if len(files) > 3 else "")
+    raise UsageError(f"OUT = {str(out)!r}: holds other files ({shown}) and is no data set of crowdsim-generate "
+                     f"(no {MANIFEST_FILE} or {PLAN_FILE} of it), so its recordings would mix with them: give a new "
+                     "or empty folder")
+
+
+def _generate(out: Path, config: GenerateConfig, record: dict[str, Any], plans: list[RecordingPlan],
+              say: Callable[[str], None], t_start: float, *, workers: int, backend: str, ray_address: str | None,
+              progress: bool, on_done: Callable[[dict[str, Any]], None] | None) -> GenerateResult:
+    """:func:`generate` once the folder is checked: prepare it, simulate, write the manifest and the run log."""
     try:
         todo = _prepare_folder(out, record, plans, say)
         done_before = len(plans) - len(todo)
@@ -948,8 +1067,11 @@ def _parser() -> argparse.ArgumentParser:
 def config_from_args(args: argparse.Namespace) -> GenerateConfig:
     rnd = Randomisation(density=args.density, speed=args.speed, leg_radius=args.leg_radius, noise=args.noise,
                         bias=args.bias, dropout=args.dropout)
-    return GenerateConfig(recordings=args.recordings, scans=args.scans,
-                          scenarios=tuple(s.strip() for s in args.scenarios.split(",") if s.strip()),
+    items = [s.strip() for s in args.scenarios.split(",")]
+    if not all(items):
+        raise UsageError(f"--scenarios = {args.scenarios!r}: item {items.index('') + 1} is empty; expected "
+                         "comma-separated scenario presets or .toml files such as hall,crossing")
+    return GenerateConfig(recordings=args.recordings, scans=args.scans, scenarios=tuple(items),
                           split=args.split, annotate=args.annotate, scanner=args.scanner, robot=args.robot,
                           moving_fraction=args.moving_fraction, seed=args.seed, min_beams=args.min_beams,
                           annotate_range=args.annotate_range, randomisation=rnd, mcap=args.mcap)
@@ -957,12 +1079,16 @@ def config_from_args(args: argparse.Namespace) -> GenerateConfig:
 
 def _check_scenarios(config: GenerateConfig) -> None:
     """Fail early (in the parent) on an unknown scenario name or unreadable file."""
+    from crowdsim.errors import not_text
     from crowdsim.scenes.presets import resolve_scenario
     from crowdsim.scenes.presets import SCENARIO_PRESETS
 
     for s in config.scenarios:
         if s not in SCENARIO_PRESETS:   # a preset's layout is checked per recording (build_scenario)
-            resolve_scenario(s, seed=0)
+            try:
+                resolve_scenario(s, seed=0)
+            except UnicodeDecodeError as e:
+                raise not_text(s, e) from None
 
 
 def _as_option(msg: str) -> str:
@@ -987,11 +1113,13 @@ def parse_args(argv: Sequence[str] | None = None) -> tuple[argparse.Namespace, G
     except ValueError as e:
         raise UsageError(_as_option(str(e))) from None
     config.scanner_spec()
+    check_sizes(config)
     _check_scenarios(config)
     check_int("--workers", args.workers, lo=1)
     if args.ray_address and args.backend != "ray":
         raise UsageError(f"--ray-address = {args.ray_address!r}: needs --backend ray")
     check_output_dir("OUT", args.out)
+    check_folder_is_ours(args.out)
     return args, config
 
 

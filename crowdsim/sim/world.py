@@ -658,7 +658,13 @@ class World:
 
     @property
     def walking(self) -> np.ndarray:
+        """(P,) bool: each agent walks (else stands), now."""
         return self._walking.copy()
+
+    @property
+    def groups(self) -> np.ndarray:
+        """(P,) int64: each agent's group (0..G-1, the scenario's groups renumbered), -1 for one walking alone."""
+        return self._group.copy()
 
     def min_distance_to_person(self) -> float:
         """Robot surface to the nearest torso surface, m (inf without pedestrians; negative when overlapping)."""
