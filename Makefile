@@ -10,14 +10,14 @@ TORCH_SPEC  ?= torch==2.13.0
 
 .PHONY: bench demo test models clean
 
-$(STAMP): pyproject.toml tests/plugin_pkg/pyproject.toml
+$(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	# the CPU build of torch first: left to itself pip may pull a multi-GB CUDA build
 	$(PY) tools/install_torch.py --python $(PY) --index "$(TORCH_INDEX)" --spec "$(TORCH_SPEC)"
 	$(PY) -m pip install -q -e ".[test]"
-	# the tests' detector plug-in, registered by entry point as a user's package would be
-	$(PY) -m pip install -q -e tests/plugin_pkg
+	# (the tests' detector plug-ins are not installed: pytest finds them on its pythonpath, tests/plugin_pkg)
+	$(PY) -m pip uninstall -q -y crowdsim-test-plugin 2>/dev/null || true
 	touch $(STAMP)
 
 bench: $(STAMP)

@@ -226,3 +226,20 @@ def test_python_m_pointer_names_the_new_command():
                          capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert out.returncode == 2
     assert out.stderr.count("\n") == 1 and "python -m detector.runtime.export" in out.stderr
+
+
+def test_the_test_plugins_are_visible_to_the_tests_only():
+    """The tests' plug-in package is found on pytest's pythonpath, never installed into the venv: its static
+    dist-info lists exactly the entry points its pyproject.toml declares."""
+    import configparser
+    import importlib.metadata as md
+    import tomllib
+
+    pkg = REPO / "tests" / "plugin_pkg"
+    declared = tomllib.loads((pkg / "pyproject.toml").read_text())["project"]["entry-points"]["crowdsim.detectors"]
+    cp = configparser.ConfigParser()
+    cp.optionxform = str
+    cp.read(pkg / "crowdsim_test_plugin-0.1.0.dist-info" / "entry_points.txt")
+    assert dict(cp["crowdsim.detectors"]) == declared
+    dists = [d for d in md.distributions() if d.metadata["Name"] == "crowdsim-test-plugin"]
+    assert len(dists) == 1 and Path(str(dists[0]._path)).parent == pkg     # found here, not in site-packages
