@@ -10,7 +10,10 @@ A data set made by ``crowdsim-generate`` (:mod:`crowdsim.generate`) holds, next 
 :func:`check_dataset` is what the readers call before they start (``crowdsim-train``, ``crowdsim-eval``,
 ``crowdsim-bench``): a plan without a manifest, a recording of the manifest with a missing file, or a
 file whose checksum differs is refused with :class:`DatasetError`, naming what is missing and how to
-rebuild it. A folder with neither file (the real DROW data, or your own) is read as it is.
+rebuild it. So is a manifest that cannot vouch for its folder (:func:`manifest_problem`): a recording in a
+split folder it does not list, a ``manifest.json`` of another format, one whose recordings have no
+checksums, or one that matches none of the recordings it lists (another data set's manifest). A folder
+with neither file (the real DROW data, or your own) is read as it is.
 
 stdlib only: the simulator (``crowdsim.generate`` writes these files) and the detector both use it.
 """
@@ -24,7 +27,8 @@ from pathlib import Path
 from typing import Any, Iterable
 
 __all__ = ["MANIFEST_FILE", "PLAN_FILE", "MANIFEST_PREFIX", "DatasetError", "Problem", "sha256_file",
-           "recording_files", "recording_checksums", "read_metadata", "dataset_problems", "check_dataset"]
+           "recording_files", "recording_checksums", "read_metadata", "dataset_problems", "check_dataset",
+           "unlisted_recordings", "manifest_problem"]
 
 MANIFEST_FILE = "manifest.json"
 PLAN_FILE = ".crowdsim-generate.json"     # the plan of a run in progress (removed when it completes)
@@ -146,6 +150,49 @@ def dataset_problems(root: str | os.PathLike, splits: Iterable[str] | None = Non
             if (keep is None or e["split"] in keep) and (why := _recording_problem(root, e)) is not None]
 
 
+def unlisted_recordings(root: str | os.PathLike, splits: Iterable[str] | None = None) -> list[tuple[str, str]]:
+    """``(split, name)`` of every recording (``<name>.bag.csv``) in ``root``'s split folders that its manifest does
+    not list; [] for a folder without a manifest (nothing to check against)."""
+    from detector.data.drow import SPLITS, list_recordings
+
+    root = Path(root)
+    meta = read_metadata(root)
+    if meta is None or meta[0] != "manifest":
+        return []
+    listed = {(e["split"], e["name"]) for e in _entries(meta[1], root / MANIFEST_FILE)}
+    out = []
+    for split in (SPLITS if splits is None else splits):
+        if (root / split).is_dir():
+            out += [(split, n) for n in (q.name[: -len(".bag.csv")] for q in list_recordings(root / split))
+                    if (split, n) not in listed]
+    return out
+
+
+def manifest_problem(root: str | os.PathLike, splits: Iterable[str]) -> str | None:
+    """Why ``root``'s ``manifest.json`` cannot vouch for the recordings of ``splits`` (None: it can, or there is
+    none): it is not a crowdsim-generate manifest (another format: the folder would otherwise be read as plain
+    DROW data, unchecked), or a recording of those splits that it lists has no checksums (``"files"``), so its
+    files cannot be told from another data set's. The message names the file."""
+    root = Path(root)
+    path = root / MANIFEST_FILE
+    if not path.is_file():
+        return None
+    obj = _read_json(path, "manifest")
+    fmt = obj.get("format")
+    if not str(fmt).startswith(MANIFEST_PREFIX):
+        return (f"{path}: not a crowdsim-generate manifest (format {fmt!r}), so the recordings in {root} cannot "
+                f"be checked against it; move it out of the folder to read it as a plain DROW data set")
+    keep = set(splits)
+    bare = [e for e in _entries(obj, path) if e["split"] in keep and not isinstance(e.get("files"), dict)]
+    if bare:
+        return (f"{path}: lists {bare[0]['split']}/{bare[0]['name']}"
+                + (f" and {len(bare) - 1} more recording(s)" if len(bare) > 1 else "")
+                + " without checksums ('files'), so it cannot tell this folder's recordings from another data "
+                  "set's (an older crowdsim-generate wrote it, or it was edited); run the crowdsim-generate "
+                  "command that made the data set again: it writes them")
+    return None
+
+
 def _unfinished(root: Path, plan: dict[str, Any], splits: Iterable[str] | None) -> DatasetError:
     keep = None if splits is None else set(splits)
     where = "" if keep is None else f" of the {' and '.join(sorted(keep))} split{'s' if len(keep) > 1 else ''}"
@@ -164,15 +211,37 @@ def _unfinished(root: Path, plan: dict[str, Any], splits: Iterable[str] | None) 
 
 
 def check_dataset(root: str | os.PathLike, splits: Iterable[str]) -> None:
-    """Refuse to read ``splits`` of a generated data set that is unfinished, incomplete or altered.
+    """Refuse to read ``splits`` of a generated data set that is unfinished, incomplete or altered, that holds
+    a recording its manifest does not list, or whose manifest cannot vouch for it (:func:`manifest_problem`;
+    another data set's manifest matches none of the recordings it lists).
 
     A folder without crowdsim-generate metadata (e.g. the real DROW data) passes unchecked.
 
     Raises:
         DatasetError: naming the recordings and files, and how to rebuild them.
     """
+    splits = list(splits)
+    why = manifest_problem(root, splits)
+    if why is not None:
+        raise DatasetError(why)
+    extra = unlisted_recordings(root, splits)
+    if extra:
+        raise DatasetError(f"{root}: {extra[0][0]}/{extra[0][1]}.bag.csv"
+                           + (f" and {len(extra) - 1} more recording(s) are" if len(extra) > 1 else " is")
+                           + f" not listed in its {MANIFEST_FILE} (crowdsim-generate did not write it there): move it "
+                           "out, or generate a data set that holds it; only what the manifest lists is read")
+    root = Path(root)
     problems = dataset_problems(root, splits)
     if problems:
         shown = "; ".join(map(str, problems[:3])) + (f"; ... ({len(problems)} in all)" if len(problems) > 3 else "")
-        raise DatasetError(f"{root}: {len(problems)} recording(s) are missing or damaged ({shown}); run the "
-                           "crowdsim-generate command that made the data set again: it re-simulates them")
+        keep = set(splits)
+        listed = sum(e["split"] in keep for e in _entries(read_metadata(root)[1], root / MANIFEST_FILE))
+        if len(problems) == listed > 1 and all("differs" in p.why for p in problems):
+            # nothing the manifest lists is what it says: most likely not this folder's manifest
+            raise DatasetError(f"{root / MANIFEST_FILE}: matches none of the {listed} recordings it lists in the "
+                               f"{' and '.join(sorted(keep))} split(s) (every one's SHA-256 differs, e.g. {problems[0]}): "
+                               "it is another data set's manifest, or every recording was altered; put the data "
+                               "set's own manifest back, or generate the data set again")
+        raise DatasetError(f"{root}: {len(problems)} recording(s) are missing or damaged ({shown}) against "
+                           f"{root / MANIFEST_FILE}; run the crowdsim-generate command that made the data set again: "
+                           "it re-simulates them")

@@ -16,7 +16,10 @@ its phase's previous scans as context, as a deployed detector would run.
 Results: AP0.3, AP0.5, peak-F1 and EER (those two at 0.5 m, as in the paper) per recording and
 overall (:mod:`detector.eval.evaluation`), printed as a table, written to ``OUT/results.json`` with the
 precision-recall curves in ``OUT/curves.npz``, and plotted like the paper's Fig. 3 in
-``OUT/pr_curve.png`` (0.5 m solid, 0.3 m dashed).
+``OUT/pr_curve.png`` (0.5 m solid, 0.3 m dashed). ``--out`` is checked before the work: never the data set's
+folder or inside it, never the checkpoint; an earlier run's three files there are replaced only with ``--force``,
+and a file of the same name that crowdsim-eval did not write never is. A run that fails leaves ``--out`` as it
+found it.
 
 ``--tune-postprocess`` searches the DROW voting parameters (bin size, blur sigma, vote radius,
 minimum score) with Optuna's seeded TPE sampler on the validation split (``--tune-split``),
@@ -29,6 +32,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import os
+import re
 import sys
 import time
 from pathlib import Path
@@ -37,7 +42,8 @@ from typing import Any, Sequence
 import numpy as np
 
 from detector.eval.evaluation import EvalResult, evaluate_frames
-from detector.eval.streaming import RecordingPredictions, StreamTiming, detect_recordings, predict_split
+from detector.eval.scored import ScoredRecording, read_scored
+from detector.eval.streaming import RecordingPredictions, StreamTiming, detect_recordings, predict_recordings
 from detector.data.jsonio import write_json_atomic
 from detector.nets.postprocess import PostprocessConfig
 
@@ -61,7 +67,7 @@ def score_predictions(preds: Sequence[RecordingPredictions], detector, config: P
         frames = []
         for sp in rp.scans:
             xy, cls, _ = detector.postprocess_predictions(sp.scan, sp.pred_cls, sp.pred_reg, config)
-            frames.append((xy, cls, sp.persons))
+            frames.append((xy, cls, sp.persons, sp.ignore))
         per_rec[rp.name] = frames
     overall = evaluate_frames([f for frames in per_rec.values() for f in frames], radii)
     return overall, {name: evaluate_frames(frames, radii) for name, frames in per_rec.items()}
@@ -157,7 +163,7 @@ def plot_pr(overall: EvalResult, path: Path, label: str) -> None:
     ax.grid(True, linewidth=0.3)
     ax.legend(loc="lower left", fontsize=8)
     fig.tight_layout()
-    fig.savefig(path)
+    fig.savefig(path, format="png", metadata={"Software": PROG})    # how a later --force tells it is ours
     plt.close(fig)
 
 
@@ -166,6 +172,19 @@ def plot_pr(overall: EvalResult, path: Path, label: str) -> None:
 
 
 PROG = "crowdsim-eval"
+#: the largest value of each size-like option, checked before the work (the message gives it)
+LIMITS = {
+    "--stride": 1_000,          # 80 s between the scans of a DROW stream
+    "--context": 1_000,         # scans per fresh sequence: each annotated scan costs this many network calls
+    "--burn-in": 1_000_000,     # rows: crowdsim-generate's longest recording
+    "--min-beams": 100_000,     # beams on one person: more than any scanner has
+    "--trials": 100_000,
+    "--seed": 2**32 - 1,        # the tuner's numpy seed
+    "--num-scans": 100,         # DROW's T (the paper's: 5)
+    "--window-size": 1_001,     # DR-SPAAM's attention window, in cutouts
+}
+#: the ``"format"`` of ``results.json``: how a later run tells an earlier run's file (``--force``) from a user's
+FORMAT = f"{PROG}/1"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -187,7 +206,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--context", type=int, default=None,
                    help="scans per fresh sequence, the scored one included; 0: stream whole recordings "
                         "(default: 10 DR-SPAAM, T for DROW, 1 DROW3)")
+    p.add_argument("--burn-in", type=int, default=0,
+                   help="annotated scans in each recording's first N rows are streamed but not scored (crowdsim-bench "
+                        "burns in 4 x its largest stride: pass the same N, with --context 0, to get its AP)")
+    p.add_argument("--min-beams", type=int, default=None,
+                   help="persons hit by fewer beams are don't-care, from the crowdsim label sidecars (default: 3 "
+                        "where every recording has one, as crowdsim-bench; 0 otherwise, e.g. real DROW: everyone "
+                        "counts)")
     p.add_argument("--out", required=True, help="output folder (results.json, curves.npz, pr_curve.png)")
+    p.add_argument("--force", action="store_true",
+                   help="replace an earlier crowdsim-eval run's results in --out (never files it did not write)")
     p.add_argument("--postprocess", choices=["nms", "voting"], default="nms", help="grouping (when not tuned)")
     p.add_argument("--tune-postprocess", action="store_true", help="tune the voting on --tune-split with Optuna")
     p.add_argument("--tune-split", default="val", help="the split the voting is tuned on")
@@ -214,7 +242,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     Raises:
         ValueError (UsageError, DatasetError): naming the option or the file and the value.
     """
-    from detector.cli import UsageError, check_input_file, check_int, check_output_dir
+    from detector.cli import (UsageError, check_input_file, check_int, check_not_input, check_output_dir,
+                              check_replaceable)
     from detector.runtime.modelfile import canonical_model_name
     from detector.runtime.detector import parse_device
     from detector.data.drow import list_recordings
@@ -232,14 +261,17 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         a.model = canonical_model_name(a.model)
     except ValueError as e:
         raise UsageError(f"--model = {a.model!r}: {e}") from None
-    check_int("--stride", a.stride, lo=1)
-    check_int("--trials", a.trials, lo=1)
-    check_int("--seed", a.seed, lo=0)
+    check_int("--stride", a.stride, lo=1, hi=LIMITS["--stride"])
+    check_int("--burn-in", a.burn_in, lo=0, hi=LIMITS["--burn-in"])
+    if a.min_beams is not None:
+        check_int("--min-beams", a.min_beams, lo=0, hi=LIMITS["--min-beams"])
+    check_int("--trials", a.trials, lo=1, hi=LIMITS["--trials"])
+    check_int("--seed", a.seed, lo=0, hi=LIMITS["--seed"])
     for opt, v in (("--num-scans", a.num_scans), ("--window-size", a.window_size)):
         if v is not None:
-            check_int(opt, v, lo=1)
+            check_int(opt, v, lo=1, hi=LIMITS[opt])
     if a.context is not None:
-        check_int("--context", a.context, lo=0)
+        check_int("--context", a.context, lo=0, hi=LIMITS["--context"])
     try:
         parse_device(a.device)
     except ValueError as e:
@@ -266,22 +298,59 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         if not (root / split).is_dir() or not list_recordings(root / split):
             raise UsageError(f"{opt} = {split!r}: no recordings (*.bag.csv) in {root / split}")
     check_output_dir("--out", a.out)
+    check_not_input("--out", a.out, [a.ckpt] if a.ckpt is not None else [], folders=[root])
+    for name, ours in _output_files().items():
+        f = Path(a.out) / name
+        check_not_input("--out", f, [a.ckpt] if a.ckpt is not None else [])
+        check_replaceable("--out", f, force=a.force, ours=ours, prog=PROG)
     return a
 
 
+def _ours_npz(p: Path) -> bool:
+    """``curves.npz`` as :func:`_write_outputs` writes it: precision, recall and threshold arrays per radius."""
+    with np.load(p, allow_pickle=False) as z:
+        names = set(z.files)
+    return bool(names) and all(re.fullmatch(r"r\d+_(precisions|recalls|thresholds)", n) for n in names)
+
+
+def _ours_png(p: Path) -> bool:
+    """``pr_curve.png`` as :func:`plot_pr` writes it: a PNG whose ``Software`` text names crowdsim-eval."""
+    from PIL import Image
+
+    with Image.open(p) as im:
+        return im.format == "PNG" and str(im.info.get("Software", "")).startswith(PROG)
+
+
+def _output_files() -> dict[str, Any]:
+    """The files of ``--out``, each with how to tell an earlier run's (replaced with ``--force``) from a user's."""
+    from detector.cli import json_written_by
+
+    return {"results.json": json_written_by(PROG), "curves.npz": _ours_npz, "pr_curve.png": _ours_png}
+
+
 def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
-    """``crowdsim-eval`` as a function; returns the JSON dict it writes."""
-    from detector.cli import torch_summary
-    from detector.runtime.detector import Detector
-    from detector.data.drow import laser_phi, list_recordings, read_recording
+    """``crowdsim-eval`` as a function; returns the JSON dict it writes. A failure (Ctrl-C included) removes
+    what it started writing in ``--out`` (and the folder, if it made it)."""
+    from detector.cli import Outputs
 
     a = parse_args(argv)
+    with Outputs() as made:
+        made.probe("--out", Path(a.out) / "results.json")     # a folder that cannot take the files: before the work
+        return _evaluate(a, made)
+
+
+def _evaluate(a: argparse.Namespace, made) -> dict[str, Any]:
+    """:func:`run` once the options are checked and ``--out`` is probed."""
+    from detector.cli import torch_summary
+    from detector.runtime.detector import Detector
+    from detector.data.drow import laser_phi, list_recordings
+
     model = a.model
     root, out = Path(a.data_dir), Path(a.out)
-    paths = list_recordings(root / a.split)
+    recs, min_beams = _scored_recordings(a, list_recordings(root / a.split), a.split)
     if a.detector is not None:
-        return _run_protocol(a, root, out, paths)
-    num_beams = read_recording(paths[0]).num_beams
+        return _run_protocol(a, root, out, recs, min_beams, made)
+    num_beams = recs[0].scans.shape[1]
     det = Detector(a.ckpt, model=model, num_scans=a.num_scans, window_size=a.window_size, device=a.device,
                    beam_angles=laser_phi(num_beams), precision=a.precision)
     context = a.context if a.context is not None else DEFAULT_CONTEXT.get(model, det.num_scans)
@@ -289,19 +358,21 @@ def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
     t0 = time.perf_counter()
     precision = str(det.dtype).replace("torch.", "")
     print(f"{PROG}: {det.name} ({Path(a.ckpt).name}) in {precision} on {torch_summary(det.device)}; "
-          f"{root / a.split}: {len(paths)} recordings; stride {a.stride}, context {context}, "
+          f"{root / a.split}: {len(recs)} recordings; stride {a.stride}, context {context}, burn-in {a.burn_in}, "
+          f"{_rule(min_beams)}, "
           f"{'voting tuned on ' + a.tune_split if a.tune_postprocess else a.postprocess}", flush=True)
 
     config = PostprocessConfig(method=a.postprocess)
     tuning = None
     if a.tune_postprocess:
-        val_preds = predict_split(det, root, a.tune_split, a.stride, context, progress)
+        val_recs = _scored_recordings(a, list_recordings(root / a.tune_split), a.tune_split)[0]
+        val_preds = predict_recordings(det, val_recs, a.stride, context, progress, a.tune_split)
         config, tuning = tune_voting(val_preds, det, a.trials, seed=a.seed)
         tuning["split"] = a.tune_split
         print(f"tuned voting on {a.tune_split} ({tuning['trials']} trials): AP0.5 {100 * tuning['best_ap_0_5']:.1f} "
               f"(default voting {100 * tuning['default_voting_ap_0_5']:.1f}) with {tuning['best_params']}")
 
-    preds = predict_split(det, root, a.split, a.stride, context, progress)
+    preds = predict_recordings(det, recs, a.stride, context, progress, a.split)
     overall, per_rec = score_predictions(preds, det, config)
     counts = {rp.name: len(rp.scans) for rp in preds}
     table = format_table(overall, per_rec, counts)
@@ -309,8 +380,9 @@ def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
     print(table)
 
     result = {
-        "model": model, "ckpt": str(a.ckpt), "data_dir": str(root), "split": a.split, "stride": a.stride,
-        "context": context, "num_scans": det.num_scans, "window_size": det.window_size,
+        "format": FORMAT, "model": model, "ckpt": str(a.ckpt), "data_dir": str(root), "split": a.split, "stride": a.stride,
+        "context": context, "burn_in": a.burn_in, "min_beams": min_beams,
+        "num_scans": det.num_scans, "window_size": det.window_size,
         "precision": precision, "device": str(det.device),
         "postprocess": dataclasses.asdict(config), "tuning": tuning,
         "num_recordings": len(preds), "num_annotated_scans": sum(counts.values()),
@@ -318,7 +390,7 @@ def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "recordings": {n: {"num_annotated_scans": counts[n], **r.to_dict()} for n, r in per_rec.items()},
         "seconds": time.perf_counter() - t0,
     }
-    _write_outputs(out, result, overall, model)
+    _write_outputs(out, result, overall, model, made)
     return result
 
 
@@ -326,9 +398,37 @@ class _DetectorFailed(Exception):
     """The --detector could not be built or failed on a scan (exit status 1, not a usage error)."""
 
 
-def _run_protocol(a, root: Path, out: Path, paths: list) -> dict[str, Any]:
+def _rule(min_beams: int) -> str:
+    return f"persons hit by fewer than {min_beams} beams don't care" if min_beams else "every person counts"
+
+
+def _scored_recordings(a, paths: list, split: str) -> tuple[list[ScoredRecording], int]:
+    """The split's recordings with what a score counts (:mod:`detector.eval.scored`: ``--burn-in``, and
+    ``--min-beams``' don't-care persons), and the ``--min-beams`` rule applied.
+
+    Raises:
+        UsageError: ``--min-beams`` > 0 on recordings without the crowdsim label sidecar's beam counts.
+    """
+    from detector.cli import UsageError
+    from detector.eval.evaluation import DEFAULT_MIN_BEAMS
+    from detector.eval.scored import dont_care
+
+    recs = read_scored(paths, burn_in=a.burn_in)
+    missing = [r.name for r in recs if r.beams is None]
+    min_beams = a.min_beams if a.min_beams is not None else (0 if missing else DEFAULT_MIN_BEAMS)
+    if min_beams and missing:
+        raise UsageError(f"--min-beams = {min_beams}: {split}/{missing[0]}.bag has no crowdsim label sidecar with "
+                         f"beam counts ({len(missing)} of {len(recs)} recordings); --min-beams 0 counts everyone")
+    if not any(len(r.rows) for r in recs):
+        raise UsageError(f"--burn-in = {a.burn_in}: no annotated scan of {split} is left to score")
+    recs = [dataclasses.replace(r, ignore=[dont_care(b, len(p), min_beams) for b, p in zip(r.beams, r.persons)])
+            if min_beams else r for r in recs]
+    return recs, min_beams
+
+
+def _run_protocol(a, root: Path, out: Path, recs: list, min_beams: int, made) -> dict[str, Any]:
     """``crowdsim-eval --detector``: any :mod:`detector.runtime.protocol` detector, its detections scored directly."""
-    from detector.data.drow import laser_phi, read_recording
+    from detector.data.drow import laser_phi
     from detector.runtime.protocol import DetectorError, DetectorSpec, parse_detector_arg, parse_detector_option, resolve
 
     name, target = parse_detector_option(a.detector)
@@ -339,7 +439,6 @@ def _run_protocol(a, root: Path, out: Path, paths: list) -> dict[str, Any]:
         if n != name:
             raise ValueError(f"--detector-arg {text!r}: the detector is named {name!r}")
         kwargs[key] = value
-    recs = [read_recording(p) for p in paths]
     spec = DetectorSpec(name, target, kwargs)
     network = target in ("DR-SPAAM", "DROW3", "DROW") or target.startswith("ckpt:")
     extra = {"precision": a.precision, "device": a.device} if network else {}
@@ -348,41 +447,53 @@ def _run_protocol(a, root: Path, out: Path, paths: list) -> dict[str, Any]:
     t0 = time.perf_counter()
     timing = StreamTiming()
     try:
-        det = spec.build(laser_phi(recs[0].num_beams), _scan_period(recs[0]), **extra)
+        det = spec.build(laser_phi(recs[0].scans.shape[1]), _scan_period(recs[0]), **extra)
         # default context: DROW's own T, else the paper's 10 scans (enough for any temporal detector)
         context = a.context if a.context is not None else DEFAULT_CONTEXT.get(target, getattr(det.det, "num_scans", 10))
         dets = detect_recordings(det, recs, a.stride, context, timing=timing)
     except DetectorError as e:
         raise _DetectorFailed(str(e)) from e
-    per_rec = {rec.name: evaluate_frames([(xy, sc, rec.persons[i]) for i, (xy, sc) in enumerate(d)])
+    per_rec = {rec.name: evaluate_frames([(xy, sc, rec.persons[i], rec.ignore[i]) for i, (xy, sc) in enumerate(d)])
                for rec, d in zip(recs, dets)}
-    overall = evaluate_frames([(xy, sc, rec.persons[i]) for rec, d in zip(recs, dets) for i, (xy, sc) in enumerate(d)])
+    overall = evaluate_frames([(xy, sc, rec.persons[i], rec.ignore[i]) for rec, d in zip(recs, dets)
+                               for i, (xy, sc) in enumerate(d)])
     counts = {rec.name: len(d) for rec, d in zip(recs, dets)}
-    print(f"{name} ({resolve(target)}) on {root / a.split}: stride {a.stride}, context {context}")
+    print(f"{name} ({resolve(target)}) on {root / a.split}: stride {a.stride}, context {context}, burn-in "
+          f"{a.burn_in}, {_rule(min_beams)}")
     print(format_table(overall, per_rec, counts))
     result = {
-        "model": name, "detector": resolve(target), "detector_args": kwargs, "ckpt": None, "data_dir": str(root),
-        "split": a.split, "stride": a.stride, "context": context,
+        "format": FORMAT, "model": name, "detector": resolve(target), "detector_args": kwargs, "ckpt": None, "data_dir": str(root),
+        "split": a.split, "stride": a.stride, "context": context, "burn_in": a.burn_in, "min_beams": min_beams,
         "num_recordings": len(recs), "num_annotated_scans": sum(counts.values()),
         "fps": timing.calls / timing.seconds if timing.seconds > 0 else None,
         "overall": overall.to_dict(),
         "recordings": {n: {"num_annotated_scans": counts[n], **r.to_dict()} for n, r in per_rec.items()},
         "seconds": time.perf_counter() - t0,
     }
-    _write_outputs(out, result, overall, name)
+    _write_outputs(out, result, overall, name, made)
     return result
 
 
-def _write_outputs(out: Path, result: dict[str, Any], overall: EvalResult, label: str) -> None:
-    out.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(out / "results.json", result)
+def _write_outputs(out: Path, result: dict[str, Any], overall: EvalResult, label: str, made) -> None:
+    """The three files, each written to a temporary and renamed (so a replaced file is the old or the new one),
+    ``results.json`` last; ``made`` (:class:`detector.cli.Outputs`) removes the new ones if this fails."""
+    made.folder(out)
     curves = {}
     for r in overall.results:
         tag = f"r{r.radius:g}".replace(".", "")
         curves.update({f"{tag}_precisions": r.curve.precisions, f"{tag}_recalls": r.curve.recalls,
                        f"{tag}_thresholds": r.curve.thresholds})
-    np.savez_compressed(out / "curves.npz", **curves)
-    plot_pr(overall, out / "pr_curve.png", label)
+    tmps = {name: out / f".{name}.{os.getpid()}.tmp" for name in ("curves.npz", "pr_curve.png")}
+    try:
+        with open(tmps["curves.npz"], "wb") as f:
+            np.savez_compressed(f, **curves)
+        plot_pr(overall, tmps["pr_curve.png"], label)
+        for name, tmp in tmps.items():
+            os.replace(tmp, made.add(out / name))
+        write_json_atomic(made.add(out / "results.json"), result)
+    finally:
+        for tmp in tmps.values():
+            tmp.unlink(missing_ok=True)
     print(f"wrote {out / 'results.json'}, {out / 'curves.npz'}, {out / 'pr_curve.png'}")
 
 

@@ -18,9 +18,11 @@ from typing import Any, Callable, Protocol, Sequence
 import numpy as np
 
 from detector.nets.postprocess import PostprocessConfig
+from detector.runtime.protocol import is_stateless
 
 __all__ = ["ScanPrediction", "RecordingPredictions", "context_rows", "AnnotatedRecording", "PredictingDetector",
-           "stream_plan", "predict_recording", "StreamTiming", "detect_recordings", "scans_fed", "predict_split"]
+           "stream_plan", "predict_recording", "StreamTiming", "detect_recordings", "scans_fed", "predict_split",
+           "predict_recordings"]
 
 
 @dataclass(frozen=True)
@@ -33,6 +35,7 @@ class ScanPrediction:
     pred_cls: np.ndarray
     pred_reg: np.ndarray
     persons: np.ndarray
+    ignore: np.ndarray | None = None      # (k,) bool: don't-care persons (detector.eval.scored), None: all count
 
 
 @dataclass(frozen=True)
@@ -113,8 +116,10 @@ def predict_recording(detector: PredictingDetector, rec: AnnotatedRecording, str
                 detector.observe(rec.scans[row])
                 continue
             pred = detector.predict(rec.scans[row])
+            ignore = getattr(rec, "ignore", None)
             out[a] = ScanPrediction(row=row, seq=int(rec.seqs[row]), scan=detector.check_scan(rec.scans[row]),
-                                    pred_cls=pred[0], pred_reg=pred[1], persons=np.array(rec.persons[a]))
+                                    pred_cls=pred[0], pred_reg=pred[1], persons=np.array(rec.persons[a]),
+                                    ignore=None if ignore is None else np.asarray(ignore[a], bool))
     return RecordingPredictions(rec.name, tuple(out[a] for a in range(len(rec.annotation_index()))))
 
 
@@ -133,14 +138,20 @@ def detect_recordings(detector, recs: Sequence[AnnotatedRecording], stride: int 
     """Detections ``(xy (K, 2), scores (K,))`` of any :class:`detector.runtime.protocol.PersonDetector` on the annotated
     scans of each recording, fed as :func:`stream_plan`'s streams.
 
-    One stream at a time (``reset``, ``observe``, ``__call__``), or, when the detector has the batched
+    A stateless detector (``stateless = True``, :func:`is_stateless`) is fed only the scored scans. Otherwise one
+    stream at a time (``reset``, ``observe``, ``__call__``), or, when the detector has the batched
     ``detect_streams`` (:class:`detector.runtime.protocol.StreamBatcher`), up to ``max_slots`` streams in lockstep,
     one scan of each per call. Outputs are taken as the detector gives them: wrap a plug-in in
     :class:`detector.runtime.protocol.CheckedDetector` first. ``tick(n)``: called with the scans fed.
     """
     timing = StreamTiming() if timing is None else timing
     tick = tick or (lambda n: None)
-    plans = [(i, stream) for i, rec in enumerate(recs) for stream in stream_plan(rec, stride, context)]
+    if is_stateless(detector):
+        # its detections depend on the scored scan alone: it is fed those only, in one stream a recording, at
+        # any stride or context (crowdsim-eval and crowdsim-bench alike)
+        plans = [(i, [(int(r), a) for a, r in enumerate(rec.annotation_index())]) for i, rec in enumerate(recs)]
+    else:
+        plans = [(i, stream) for i, rec in enumerate(recs) for stream in stream_plan(rec, stride, context)]
     out: list[list] = [[None] * len(rec.annotation_index()) for rec in recs]
     clock = time.perf_counter
     if callable(getattr(detector, "detect_streams", None)) and getattr(detector, "batched", True):
@@ -237,16 +248,21 @@ def predict_split(detector, root: str | Path, split: str, stride: int = 1, conte
 
     Every recording is read (and so checked) before the detector runs; the progress bar counts scans.
     """
-    from tqdm import tqdm
-
     from detector.data.drow import list_recordings, read_recording
 
     paths = list_recordings(Path(root) / split)
     if not paths:
         raise ValueError(f"no recordings (*.bag.csv) in {Path(root) / split}")
-    recs = [read_recording(p) for p in paths]
+    return predict_recordings(detector, [read_recording(p) for p in paths], stride, context, progress, split)
+
+
+def predict_recordings(detector, recs: Sequence[AnnotatedRecording], stride: int = 1, context: int = 1,
+                       progress: bool = True, desc: str = "") -> list[RecordingPredictions]:
+    """:func:`predict_recording` over ``recs`` (read and checked already); the progress bar counts scans."""
+    from tqdm import tqdm
+
     preds = []
-    with tqdm(total=sum(scans_fed(r, stride, context) for r in recs), desc=split, unit="scan",
+    with tqdm(total=sum(scans_fed(r, stride, context) for r in recs), desc=desc, unit="scan",
               disable=not progress, leave=False, file=sys.stderr) as bar:
         det = _Ticking(detector, bar.update)
         for rec in recs:
