@@ -455,12 +455,12 @@ def test_generate_ctrl_c_with_two_workers_stops_at_once(tmp_path, to):
 def test_bench_header_names_precision_device_threads_suite_and_size(suite, tmp_path, capsys):
     cache, _ = suite
     assert bench.main(["--cache", str(cache), "--out", str(tmp_path), "--no-shipped", "--ckpt", f"d={DROW3}",
-                       "--strides", "1", "--max-scans", "21", "--quiet"]) == 0
+                       "--strides", "1", "--max-scans", "5", "--quiet"]) == 0
     header = capsys.readouterr().out.splitlines()[0]
     n = bench_suite.SUITES["default"].recordings
     m = re.fullmatch(rf"crowdsim-bench: float32 on cpu, 1 torch thread; suite default v{bench_suite.SUITE_VERSION} "
-                     rf"\({n} recordings, {21 * n} scans, {n} scored, (\d+) of (\d+) persons counted; >= 3 beams\); "
-                     r"strides 1; 1 methods", header)
+                     rf"\({n} recordings, {5 * n} scans, {n} scored, (\d+) of (\d+) persons counted; >= 3 beams\); "
+                     r"strides 1; 1 methods; the first 4 scans of each recording burn-in", header)
     assert m and 0 < int(m.group(1)) < int(m.group(2)), header
 
 

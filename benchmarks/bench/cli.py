@@ -8,6 +8,9 @@
     crowdsim-bench --stride 3 --ckpt mine=runs/dr_spaam.pt  # add your own checkpoint (or .onnx model) as a row
     crowdsim-bench --stride 3 --detector mine=my_pkg.det:make --detector-arg mine:threshold=0.3   # any detector
     crowdsim-bench --list-detectors                          # built-ins and installed crowdsim.detectors plug-ins
+    crowdsim-bench --stride 3 --detections dets.parquet      # every detection and person with its exact attributes
+    crowdsim-bench --stride 3 --precision int8               # ONNX Runtime's int8 networks (about 3x faster)
+    crowdsim-bench --strides 1,3 --suite large --recordings 200 --ray   # a prefix of the large suite, on Ray
 
 What it measures (the paper's Table V, on simulated data): a scanner running at 1/s of its rate
 delivers every s-th scan. For each stride s the detectors see exactly that stream:
@@ -20,8 +23,9 @@ delivers every s-th scan. For each stride s the detectors see exactly that strea
   interleaved streams with offsets 0..s-1, which together cover every scan once, so the *same* scans
   are scored at every stride, each in the every-s-th stream that ends at it. DR-SPAAM carries its
   template along the stream, DROW3 sees single scans, DROW (T=5) the last five scans of the stream.
-  The first :data:`benchmarks.bench.suite.BURN_IN` scans of each recording are streamed but never scored,
-  at any stride, so that up to stride 5 every scored scan has its full context.
+  Each recording is burned in once, at the largest stride run: its first ``4 x max(strides)`` scans
+  (:func:`benchmarks.bench.suite.burn_in_for`) are streamed but never scored, at any stride, so that every
+  scored scan has four earlier scans in its stream at every stride; every scan after them is scored.
 * the real DROW test split (``--drow-dir``) is annotated sparsely, so each annotated scan is scored
   with the scans before it at stride s as its context (:data:`detector.eval.cli.DEFAULT_CONTEXT` scans,
   or DROW's own T: enough to fill DROW's buffer and to warm DR-SPAAM's template), as the paper did.
@@ -40,14 +44,29 @@ scans per second of detector time (the whole call: cutout, network, post-process
 scans are not timed. A detector that fails (import, factory, a wrong or non-finite output, an exception) is
 reported in one line, its rows are marked ``"status": "failed"`` and the exit status is 1.
 
-Outputs in ``--out``: ``results.json``, ``results.csv``, ``pr_stride<s>.png`` (precision-recall at
-0.5 m, one curve per method), and with ``--rerun FILE.rrd`` a recording of the scans, the ground truth
-and every method's detections.
+Where and why (:mod:`benchmarks.bench.breakdown`): for every result, recall at the method's peak-F1 threshold
+and AP0.5 by bins of the simulator's exact truth (distance, beams, occlusion, speed and activity, company,
+the motion between two scans of the stream at that stride, the robot's motion), with intervals on the same
+resamples, and the false positives by what the beams around them hit; a summary of the bins where the
+methods differ most is printed, everything is in ``results.json`` and ``breakdown.csv``, and ``--detections
+FILE.parquet`` writes every scored detection and person with these attributes.
+
+Outputs in ``--out``: ``results.json``, ``results.csv``, ``breakdown.csv``, ``pr_stride<s>.png``
+(precision-recall at 0.5 m, one curve per method), ``recall_by_distance.png`` and ``recall_by_motion.png``
+(one line per method and stride, with intervals), and with ``--rerun FILE.rrd`` a recording of the scans,
+the ground truth and every method's detections.
+
+``--backend onnxruntime`` runs the network rows with ONNX Runtime (float32), ``--precision int8`` its int8
+models (calibrated on a small data set of their own), rows marked ``[onnx]`` / ``[int8]``. ``--ray
+[ADDRESS]`` shards the detectors' work over a Ray cluster (:mod:`benchmarks.bench.cluster`); the merged
+results equal a local run's.
 
 The modules, each importing only those above it: :mod:`benchmarks.bench.suite` (the suites and the
 recordings they stream), :mod:`benchmarks.bench.methods` (the rows and their detections),
-:mod:`benchmarks.bench.scoring` (ground truth, scores, intervals), :mod:`benchmarks.bench.outputs` (the
-printout and the files) and this one (the command line, and the run: :func:`_run`).
+:mod:`benchmarks.bench.cluster` (the same detections on Ray), :mod:`benchmarks.bench.scoring` (ground truth,
+scores, intervals), :mod:`benchmarks.bench.breakdown` (the scores by the exact truth),
+:mod:`benchmarks.bench.outputs` (the printout and the files) and this one (the command line, and the run:
+:func:`_run`).
 """
 from __future__ import annotations
 
@@ -60,13 +79,17 @@ from typing import Sequence
 
 from tqdm import tqdm
 
-from benchmarks.bench.methods import (Method, checkpoint_row_name, default_methods, drow_context, list_detectors,
-                                      method_from_checkpoint, methods_from_options, run_method, scans_fed)
-from benchmarks.bench.outputs import (format_differences, format_table, format_times, header, plot_path, plot_pr,
-                                      record_rerun, result_row, results_info, row_label, side_by_side, write_results)
+from benchmarks.bench.methods import (BACKENDS, CALIBRATION_SCANS, PRECISIONS, Method, checkpoint_row_name,
+                                      default_methods, drow_context, list_detectors, method_from_checkpoint,
+                                      methods_from_options, onnx_method, run_method, scans_fed)
+from benchmarks.bench.outputs import (breakdown_plot_path, breakdown_row, format_breakdown, format_differences,
+                                      format_table, format_times, fp_rows, header, plot_breakdown, plot_path, plot_pr,
+                                      record_rerun, result_row, results_info, row_label, side_by_side,
+                                      write_breakdown_csv, write_detections, write_results)
 from benchmarks.bench.scoring import Dataset, Result, bootstrap_samples, paired_differences, score, score_intervals
-from benchmarks.bench.suite import (BURN_IN, DEFAULT_SUITE, MIN_RECORDINGS, PROG, SUITES, Suite, default_cache_dir,
-                                    load_sequences, note, open_suite, suite_sequences)
+from benchmarks.bench.suite import (BURN_IN_PER_STRIDE, DEFAULT_SUITE, MIN_RECORDINGS, PROG, SUITES, Suite,
+                                    burn_in_for, default_cache_dir, first_recordings, load_sequences, note,
+                                    open_suite, suite_sequences)
 from crowdsim.sensor.scanner import get_scanner
 from detector.cli import (ArgumentParser, UsageError, check_int, check_output_dir, check_output_file, parse_int_list,
                           run_main)
@@ -115,20 +138,41 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--methods", dest="methods_text", metavar="METHODS", default=None,
                    help="comma-separated subset of the shipped detectors: DR-SPAAM,DROW3,DROW,legs")
     p.add_argument("--no-shipped", action="store_true", help="run only the --ckpt / --detector rows")
-    p.add_argument("--precision", choices=("float32", "bfloat16"), default="float32",
+    p.add_argument("--precision", choices=PRECISIONS, default="float32",
                    help="the networks' arithmetic; bfloat16 rows are marked [bf16] and differ from float32's by a "
-                        "few tenths of a point (fast only with bf16 units: AMX / AVX512-BF16, or a GPU)")
+                        "few tenths of a point (fast only with bf16 units: AMX / AVX512-BF16, or a GPU); int8 rows "
+                        "(marked [int8]) run ONNX Runtime's statically quantized networks, calibrated on "
+                        f"{CALIBRATION_SCANS} scans of a small generated data set of their own, about 3x faster on "
+                        "CPUs with VNNI for a few tenths of AP")
+    p.add_argument("--backend", choices=BACKENDS, default=None,
+                   help="what runs the networks: torch, or ONNX Runtime on the CPU (each checkpoint exported once "
+                        "into --cache; rows marked [onnx]). Default: torch; onnxruntime with --precision int8")
     p.add_argument("--device", default="cpu", help="torch device: cpu or cuda")
     p.add_argument("--rerun", type=Path, default=None, metavar="FILE.rrd", help="record scans, truth and detections")
-    p.add_argument("--burn-in", type=int, default=BURN_IN,
+    p.add_argument("--burn-in", type=int, default=None,
                    help="the suite (built-in or a folder): the first scans of each recording are streamed but "
-                        "not scored")
+                        f"not scored, the same at every stride (default: {BURN_IN_PER_STRIDE} x the largest stride, "
+                        "so that every scored scan has four earlier scans in its stream at every stride)")
+    p.add_argument("--recordings", type=int, default=None, metavar="N",
+                   help="score only the suite's first N recordings (a built-in suite's are the same files as the "
+                        "whole suite's first N: reproducible prefixes of --suite large)")
+    p.add_argument("--detections", type=Path, default=None, metavar="FILE.parquet",
+                   help="write every scored detection and every ground-truth person with the breakdowns' "
+                        "attributes (distance, beams, occlusion, speed, motion between scans, ...) to a Parquet "
+                        "file, one row each, for every method and stride")
     p.add_argument("--max-scans", type=int, default=None,
                    help="use only the first N scans of each sequence (quick smoke runs; not the benchmark)")
     p.add_argument("--bootstrap", type=int, default=1000, metavar="N",
                    help="resamples of the recordings for the 95 %% intervals of every score and of the paired "
                         "differences (0: none)")
     p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap resamples (the same intervals every run)")
+    p.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
+                   help="shard the detectors' work (recordings x methods x strides) over a Ray cluster: ADDRESS of "
+                        "a running one (e.g. ray://head:10001 or auto), or none to start a local one; each task "
+                        "pins torch to --threads, with --device cuda one GPU each; the results equal a local run's")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch threads of the networks (here and in every --ray task; default: torch's own, this "
+                        "machine's cores)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
 
@@ -149,6 +193,11 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     if args.list_detectors:                  # nothing else is checked: the list is printed and that is all
         return args
     args.strides = _parse_strides(args)
+    if args.burn_in is None:
+        args.burn_in = burn_in_for(args.strides)
+    if args.recordings is not None:
+        check_int("--recordings", args.recordings, lo=1)
+    _set_threads(args)
     for opt in ("min_beams", "bootstrap", "seed", "burn_in"):
         check_int("--" + opt.replace("_", "-"), getattr(args, opt), lo=0)
     if args.max_scans is not None:
@@ -162,18 +211,55 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         raise UsageError(f"--drow-dir = {str(args.drow_dir)!r}: no folder {args.drow_split!r} in it (--drow-split)")
     if args.no_sim and args.suite_text is not None:
         raise UsageError(f"--suite = {args.suite_text!r} with --no-sim: --no-sim skips the suite")
-    args.suite = None if args.no_sim else open_suite(DEFAULT_SUITE if args.suite_text is None else args.suite_text)
+    args.suite = None if args.no_sim else first_recordings(
+        open_suite(DEFAULT_SUITE if args.suite_text is None else args.suite_text), args.recordings)
     try:
         parse_device(args.device)
     except ValueError as e:
         raise UsageError(f"--device = {args.device!r}: {e}") from None
+    _check_backend(args)
     check_output_dir("--out", args.out)
     if args.cache is not None:
         check_output_dir("--cache", args.cache)
     if args.rerun is not None:
         check_output_file("--rerun", args.rerun, suffix=".rrd")
+    if args.detections is not None:
+        check_output_file("--detections", args.detections, suffix=".parquet")
     args.methods = _methods(args)
     return args
+
+
+def _set_threads(args) -> None:
+    """``--threads``: torch's intra-op threads here (and in every ``--ray`` task); default: torch's own count."""
+    import torch
+
+    if args.threads is None:
+        args.threads = torch.get_num_threads()
+    check_int("--threads", args.threads, lo=1, hi=1024)
+    torch.set_num_threads(args.threads)
+
+
+def _check_backend(args) -> None:
+    """``--precision int8`` runs ONNX Runtime; ONNX Runtime runs float32 or int8 on the CPU."""
+    if args.precision == "int8":
+        if args.backend == "torch":
+            raise UsageError("--precision = 'int8' with --backend = 'torch': int8 networks run on onnxruntime")
+        args.backend = "onnxruntime"
+    elif args.backend is None:
+        args.backend = "torch"
+    if args.backend == "onnxruntime":
+        if args.precision == "bfloat16":
+            raise UsageError("--precision = 'bfloat16' with --backend = 'onnxruntime': ONNX Runtime runs float32 "
+                             "or int8")
+        if args.device != "cpu":
+            raise UsageError(f"--device = {args.device!r} with --backend = 'onnxruntime': it runs on the CPU")
+        from detector.runtime.onnx import require_extra
+
+        for module in ("onnx", "onnxscript", "onnxruntime"):
+            try:
+                require_extra(module)
+            except ImportError as err:
+                raise UsageError(f"--backend = 'onnxruntime': {err}") from None
 
 
 def _parse_strides(args) -> list[int]:
@@ -235,17 +321,20 @@ def _run(args) -> int:
     t_data = time.perf_counter() - t_start
     datasets = _checked([d for d in (sim, _drow_data(args)) if d is not None], args)
     print(header(suite, datasets, min_beams=args.min_beams, strides=args.strides, num_methods=len(args.methods),
-                 precision=args.precision, device=args.device), flush=True)
+                 precision=args.precision, device=args.device, backend=args.backend, burn_in=args.burn_in), flush=True)
     results, failed = _results(args, datasets)
     scored = [r for r in results if r.ok and r.method.name not in failed]   # its method never failed
     samples = bootstrap_samples(scored, datasets, args.bootstrap, args.seed) if args.bootstrap else {}
     differences = paired_differences(scored, datasets, args.strides, samples) if args.bootstrap else []
     rows = _rows(args, suite, datasets, results, samples)
+    breakdown, det_columns = _breakdowns(args, datasets, scored)
     args.out.mkdir(parents=True, exist_ok=True)
     _print_tables(args, suite, datasets, rows, differences)
+    if breakdown:
+        print("\n" + format_breakdown(breakdown))
     wall_s = {"data": t_data, "methods": _walls(args, results), "total": time.perf_counter() - t_start}
     print("\n" + format_times(wall_s))
-    _write(args, suite, datasets, results, scored, rows, differences, failed, wall_s)
+    _write(args, suite, datasets, results, scored, rows, differences, failed, wall_s, breakdown, det_columns)
     if failed:
         note(f"{len(failed)} detector(s) failed: {', '.join(failed)} (rows marked failed)")
         return 1
@@ -294,41 +383,91 @@ def _results(args, datasets: Sequence[Dataset]) -> tuple[list[Result], dict[str,
     stateless detector (:func:`detector.runtime.protocol.is_stateless`) is run once per data set: the same
     scans are scored at every stride, so its first result stands for every stride.
     """
-    detectors, failed = _detectors(args)
-    results: list[Result] = []
-    for data in datasets:
-        once: dict[str, Result] = {}
-        for stride in args.strides:
-            for m in args.methods:
-                if m.name in failed:
-                    result = Result(data.name, stride, m, error=failed[m.name])
-                elif m.name in once:
-                    result = dataclasses.replace(once[m.name], stride=stride, wall_s=0.0)
-                else:
-                    result = _detect(detectors[m.name], m, data, stride, quiet=args.quiet)
-                    if not result.ok:
-                        failed[m.name] = result.error
-                        note(result.error)
-                    elif is_stateless(detectors[m.name]):
-                        once[m.name] = result
-                results.append(result)
+    detectors, failed, built = _detectors(args)
+    runner = None
+    if args.ray is not None:
+        from benchmarks.bench.cluster import RayRunner
+
+        runner = RayRunner(args.ray or None, args.threads, args.device)
+    try:
+        if runner is not None:                  # every shard at once: the cluster's workers stay busy
+            for data in datasets:
+                for i, stride in enumerate(args.strides):
+                    for m in args.methods:
+                        if m.name not in failed and (i == 0 or not is_stateless(detectors[m.name])):
+                            context = 0 if data.simulated else drow_context(m, detectors[m.name])
+                            runner.submit((data.name, stride, m.name), built[m.name], args.precision, args.device,
+                                          data.seqs, stride, context)
+        results = [r for data in datasets for r in _data_results(args, data, detectors, failed, runner)]
+    finally:
+        if runner is not None:
+            runner.close()
     return results, failed
 
 
-def _detectors(args) -> tuple[dict[str, CheckedDetector], dict[str, str]]:
+def _data_results(args, data: Dataset, detectors: dict, failed: dict[str, str], runner) -> list[Result]:
+    """:func:`_results` on one data set: here, or collected from the cluster's shards."""
+    results = []
+    once: dict[str, Result] = {}
+    for stride in args.strides:
+        for m in args.methods:
+            if m.name in failed:
+                result = Result(data.name, stride, m, error=failed[m.name])
+            elif m.name in once:
+                result = dataclasses.replace(once[m.name], stride=stride, wall_s=0.0)
+            else:
+                if runner is None:
+                    result = _detect(detectors[m.name], m, data, stride, quiet=args.quiet)
+                else:
+                    out = runner.get((data.name, stride, m.name))
+                    result = Result(data.name, stride, m, error=out.error) if out.error else \
+                        Result(data.name, stride, m, out.detections, score(out.detections, data.gt), out.wall_s)
+                if not result.ok:
+                    failed[m.name] = result.error
+                    note(result.error)
+                elif is_stateless(detectors[m.name]):
+                    once[m.name] = result
+            results.append(result)
+    return results
+
+
+def _detectors(args) -> tuple[dict[str, CheckedDetector], dict[str, str], dict[str, Method]]:
     """Each method's detector for the DROW scanner (the simulated suite and DROW both use the S300 as DROW
-    recorded it; the scanner spec is the one source of its beam angles and scan period), and why the others
-    could not be built."""
+    recorded it; the scanner spec is the one source of its beam angles and scan period), why the others could not
+    be built, and the rows as built (``--backend onnxruntime``: the exported model's)."""
     scanner = get_scanner("drow")
     beam_angles = scanner.beam_angles()
-    detectors, failed = {}, {}
+    detectors, failed, built = {}, {}, {}
+    calibration = None
     for m in args.methods:
         try:
+            if args.backend == "onnxruntime" and m.model is not None:
+                calibration = calibration or _calibration(args)
+                m = onnx_method(m, args.precision, args.cache or default_cache_dir(), calibration)
             detectors[m.name] = m.build(args.precision, args.device, beam_angles, scanner.scan_period)
+            built[m.name] = m
         except DetectorError as e:
             failed[m.name] = str(e)
             note(str(e))
-    return detectors, failed
+    return detectors, failed, built
+
+
+def _calibration(args):
+    """``--precision int8``'s calibration streams, read once when first needed: :data:`CALIBRATION_SCANS` scans of
+    the calibration data set (:data:`benchmarks.bench.suite.CALIBRATION_SUITE`, simulated into the cache once),
+    never of the suite being scored."""
+    from benchmarks.bench.suite import CALIBRATION_SUITE, ensure_suite
+    from detector.runtime.export import stream_scans
+
+    cached: list = []
+
+    def streams() -> list:
+        if not cached:
+            root = ensure_suite(args.cache or default_cache_dir(), CALIBRATION_SUITE, progress=not args.quiet)
+            cached.extend(stream_scans(root, "test", max_scans=CALIBRATION_SCANS))
+        return cached
+
+    return streams
 
 
 def _detect(det: CheckedDetector, m: Method, data: Dataset, stride: int, quiet: bool) -> Result:
@@ -337,7 +476,7 @@ def _detect(det: CheckedDetector, m: Method, data: Dataset, stride: int, quiet: 
     context = 0 if data.simulated else drow_context(m, det)
     t0 = time.perf_counter()
     try:
-        with tqdm(total=scans_fed(data.seqs, stride, context), desc=f"{data.name} s={stride} {m.name}", unit="scan",
+        with tqdm(total=scans_fed(data.seqs, stride, context, is_stateless(det)), desc=f"{data.name} s={stride} {m.name}", unit="scan",
                   disable=quiet, leave=False, file=sys.stderr) as bar:
             dets = run_method(det, data.seqs, stride, context, bar.update)
     except DetectorError as e:
@@ -346,11 +485,34 @@ def _detect(det: CheckedDetector, m: Method, data: Dataset, stride: int, quiet: 
     return Result(data.name, stride, m, dets, score(dets, data.gt), wall)
 
 
+def _breakdowns(args, datasets: Sequence[Dataset], scored: Sequence[Result]) -> tuple[list[dict], list[dict]]:
+    """The exact-truth breakdowns of every scored result (:mod:`benchmarks.bench.breakdown`: recall and AP0.5 by bin
+    with intervals on the bench's own resamples, false positives by cause), as breakdown.csv's rows, and with
+    ``--detections`` every result's detection and person rows."""
+    from benchmarks.bench.breakdown import breakdown, detection_rows, false_positive_causes, person_table
+    from detector.eval.intervals import resample_counts
+
+    beam_angles = get_scanner("drow").beam_angles()
+    rows, columns = [], []
+    for data in datasets:
+        table = person_table(data, args.strides)
+        counts = resample_counts(len(data.seqs), args.bootstrap, args.seed) if args.bootstrap else None
+        cache: dict = {}
+        for r in (r for r in scored if r.data == data.name):
+            threshold, bins = breakdown(r, data, table, counts, cache)
+            rows += [breakdown_row(r, threshold, b) for b in bins]
+            if data.simulated:
+                rows += fp_rows(r, threshold, false_positive_causes(r, data, threshold, beam_angles))
+            if args.detections is not None:
+                columns.append(detection_rows(r, data, table, threshold, beam_angles))
+    return rows, columns
+
+
 def _rows(args, suite: Suite | None, datasets: Sequence[Dataset], results: Sequence[Result],
           samples: dict) -> list[dict]:
     """The table's rows, one per result, with the intervals of those that were resampled."""
     ignored = {d.name: d.gt.num_ignored for d in datasets}
-    return [result_row(r, precision=args.precision, suite=suite, num_ignored=ignored[r.data],
+    return [result_row(r, precision=args.precision, backend=args.backend, suite=suite, num_ignored=ignored[r.data],
                        intervals=score_intervals(r, samples[r.key]) if r.key in samples else None) for r in results]
 
 
@@ -371,19 +533,29 @@ def _print_tables(args, suite: Suite | None, datasets: Sequence[Dataset], rows: 
 
 def _write(args, suite: Suite | None, datasets: Sequence[Dataset], results: Sequence[Result],
            scored: Sequence[Result], rows: list[dict], differences: list[dict], failed: dict[str, str],
-           wall_s: dict) -> None:
-    """The files in ``--out`` (results.json, results.csv, one precision-recall plot per data set and stride)
-    and the ``--rerun`` recording (the first data set's, the detectors that never failed)."""
-    write_results(args.out, results_info(args, suite, datasets, failed, rows, differences, wall_s), rows)
+           wall_s: dict, breakdown: list[dict], det_columns: list[dict]) -> None:
+    """The files in ``--out`` (results.json with the breakdowns, results.csv, breakdown.csv, one precision-recall
+    plot per data set and stride, recall against distance and against the motion between scans per data set),
+    ``--detections`` and the ``--rerun`` recording (the first data set's, the detectors that never failed)."""
+    info = results_info(args, suite, datasets, failed, rows, differences, wall_s)
+    info["breakdown"] = breakdown
+    write_results(args.out, info, rows)
+    write_breakdown_csv(args.out / "breakdown.csv", breakdown)
+    for data in datasets:
+        for attribute in ("distance", "motion"):
+            plot_breakdown(breakdown_plot_path(args.out, data.name, attribute), breakdown, attribute, data.name)
+    if args.detections is not None:
+        write_detections(args.detections, det_columns)
     for data in datasets:
         for stride in args.strides:
             plot_pr(plot_path(args.out, data.name, stride), stride,
-                    {row_label(r.method, args.precision): r.scores for r in results
+                    {row_label(r.method, args.precision, args.backend): r.scores for r in results
                      if r.ok and r.data == data.name and r.stride == stride}, data.name)
     if args.rerun is not None:
         record_rerun(args.rerun, datasets[0], [r for r in scored if r.data == datasets[0].name])
-    print(f"\nwrote {args.out / 'results.json'}, {args.out / 'results.csv'} and "
-          f"{len(args.strides) * len(datasets)} precision-recall plots to {args.out}/")
+    print(f"\nwrote {args.out / 'results.json'}, results.csv, breakdown.csv, "
+          f"{len(args.strides) * len(datasets)} precision-recall plots and the recall plots to {args.out}/"
+          + (f"; every detection and person to {args.detections}" if args.detections is not None else ""))
 
 
 if __name__ == "__main__":

@@ -45,11 +45,72 @@ class Method:
         return t if path == t else f"{t} ({path})"
 
     def build(self, precision: str, device: str, beam_angles: np.ndarray, scan_period: float) -> CheckedDetector:
-        extra = {"precision": precision, "device": device} if self.model is not None else {}
+        onnx = self.spec.target.endswith(".onnx")          # ONNX Runtime: the file's own precision, on the CPU
+        extra = {"precision": precision, "device": device} if self.model is not None and not onnx else {}
         return self.spec.build(beam_angles, scan_period, **extra)
 
 
 SHIPPED_NAMES = {"DR-SPAAM": "DR-SPAAM", "DROW3": "DROW3", "DROW": "DROW (T=5)", "legs": "legs"}
+
+#: ``--backend`` / ``--precision`` of the network rows, and how a row's name is marked for each
+BACKENDS = ("torch", "onnxruntime")
+PRECISIONS = ("float32", "bfloat16", "int8")
+#: int8 rows are calibrated on this many scans of their own small generated data set (never the bench suite)
+CALIBRATION_SCANS = 100
+
+
+def row_mark(backend: str, precision: str) -> str:
+    """``""``, ``" [bf16]"``, ``" [onnx]"`` or ``" [int8]"``: how a network row's name says how it ran."""
+    if precision == "int8":
+        return " [int8]"
+    if backend == "onnxruntime":
+        return " [onnx]"
+    return "" if precision == "float32" else " [bf16]"
+
+
+def model_file(method: Method) -> Path:
+    """The checkpoint (or ONNX model) a network row loads: the shipped weights, or ``--ckpt``'s file."""
+    t = method.spec.target
+    return Path(t[len("ckpt:"):]) if t.startswith("ckpt:") else pretrained_path(t)
+
+
+def onnx_method(method: Method, precision: str, cache_dir: Path, calibration: Callable[[], list]) -> Method:
+    """The network row ``method`` run by ONNX Runtime (``--backend onnxruntime``, ``--precision int8``): its
+    checkpoint exported once (:func:`detector.runtime.export.export_onnx`, int8 through
+    :func:`detector.runtime.export.quantize_int8` calibrated on ``calibration()``'s scan streams) into
+    ``cache_dir/onnx/``, named after the checkpoint's SHA-256, the precision and the versions that make the file,
+    and written atomically: a cached model is never a partial or stale one. An ``.onnx`` ``--ckpt`` runs as it is.
+    """
+    import crowdsim
+    import onnxruntime
+
+    from detector.data.manifest import sha256_file
+    from detector.runtime.export import export_onnx, quantize_int8
+
+    src = model_file(method)
+    if src.suffix == ".onnx":
+        return Method(method.name, DetectorSpec(method.name, f"ckpt:{src}", method.spec.kwargs), method.model)
+    key = f"{sha256_file(src)[:16]}-{precision}-crowdsim{crowdsim.__version__}-ort{onnxruntime.__version__}"
+    dst = cache_dir / "onnx" / f"{src.stem}-{key}.onnx"
+    if not dst.is_file():
+        import logging
+        import tempfile
+        import warnings
+
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        quiet = logging.getLogger("torch.onnx")          # the exporter's notes on optional torchvision ops
+        level = quiet.level
+        try:
+            quiet.setLevel(logging.ERROR)
+            with warnings.catch_warnings(), tempfile.TemporaryDirectory(dir=dst.parent) as tmp:
+                warnings.simplefilter("ignore", FutureWarning)
+                if precision == "int8":
+                    quantize_int8(export_onnx(src, Path(tmp) / "float32.onnx"), dst, calibration())
+                else:
+                    export_onnx(src, dst)
+        finally:
+            quiet.setLevel(level)
+    return Method(method.name, DetectorSpec(method.name, f"ckpt:{dst}", method.spec.kwargs), method.model)
 
 
 def default_methods(names: Sequence[str] | None = None) -> list[Method]:
@@ -156,11 +217,14 @@ def drow_context(method: Method, det: CheckedDetector) -> int:
     return DEFAULT_CONTEXT.get(method.model, getattr(det.det, "num_scans", 10))
 
 
-def scans_fed(seqs: Sequence[BenchSequence], stride: int, context: int) -> int:
-    """How many scans :func:`run_method` feeds a detector (a progress bar's total): every scan of each recording
-    with ``context = 0``, else each annotated scan with the scans before it at ``stride``."""
+def scans_fed(seqs: Sequence[BenchSequence], stride: int, context: int, stateless: bool = False) -> int:
+    """How many scans :func:`run_method` feeds a detector (a progress bar's total): a stateless one's scored scans;
+    else every scan of each recording with ``context = 0``, each annotated scan with the scans before it at
+    ``stride`` otherwise."""
     from detector.eval.streaming import context_rows
 
+    if stateless:
+        return sum(len(s.annotated_rows) for s in seqs)
     return sum(s.scans.shape[0] if context == 0 else
                sum(len(context_rows(int(r), stride, context)) for r in s.annotated_rows) for s in seqs)
 

@@ -13,8 +13,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from benchmarks.bench.methods import Method
-from benchmarks.bench.scoring import RADII, Dataset, Result, num
+from benchmarks.bench.methods import Method, row_mark
+from benchmarks.bench.scoring import IDENTICAL, RADII, Dataset, Result, num
 from benchmarks.bench.suite import PROG, SUITE_VERSION, Suite
 from detector.data import drow
 from detector.data.jsonio import write_json_atomic
@@ -22,7 +22,7 @@ from detector.eval.intervals import Interval
 
 OK, FAILED = "ok", "failed"
 #: a row's keys, in the CSV's column order
-ROW_KEYS = ("data", "suite", "stride", "method", "status", "precision", "fps", "calls", "scored_scans",
+ROW_KEYS = ("data", "suite", "stride", "method", "status", "precision", "backend", "fps", "calls", "scored_scans",
             "ap_0.3", "peak_f1_0.3", "eer_0.3", "ap_0.5", "peak_f1_0.5", "eer_0.5", "ap_0.3_lo", "ap_0.3_hi",
             "ap_0.5_lo", "ap_0.5_hi", "peak_f1_0.5_lo", "peak_f1_0.5_hi", "eer_0.5_lo", "eer_0.5_hi", "num_gt",
             "num_ignored", "num_dropped_0.5", "error")
@@ -31,18 +31,20 @@ ROW_KEYS = ("data", "suite", "stride", "method", "status", "precision", "fps", "
 # ----------------------------------------------------------------------------------------------
 # rows
 # ----------------------------------------------------------------------------------------------
-def row_label(method: Method, precision: str) -> str:
-    """A row's method column: the method's name, marked ``[bf16]`` when the networks ran in bfloat16."""
-    return method.name + ("" if precision == "float32" else " [bf16]")
+def row_label(method: Method, precision: str, backend: str = "torch") -> str:
+    """A row's method column: the method's name; a network row's marked ``[bf16]``, ``[onnx]`` or ``[int8]`` when
+    it did not run in float32 on torch (:func:`benchmarks.bench.methods.row_mark`)."""
+    return method.name + (row_mark(backend, precision) if method.model is not None else "")
 
 
 def result_row(result: Result, *, precision: str, suite: Suite | None, num_ignored: int,
-               intervals: dict[str, Interval] | None = None) -> dict:
+               intervals: dict[str, Interval] | None = None, backend: str = "torch") -> dict:
     """The table's / results.json's row of one result (:data:`ROW_KEYS`): its scores and speed with the
     intervals of those that have columns, or, for a failed one, no scores and the reason in ``error``."""
     row: dict[str, Any] = {k: None for k in ROW_KEYS}
     row.update({"data": result.data, "suite": suite.name if result.data == "sim" else None, "stride": result.stride,
-                "method": row_label(result.method, precision), "precision": precision})
+                "method": row_label(result.method, precision, backend), "precision": precision,
+                "backend": backend if result.method.model is not None else None})
     if not result.ok:
         row.update({"status": FAILED, "error": result.error})
         return row
@@ -62,7 +64,7 @@ def result_row(result: Result, *, precision: str, suite: Suite | None, num_ignor
 # the printout
 # ----------------------------------------------------------------------------------------------
 def header(suite: Suite | None, datasets: Sequence[Dataset], *, min_beams: int, strides: Sequence[int],
-           num_methods: int, precision: str, device: str) -> str:
+           num_methods: int, precision: str, device: str, backend: str = "torch", burn_in: int | None = None) -> str:
     """The opening line: what runs where, and on how much data (so a table is never read without it)."""
     from detector.cli import torch_summary
 
@@ -73,8 +75,10 @@ def header(suite: Suite | None, datasets: Sequence[Dataset], *, min_beams: int, 
                 f"{gt.num_counted:,} of {gt.num_persons:,} persons counted")
         parts.append(f"{suite.label()} ({size}" + (f"; >= {min_beams} beams" if min_beams else "") + ")"
                      if data.simulated else f"{data.name} ({size})")
-    return (f"{PROG}: {precision} on {torch_summary(device)}; " + "; ".join(parts)
-            + f"; strides {','.join(map(str, strides))}; {num_methods} methods")
+    runs = f"{precision} on {torch_summary(device)}" if backend == "torch" else \
+        f"{precision} networks on ONNX Runtime (cpu), the rest on {torch_summary(device)}"
+    return (f"{PROG}: {runs}; " + "; ".join(parts) + f"; strides {','.join(map(str, strides))}; {num_methods} methods"
+            + (f"; the first {burn_in} scans of each recording burn-in" if burn_in and suite is not None else ""))
 
 
 def _pct(v: float | None) -> str:
@@ -110,11 +114,11 @@ def format_differences(diffs: list[dict], suite: Suite | None, datasets: Sequenc
     n = ", ".join(f"{len(d.seqs)} recordings of {d.name}" + (f" ({suite.label()})" if d.name == "sim" else "")
                   for d in datasets)
     lines = [f"paired differences of AP0.5, 95 % bootstrap intervals ({resamples} resamples of the {n}, "
-             f"seed {seed}); 'not resolved': the interval contains 0; 'identical': the same scores on every scan"]
+             f"seed {seed}); 'not resolved': the interval contains 0; 'identical': within {IDENTICAL:g} of 0 on "
+             "every resample (the same detections)"]
     w = max(len(x["difference"]) for x in diffs)
     for x in diffs:
-        same = x["estimate"] == x["lo"] == x["hi"] == 0.0
-        verdict = "  identical" if same else ("" if x["resolved"] in (None, True) else "  not resolved")
+        verdict = "  identical" if x.get("identical") else ("" if x["resolved"] in (None, True) else "  not resolved")
         lines.append(f"{x['data']:<4}  s={x['stride']}  {x['difference']:<{w}}  {pts(x['estimate'])} "
                      f"[{pts(x['lo'])}, {pts(x['hi'])}]{verdict}")
     return "\n".join(lines)
@@ -159,7 +163,8 @@ def results_info(args, suite: Suite | None, datasets: Sequence[Dataset], failed:
             "wall_s": wall_s,
             "bootstrap": {"resamples": args.bootstrap, "seed": args.seed, "level": 0.95, "unit": "recording"},
             "differences": differences,
-            "precision": args.precision, "device": args.device,
+            "precision": args.precision, "backend": args.backend, "device": args.device, "threads": args.threads,
+            "ray": None if args.ray is None else (args.ray or "local"),
             "methods": [{"name": m.name, "model": m.model, "source": m.source, "kwargs": dict(m.spec.kwargs),
                          "status": FAILED if m.name in failed else OK, "error": failed.get(m.name)}
                         for m in args.methods],
@@ -247,3 +252,148 @@ def record_rerun(path: Path, data: Dataset, results: Sequence[Result]) -> None:
 
 def _entity(name: str) -> str:
     return "".join(c if c.isalnum() or c in "-_" else "_" for c in name)
+
+
+# ----------------------------------------------------------------------------------------------
+# the breakdowns (benchmarks.bench.breakdown): their rows, the summary, breakdown.csv, the plots, --detections
+# ----------------------------------------------------------------------------------------------
+#: breakdown.csv's columns: one line a (data, stride, method, attribute, bin), then one a false-positive cause
+BREAKDOWN_KEYS = ("data", "stride", "method", "attribute", "bin", "persons", "recall", "recall_lo", "recall_hi",
+                  "ap_0.5", "ap_0.5_lo", "ap_0.5_hi", "threshold", "false_positives", "share")
+#: bins with fewer counted persons are left out of the summary (their intervals are too wide to rank them)
+SUMMARY_MIN_PERSONS = 20
+
+
+def breakdown_row(result: Result, threshold: float, b) -> dict:
+    """One results.json / breakdown.csv entry of a :class:`benchmarks.bench.breakdown.BinScore`."""
+    return {"data": result.data, "stride": result.stride, "method": result.method.name, "attribute": b.attribute,
+            "bin": b.bin, "persons": b.persons, "recall": num(b.recall), "recall_lo": num(b.recall_lo),
+            "recall_hi": num(b.recall_hi), "ap_0.5": num(b.ap), "ap_0.5_lo": num(b.ap_lo), "ap_0.5_hi": num(b.ap_hi),
+            "threshold": num(threshold)}
+
+
+def fp_rows(result: Result, threshold: float, counts: np.ndarray) -> list[dict]:
+    """breakdown.csv's false-positive lines of one result (``counts`` by :data:`breakdown.FP_CAUSES`)."""
+    from benchmarks.bench.breakdown import FP_CAUSES
+
+    total = int(counts.sum())
+    return [{"data": result.data, "stride": result.stride, "method": result.method.name,
+             "attribute": "false positive cause", "bin": c, "threshold": num(threshold), "false_positives": int(n),
+             "share": (n / total) if total else None} for c, n in zip(FP_CAUSES, counts.tolist())]
+
+
+def write_breakdown_csv(path: Path, rows: list[dict]) -> None:
+    """``breakdown.csv``, atomically (None as an empty cell)."""
+    tmp = path.with_suffix(".csv.tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(BREAKDOWN_KEYS))
+        w.writeheader()
+        w.writerows([{k: ("" if r.get(k) is None else r.get(k)) for k in BREAKDOWN_KEYS} for r in rows])
+    os.replace(tmp, path)
+
+
+def format_breakdown(rows: list[dict], top: int = 6) -> str:
+    """The bins where the methods' recall differs most, and each result's false positives by cause."""
+    persons = [r for r in rows if r["attribute"] != "false positive cause"]
+    by: dict[tuple, dict[str, dict]] = {}
+    for r in persons:
+        by.setdefault((r["data"], r["stride"], r["attribute"], r["bin"]), {})[r["method"]] = r
+    spread = []
+    for key, ms in by.items():
+        vals = [v["recall"] for v in ms.values() if v["recall"] is not None and v["persons"] >= SUMMARY_MIN_PERSONS]
+        if len(vals) >= 2:
+            spread.append((max(vals) - min(vals), key))
+    lines = [f"where the methods differ most: recall at each method's peak-F1 threshold (0.5 m) by bin of the exact "
+             f"truth, bins with >= {SUMMARY_MIN_PERSONS} counted persons (all bins and AP0.5 with intervals: "
+             "breakdown.csv)"]
+    shown: set = set()
+    for _, key in sorted(spread, key=lambda t: (-t[0], t[1])):
+        ms = by[key]
+        n = next(iter(ms.values()))["persons"]
+        cells = "  ".join(f"{m} {_pct(v['recall'])}" for m, v in ms.items())
+        if (key[0], key[2], key[3], cells) in shown:       # the same bin and recalls at another stride
+            continue
+        shown.add((key[0], key[2], key[3], cells))
+        lines.append(f"{key[0]}  s={key[1]}  {key[2]} {key[3]} ({n} persons):  {cells}")
+        if len(shown) == top:
+            break
+    fps: dict[tuple, list[dict]] = {}
+    for r in rows:
+        if r["attribute"] == "false positive cause":
+            fps.setdefault((r["data"], r["stride"], r["method"]), []).append(r)
+    if fps:
+        lines.append("\nfalse positives above the peak-F1 threshold, by what the beams around them hit")
+        for (d, s, m), rs in fps.items():
+            total = sum(r["false_positives"] for r in rs)
+            top_causes = sorted((r for r in rs if r["false_positives"]), key=lambda r: -r["false_positives"])
+            lines.append(f"{d}  s={s}  {m} ({total}): " + (", ".join(
+                f"{r['bin']} {100 * r['share']:.0f} %" for r in top_causes) or "none"))
+    return "\n".join(lines)
+
+
+def breakdown_plot_path(out: Path, data: str, attribute: str) -> Path:
+    """``recall_by_<attribute>.png`` for the suite, ``recall_by_<attribute>_drow_test.png`` for real DROW's."""
+    tag = "" if data == "sim" else "_" + data.replace(" ", "_").lower()
+    return out / f"recall_by_{attribute}{tag}.png"
+
+
+def plot_breakdown(path: Path, rows: list[dict], attribute: str, data: str) -> None:
+    """Recall against the bins of ``attribute`` on ``data``, one line per (method, stride), with intervals."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from benchmarks.bench.breakdown import BY_KEY
+
+    sel = [r for r in rows if r["data"] == data and r["attribute"] == attribute]
+    if not sel:
+        return
+    names = BY_KEY[attribute].bin_names()
+    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=120)
+    lines = list(dict.fromkeys((r["method"], r["stride"]) for r in sel))
+    for k, (m, s) in enumerate(lines):
+        rs = {r["bin"]: r for r in sel if r["method"] == m and r["stride"] == s}
+        xs = [i + 0.06 * (k - len(lines) / 2) for i, b in enumerate(names) if b in rs and rs[b]["recall"] is not None]
+        ys = [rs[b]["recall"] for b in names if b in rs and rs[b]["recall"] is not None]
+        lo = [rs[b]["recall"] - (rs[b]["recall_lo"] if rs[b]["recall_lo"] is not None else rs[b]["recall"])
+              for b in names if b in rs and rs[b]["recall"] is not None]
+        hi = [(rs[b]["recall_hi"] if rs[b]["recall_hi"] is not None else rs[b]["recall"]) - rs[b]["recall"]
+              for b in names if b in rs and rs[b]["recall"] is not None]
+        ax.errorbar(xs, ys, yerr=[lo, hi], marker="o", capsize=2, linestyle="-" if s == 1 else "--",
+                    label=f"{m}, stride {s}")
+    ax.set_xticks(range(len(names)))
+    ax.set_xticklabels(names, rotation=20, fontsize=8)
+    ax.set_ylim(0, 1.02)
+    ax.set_xlabel(BY_KEY[attribute].title)
+    ax.set_ylabel("recall at the peak-F1 threshold (0.5 m)")
+    ax.set_title(f"{data}: recall by {BY_KEY[attribute].title} (95 % intervals)", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def write_detections(path: Path, columns: list[dict[str, list]]) -> None:
+    """``--detections``: every result's :func:`benchmarks.bench.breakdown.detection_rows` in one Parquet table,
+    written atomically."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from benchmarks.bench.breakdown import ROW_COLUMNS
+
+    types = {"kind": pa.string(), "data": pa.string(), "stride": pa.int32(), "method": pa.string(),
+             "recording": pa.string(), "row": pa.int32(), "seq": pa.int64(), "x": pa.float64(), "y": pa.float64(),
+             "r": pa.float64(), "phi": pa.float64(), "score": pa.float64(), "threshold": pa.float64(),
+             "true_positive": pa.bool_(), "above_threshold": pa.bool_(), "fp_cause": pa.string(),
+             "person_id": pa.int64(), "counted": pa.bool_(), "detected": pa.bool_(), "beams": pa.int32(),
+             "occluded": pa.float64(), "speed": pa.float64(), "walking": pa.bool_(), "in_group": pa.bool_(),
+             "motion": pa.float64(), "robot_moving": pa.bool_()}
+    merged = {k: [v for c in columns for v in c[k]] for k in ROW_COLUMNS}
+    table = pa.table({k: pa.array(merged[k], type=types[k]) for k in ROW_COLUMNS})
+    tmp = path.with_name(path.name + ".tmp")
+    pq.write_table(table, tmp)
+    os.replace(tmp, path)

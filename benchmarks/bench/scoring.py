@@ -218,10 +218,17 @@ def paired_differences(results: Sequence[Result], datasets: Sequence[Dataset], s
     return out
 
 
+#: paired differences of AP whose estimate and interval ends all lie within this of 0 are "identical": float32
+#: rounding of the same detections (e.g. a stateless detector's strides, or two execution paths), not a difference
+IDENTICAL = 1e-6
+
+
 def _difference(what: str, a: Result, b: Result, samples: dict[Key, dict[float, np.ndarray]]) -> dict:
     iv = paired_interval(a.scores[0.5].ap, b.scores[0.5].ap, samples[a.key][0.5][:, 0], samples[b.key][0.5][:, 0])
+    same = not math.isnan(iv.lo) and max(abs(iv.estimate), abs(iv.lo), abs(iv.hi)) < IDENTICAL
     return {"data": a.data, "stride": a.stride, "difference": what, "metric": "ap_0.5", "estimate": num(iv.estimate),
-            "lo": num(iv.lo), "hi": num(iv.hi), "resolved": None if math.isnan(iv.lo) else not iv.spans_zero}
+            "lo": num(iv.lo), "hi": num(iv.hi), "identical": same,
+            "resolved": None if math.isnan(iv.lo) or same else not iv.spans_zero}
 
 
 def num(v: float) -> float | None:

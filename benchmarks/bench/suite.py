@@ -10,6 +10,7 @@
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -31,15 +32,24 @@ from detector.data.manifest import (MANIFEST_FILE, PLAN_FILE, DatasetError, chec
 #: the console script, the prefix of every line it says
 PROG = "crowdsim-bench"
 
-SUITE_VERSION = 5          # 3: named suites (default and large DROW-like, crowd), at least 12 recordings each;
+SUITE_VERSION = 6          # 3: named suites (default and large DROW-like, crowd), at least 12 recordings each;
                            # 4: the default 12 recordings (16 x 25 scans took 6.5 min for --stride 3 on 2 cores);
-                           # 5: large sized to AP0.5 +-2 points (benchmarks.suite_size), 1,620 recordings
-#: the first scans of every suite recording are streamed but never scored, at any stride, so that each
-#: scored scan has a full context (DROW's five scans, four earlier templates for DR-SPAAM) up to stride 5
-BURN_IN = 20
+                           # 5: large sized to AP0.5 +-2 points (benchmarks.suite_size), 1,620 recordings;
+                           # 6: burn-in once at the largest stride, every later scan scored; denser default
+                           #    scenes; the sidecar's person attributes (the bench's breakdowns)
+#: a stream's first scans are not scored, at any stride: DROW (T=5) needs four earlier scans of its stream and
+#: DR-SPAAM's template four to settle, so the first ``BURN_IN_PER_STRIDE x (largest stride)`` scans of every
+#: recording are streamed but never scored (:func:`burn_in_for`), and every scan after them is
+BURN_IN_PER_STRIDE = 4
 #: every built-in suite has at least this many recordings (the unit of the bootstrap); a user's folder
 #: with fewer is scored with a warning
 MIN_RECORDINGS = 12
+
+
+def burn_in_for(strides) -> int:
+    """The scans of each recording streamed but not scored when the bench runs ``strides``: one burn-in, at the
+    largest stride (:data:`BURN_IN_PER_STRIDE` of its scans), so the same scans are scored at every stride."""
+    return BURN_IN_PER_STRIDE * max(strides)
 
 
 @dataclass(frozen=True)
@@ -52,9 +62,12 @@ class BuiltinSuite:
             :mod:`crowdsim.scenes.care`) or ``"crowd"`` (the crowd presets hall, corridor, crossing, doorway, aisle,
             round-robin, nothing randomised but the layouts).
         recordings: number of recordings (at least :data:`MIN_RECORDINGS`).
-        scans: scans per recording, the first ``--burn-in`` (:data:`BURN_IN`) of them unscored.
+        scans: scans per recording, the first ``--burn-in`` (:func:`burn_in_for`) of them unscored.
         seed: the data set's seed.
         about: one line for ``--help``: what the suite is for and how long ``--stride 3`` takes on it.
+        density: DROW-like scenes: the crowd size's range relative to the care presets (``crowdsim-generate
+            --density``; None: the generator's default, DROW's 0.8 persons a scan).
+        moving_fraction: DROW-like scenes: the share of recordings with a moving robot (``--moving-fraction``).
     """
 
     name: str
@@ -63,6 +76,8 @@ class BuiltinSuite:
     scans: int
     seed: int
     about: str
+    density: tuple[float, float] | None = None
+    moving_fraction: float | None = None
 
     def __post_init__(self) -> None:
         if self.scenes not in ("drow-like", "crowd"):
@@ -80,13 +95,35 @@ class BuiltinSuite:
         if self.scenes == "drow-like":
             # crowdsim-generate's defaults: the care presets, a mostly parked robot, randomised crowd size,
             # speeds, shins and scanner: `crowdsim-generate DIR --split 0,0,1 --annotate all --recordings R
-            # --scans S --seed SEED` writes the same files
-            return GenerateConfig(**common)
+            # --scans S --seed SEED [--density LO,HI] [--moving-fraction F]` writes the same files
+            extra = {}
+            if self.density is not None:
+                extra["randomisation"] = dataclasses.replace(Randomisation(), density=tuple(self.density))
+            if self.moving_fraction is not None:
+                extra["moving_fraction"] = self.moving_fraction
+            return GenerateConfig(**common, **extra)
         # the crowd presets as suite v2 had them: the robot parked in half the recordings, only the layouts random
         return GenerateConfig(**common, scenarios=("hall", "corridor", "crossing", "doorway", "aisle"),
                               scanner="drow", robot="mixed", moving_fraction=0.5, min_beams=0, annotate_range=15.0,
                               randomisation=Randomisation(density=(1.0, 1.0), speed=(1.0, 1.0), leg_radius=None,
                                                           noise=None, bias=None, dropout=None))
+
+    def first(self, recordings: int) -> BuiltinSuite:
+        """The suite's first ``recordings`` recordings (``--recordings``): the same files as the whole suite's first
+        ones, since every recording of a test-only suite is planned from (seed, index) alone
+        (:func:`crowdsim.generate.plan_recordings`); cached in a folder of their own."""
+        if recordings >= self.recordings:
+            return self
+        return dataclasses.replace(self, recordings=recordings)
+
+    @property
+    def is_prefix(self) -> bool:
+        return self.recordings != SUITES[self.name].recordings if self.name in SUITES else False
+
+    def label(self) -> str:
+        """``"default v6"``, or ``"large v6 (its first 200 recordings)"``."""
+        return f"{self.name} v{SUITE_VERSION}" + (f" (its first {self.recordings} recordings)" if self.is_prefix
+                                                   else "")
 
     def describe(self) -> str:
         """``"default (12 DROW-like recordings x 25 scans): ..."``, for ``--help``."""
@@ -99,8 +136,10 @@ class BuiltinSuite:
 #: ``crowdsim-bench --stride 3 --suite NAME`` from an empty cache, the four shipped detectors, float32, on
 #: the project's 2-core AMD EPYC with other jobs beside it (README).
 SUITES: dict[str, BuiltinSuite] = {s.name: s for s in (
-    BuiltinSuite("default", "drow-like", 12, 25, 20270301,
-                 "the default, sized to the 5-minute budget of --stride 3 on 2 CPU cores (README)"),
+    BuiltinSuite("default", "drow-like", 12, 40, 20270401,
+                 "the default, sized to the 5-minute budget of --stride 3 on 2 CPU cores (README): DROW-like in "
+                 "every sensor statistic, about three times DROW's persons a scan for power",
+                 density=(2.5, 3.5), moving_fraction=0.5),
     BuiltinSuite("large", "drow-like", 1620, 40, 20270302,
                  "AP0.5 intervals within 2 points either side (sized by benchmarks.suite_size on 120 of its "
                  "recordings); --strides 1,2,3,4,5 takes about 70 h on 2 CPU cores: a GPU's work"),
@@ -108,11 +147,20 @@ SUITES: dict[str, BuiltinSuite] = {s.name: s for s in (
                  "the crowd presets, 3 recordings each (the first 6 are suite v2's)"),
 )}
 DEFAULT_SUITE = "default"
+#: ``--precision int8``'s calibration data (:func:`benchmarks.bench.methods.onnx_method`): DROW-like scenes of their
+#: own seed, never a suite that is scored, and not a ``--suite`` choice
+CALIBRATION_SUITE = BuiltinSuite("calibration", "drow-like", 4, 30, 20270399,
+                                 "int8 calibration scans (not a benchmark suite)")
 
 
-def suite_config(name: str = DEFAULT_SUITE):
-    """The :class:`crowdsim.generate.GenerateConfig` of built-in suite ``name`` (:data:`SUITES`)."""
-    return SUITES[name].config()
+def _builtin(suite: str | BuiltinSuite) -> BuiltinSuite:
+    return SUITES[suite] if isinstance(suite, str) else suite
+
+
+def suite_config(name: str | BuiltinSuite = DEFAULT_SUITE):
+    """The :class:`crowdsim.generate.GenerateConfig` of built-in suite ``name`` (:data:`SUITES`, or a
+    :class:`BuiltinSuite`, e.g. the first recordings of one: :meth:`BuiltinSuite.first`)."""
+    return _builtin(name).config()
 
 
 def default_cache_dir() -> Path:
@@ -121,15 +169,16 @@ def default_cache_dir() -> Path:
     return Path(base) / "bench"
 
 
-def suite_dir(cache_dir: Path, name: str = DEFAULT_SUITE) -> Path:
+def suite_dir(cache_dir: Path, name: str | BuiltinSuite = DEFAULT_SUITE) -> Path:
     """The cache folder of built-in suite ``name``: named after it, its version and a hash of everything that
     defines it (configuration, scanner, package version), so a changed suite is never read from an old cache."""
     import crowdsim
 
-    cfg = suite_config(name)
+    suite = _builtin(name)
+    cfg = suite.config()
     key = json.dumps({"config": cfg.to_dict(), "scanner": get_scanner(cfg.scanner).to_dict(),
                       "version": crowdsim.__version__}, sort_keys=True)
-    return cache_dir / f"suite-{name}-v{SUITE_VERSION}-{hashlib.sha256(key.encode()).hexdigest()[:10]}"
+    return cache_dir / f"suite-{suite.name}-v{SUITE_VERSION}-{hashlib.sha256(key.encode()).hexdigest()[:10]}"
 
 
 def note(msg: str) -> None:
@@ -147,7 +196,7 @@ def _clear_suite(root: Path) -> None:
                 f.unlink()
 
 
-def ensure_suite(cache_dir: Path, name: str = DEFAULT_SUITE, progress: bool = True,
+def ensure_suite(cache_dir: Path, name: str | BuiltinSuite = DEFAULT_SUITE, progress: bool = True,
                  say: Callable[[str], None] = note) -> Path:
     """Built-in suite ``name``'s DROW-format folder, simulated once and verified against its manifest on every use.
 
@@ -161,7 +210,8 @@ def ensure_suite(cache_dir: Path, name: str = DEFAULT_SUITE, progress: bool = Tr
     """
     from crowdsim.generate import generate
 
-    root = suite_dir(cache_dir, name)
+    suite = _builtin(name)
+    root = suite_dir(cache_dir, suite)
     try:
         meta = read_metadata(root)
     except DatasetError as e:
@@ -175,9 +225,9 @@ def ensure_suite(cache_dir: Path, name: str = DEFAULT_SUITE, progress: bool = Tr
         elif not dataset_problems(root):
             return root
     elif meta is None:
-        say(f"simulating the benchmark suite {name} v{SUITE_VERSION} once into {root}")
+        say(f"simulating the benchmark suite {suite.label()} once into {root}")
     # generate() re-simulates what is missing or altered (it says which) and rewrites the manifest
-    generate(root, suite_config(name), workers=1, progress=progress, say=lambda m: say(f"cached suite: {m}"))
+    generate(root, suite.config(), workers=1, progress=progress, say=lambda m: say(f"cached suite: {m}"))
     left = dataset_problems(root)
     if left:
         raise DatasetError(f"{root}: the cached suite is still damaged after re-simulating it ({left[0]}); "
@@ -210,7 +260,17 @@ class Suite:
 
     def label(self) -> str:
         """How the header names it: ``"suite default v3"`` or ``"suite <folder>"``."""
-        return f"suite {self.name} v{SUITE_VERSION}" if self.builtin is not None else f"suite {self.name}"
+        return f"suite {self.builtin.label()}" if self.builtin is not None else f"suite {self.name}"
+
+
+def first_recordings(suite: Suite, n: int | None) -> Suite:
+    """``--recordings N``: the first ``n`` recordings of ``suite`` (a built-in one: :meth:`BuiltinSuite.first`; a
+    folder: the first its manifest lists); ``None``: all of them."""
+    if n is None:
+        return suite
+    if suite.builtin is not None:
+        return dataclasses.replace(suite, builtin=suite.builtin.first(n))
+    return dataclasses.replace(suite, recordings=suite.recordings[:n])
 
 
 def open_suite(text: str) -> Suite:
@@ -277,7 +337,7 @@ def suite_sequences(suite: Suite, cache_dir: Path, *, max_scans: int | None, bur
     split by split). Returns the suite with its ``root`` and ``recordings`` filled in.
     """
     if suite.builtin is not None:
-        root = ensure_suite(cache_dir, suite.name, progress=progress)
+        root = ensure_suite(cache_dir, suite.builtin, progress=progress)
         suite = Suite(suite.name, suite.builtin, root, _manifest_recordings(read_metadata(root)[1]))
     seqs: list[BenchSequence] = []
     try:
@@ -296,6 +356,35 @@ def suite_sequences(suite: Suite, cache_dir: Path, *, max_scans: int | None, bur
 # one benchmark sequence (a recording) with its ground truth
 # ----------------------------------------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
+class SceneTruth:
+    """What the simulator knew about one recording beyond the DROW files (its label sidecar,
+    :mod:`crowdsim.generate`), for the bench's breakdowns (:mod:`benchmarks.bench.breakdown`).
+
+    Fields (A scored scans, S scans, N beams):
+        attrs: per scored scan, the attributes of its persons in the order of ``BenchSequence.persons``: ``id``
+            (k,) int64, ``xy`` (k, 2) world-frame centre, ``velocity`` (k, 2) m/s, ``walking`` (k,) bool, ``group``
+            (k,) int64 (-1: alone), ``occluded`` (k,) float64 (:mod:`crowdsim.sensor.occlusion`, NaN: no beam would
+            reach the legs). None where the sidecar predates these fields (then only distance and beams are binned).
+        person_seq, person_id, person_xy: every person the sidecar describes on any annotated scan (burn-in
+            scans included): its scan's seq, id and world-frame centre, for the motion between two scans of a stream.
+        scanner_pose: (S, 3) the true scanner pose of every scan (x, y, theta).
+        beam_object: (S, N) int32, the agent each beam's echo came from (-1: wall or none); beam_part (S, N) int8
+            (:class:`crowdsim.sensor.ground_truth.Part`), beam_return (S, N) int8 (``ReturnCause``).
+        agent_class: ``{agent id: AgentClass}`` of every agent the sidecar lists.
+    """
+
+    attrs: list | None
+    person_seq: np.ndarray
+    person_id: np.ndarray
+    person_xy: np.ndarray
+    scanner_pose: np.ndarray
+    beam_object: np.ndarray
+    beam_part: np.ndarray
+    beam_return: np.ndarray
+    agent_class: dict
+
+
+@dataclass(frozen=True, eq=False)
 class BenchSequence:
     """One recording as the benchmark uses it: every scan, and ground truth on the annotated ones.
 
@@ -310,15 +399,50 @@ class BenchSequence:
     annotated_rows: np.ndarray   # (A,) rows of the scored (annotated) scans
     persons: list                # A arrays (k, 2) of (r, phi)
     beams: list | None           # A arrays (k,) beams hitting each person, or None (real data)
+    truth: SceneTruth | None = None   # the simulator's exact truth (simulated suites), else None
 
     def annotation_index(self) -> np.ndarray:
         return self.annotated_rows
 
 
+#: the sidecar fields of a person's attributes (crowdsim.generate), by SceneTruth.attrs key
+_ATTR_FIELDS = {"id": "agent_id", "xy": "agent_xy", "velocity": "agent_velocity", "walking": "agent_walking",
+                "group": "agent_group", "occluded": "agent_occluded"}
+
+
+def _scene_truth(side: dict, seqs: list, keep: np.ndarray, num_scans: int) -> SceneTruth:
+    """The :class:`SceneTruth` of a recording from its sidecar; ``seqs`` the annotated scans' seqs, ``keep`` which of
+    them are scored."""
+    person = side["agent_class"] == int(AgentClass.PERSON)
+    attrs = None
+    if all(f in side for f in _ATTR_FIELDS.values()):
+        written = side["agent_written"] & person
+        attrs = []
+        for s, k in zip(seqs, keep):
+            if k:
+                m = written & (side["agent_seq"] == s)
+                attrs.append({key: np.asarray(side[f][m]) for key, f in _ATTR_FIELDS.items()})
+    has_xy = "agent_xy" in side
+    pose = np.asarray(side["scanner_pose"], np.float64)[:num_scans]
+    if not has_xy:        # older sidecars: the world positions from the laser-frame (r, phi) and the true pose
+        rphi = np.asarray(side["agent_rphi"], np.float64)
+        th = np.asarray(side["scanner_pose"], np.float64)[side["agent_seq"]]
+        xy = th[:, :2] + np.stack([rphi[:, 0] * np.cos(rphi[:, 1] + th[:, 2]),
+                                   rphi[:, 0] * np.sin(rphi[:, 1] + th[:, 2])], axis=1)
+    else:
+        xy = np.asarray(side["agent_xy"], np.float64)
+    return SceneTruth(attrs, np.asarray(side["agent_seq"][person], np.int64),
+                      np.asarray(side["agent_id"][person], np.int64), xy[person], pose,
+                      np.asarray(side["beam_object"][:num_scans], np.int32),
+                      np.asarray(side["beam_part"][:num_scans], np.int8),
+                      np.asarray(side["beam_return"][:num_scans], np.int8),
+                      dict(zip(np.asarray(side["agent_id"]).tolist(), np.asarray(side["agent_class"]).tolist())))
+
+
 def load_sequences(split_dir: Path, with_beams: bool, max_scans: int | None = None,
                    burn_in: int = 0, names: Collection[str] | None = None) -> list[BenchSequence]:
-    """Read every recording of a DROW-format split (or those ``names``); with the crowdsim sidecar, also each
-    person's beam count.
+    """Read every recording of a DROW-format split (or those ``names``, in the split's order); with the crowdsim
+    sidecar (``with_beams``), also each person's beam count and the simulator's truth (:class:`SceneTruth`).
 
     ``burn_in``: annotated scans in the first rows are not scored. ``max_scans`` keeps only the first
     scans of each recording (for smoke runs).
@@ -334,7 +458,9 @@ def load_sequences(split_dir: Path, with_beams: bool, max_scans: int | None = No
         rec = drow.read_recording(csv_path)
         rows = rec.annotation_index()
         persons = [rec.persons[i] for i in range(rec.num_annotated)]
-        beams = None
+        end = rec.num_scans if max_scans is None else max_scans
+        keep = (rows >= burn_in) & (rows < end)
+        beams = truth = None
         if with_beams:
             side = sidecar.read_labels(csv_path)
             m = side["agent_written"] & (side["agent_class"] == int(AgentClass.PERSON))
@@ -343,12 +469,10 @@ def load_sequences(split_dir: Path, with_beams: bool, max_scans: int | None = No
                 if not np.array_equal(mine, np.asarray(p).reshape(-1, 2)):
                     raise ValueError(f"{csv_path}: the sidecar's persons of seq {s} differ from the .wp file's")
             beams = sidecar.person_beams(side, rec.annotated_seqs, persons)
-        end = rec.num_scans if max_scans is None else max_scans
-        keep = (rows >= burn_in) & (rows < end)
+            truth = _scene_truth(side, list(rec.annotated_seqs), keep, min(end, rec.num_scans))
         rows, persons = rows[keep], [p for p, k in zip(persons, keep) if k]
         beams = None if beams is None else [b for b, k in zip(beams, keep) if k]
-        seqs.append(BenchSequence(rec.name, rec.scans[:end], rec.seqs[:end], rows, persons, beams))
+        seqs.append(BenchSequence(rec.name, rec.scans[:end], rec.seqs[:end], rows, persons, beams, truth))
     if not seqs:
         raise ValueError(f"{split_dir}: no DROW recordings (*.bag.csv) found")
     return seqs
-

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import re
 from pathlib import Path
@@ -238,18 +239,24 @@ def test_every_builtin_suite_has_at_least_12_recordings_every_scan_annotated():
         plans = plan_recordings(cfg)
         assert len(plans) == cfg.recordings == suite.recordings >= suites.MIN_RECORDINGS >= 12, name
         assert {p.split for p in plans} == {"test"} and cfg.annotate == "all", name
-        assert cfg.scans > suites.BURN_IN, name                        # every recording has scored scans
+        assert cfg.scans > suites.burn_in_for(range(1, 6)), name       # scored scans even at strides 1-5
         if suite.scenes == "drow-like":                                 # crowdsim-generate's DROW-like defaults
-            for f in ("scenarios", "robot", "moving_fraction", "randomisation", "scanner", "min_beams",
-                      "annotate_range"):
+            for f in ("scenarios", "robot", "scanner", "min_beams", "annotate_range"):
                 assert getattr(cfg, f) == getattr(defaults, f), (name, f)
+            assert cfg.moving_fraction == (defaults.moving_fraction if suite.moving_fraction is None
+                                           else suite.moving_fraction), name
+            want = defaults.randomisation if suite.density is None else \
+                dataclasses.replace(defaults.randomisation, density=suite.density)
+            assert cfg.randomisation == want, name                      # only the crowd size may differ
         else:
             assert set(cfg.scenarios) == {"hall", "corridor", "crossing", "doorway", "aisle"}
     from crowdsim.generate import parse_args as generate_args
 
     d = suites.SUITES["default"]                  # what the docstring promises: crowdsim-generate makes the same
+    extra = (["--density", ",".join(map(str, d.density))] if d.density else []) + \
+        (["--moving-fraction", str(d.moving_fraction)] if d.moving_fraction is not None else [])
     assert generate_args(["out", "--split", "0,0,1", "--annotate", "all", "--recordings", str(d.recordings),
-                          "--scans", str(d.scans), "--seed", str(d.seed)])[1] == suites.suite_config("default")
+                          "--scans", str(d.scans), "--seed", str(d.seed), *extra])[1] == suites.suite_config("default")
     dirs = {suites.suite_dir(Path("c"), n).name for n in suites.SUITES}
     assert len(dirs) == len(suites.SUITES) and all(f"-v{suites.SUITE_VERSION}-" in d for d in dirs)
 
