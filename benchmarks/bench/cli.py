@@ -82,10 +82,10 @@ from tqdm import tqdm
 from benchmarks.bench.methods import (BACKENDS, CALIBRATION_SCANS, PRECISIONS, Method, checkpoint_row_name,
                                       default_methods, drow_context, list_detectors, method_from_checkpoint,
                                       methods_from_options, onnx_method, run_method, scans_fed)
-from benchmarks.bench.outputs import (breakdown_plot_path, breakdown_row, format_breakdown, format_differences,
-                                      format_table, format_times, fp_rows, header, plot_breakdown, plot_path, plot_pr,
-                                      record_rerun, result_row, results_info, row_label, side_by_side,
-                                      write_breakdown_csv, write_detections, write_results)
+from benchmarks.bench.outputs import (breakdown_plot_path, format_differences, format_table, format_times, header,
+                                      plot_path, plot_pr, record_rerun, result_row, results_info, row_label,
+                                      side_by_side, write_detections, write_results)
+from detector.eval.breakdown import format_breakdown, plot_breakdown, write_breakdown_csv
 from benchmarks.bench.scoring import Dataset, Result, bootstrap_samples, paired_differences, score, score_intervals
 from benchmarks.bench.suite import (BURN_IN_PER_STRIDE, DEFAULT_SUITE, MIN_RECORDINGS, PROG, SUITES, Suite,
                                     burn_in_for, default_cache_dir, first_recordings, load_sequences, note,
@@ -486,25 +486,26 @@ def _detect(det: CheckedDetector, m: Method, data: Dataset, stride: int, quiet: 
 
 
 def _breakdowns(args, datasets: Sequence[Dataset], scored: Sequence[Result]) -> tuple[list[dict], list[dict]]:
-    """The exact-truth breakdowns of every scored result (:mod:`benchmarks.bench.breakdown`: recall and AP0.5 by bin
+    """The exact-truth breakdowns of every scored result (:mod:`detector.eval.breakdown`: recall and AP0.5 by bin
     with intervals on the bench's own resamples, false positives by cause), as breakdown.csv's rows, and with
     ``--detections`` every result's detection and person rows."""
-    from benchmarks.bench.breakdown import breakdown, detection_rows, false_positive_causes, person_table
+    from detector.eval.breakdown import Run, Scored, breakdown_rows, detection_rows
     from detector.eval.intervals import resample_counts
 
     beam_angles = get_scanner("drow").beam_angles()
     rows, columns = [], []
     for data in datasets:
-        table = person_table(data, args.strides)
-        counts = resample_counts(len(data.seqs), args.bootstrap, args.seed) if args.bootstrap else None
-        cache: dict = {}
+        gt = data.gt
+        view = Scored(data.name, data.seqs, gt.persons, gt.ignore, gt.recording)
+        runs = {}                                          # a stateless detector's one result, every stride
         for r in (r for r in scored if r.data == data.name):
-            threshold, bins = breakdown(r, data, table, counts, cache)
-            rows += [breakdown_row(r, threshold, b) for b in bins]
-            if data.simulated:
-                rows += fp_rows(r, threshold, false_positive_causes(r, data, threshold, beam_angles))
-            if args.detections is not None:
-                columns.append(detection_rows(r, data, table, threshold, beam_angles))
+            runs[r.key] = Run(r.method.name, r.stride, r.detections.xy, r.detections.cls, r.scores[0.5].curve)
+        counts = resample_counts(len(data.seqs), args.bootstrap, args.seed) if args.bootstrap else None
+        got, table, thresholds = breakdown_rows(view, list(runs.values()), args.strides, counts, beam_angles,
+                                                data.simulated)
+        rows += got
+        if args.detections is not None:
+            columns += [detection_rows(run, view, table, thresholds[id(run)], beam_angles) for run in runs.values()]
     return rows, columns
 
 

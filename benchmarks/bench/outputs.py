@@ -257,124 +257,10 @@ def _entity(name: str) -> str:
 # ----------------------------------------------------------------------------------------------
 # the breakdowns (benchmarks.bench.breakdown): their rows, the summary, breakdown.csv, the plots, --detections
 # ----------------------------------------------------------------------------------------------
-#: breakdown.csv's columns: one line a (data, stride, method, attribute, bin), then one a false-positive cause
-BREAKDOWN_KEYS = ("data", "stride", "method", "attribute", "bin", "persons", "recall", "recall_lo", "recall_hi",
-                  "ap_0.5", "ap_0.5_lo", "ap_0.5_hi", "threshold", "false_positives", "share")
-#: bins with fewer counted persons are left out of the summary (their intervals are too wide to rank them)
-SUMMARY_MIN_PERSONS = 20
-
-
-def breakdown_row(result: Result, threshold: float, b) -> dict:
-    """One results.json / breakdown.csv entry of a :class:`benchmarks.bench.breakdown.BinScore`."""
-    return {"data": result.data, "stride": result.stride, "method": result.method.name, "attribute": b.attribute,
-            "bin": b.bin, "persons": b.persons, "recall": num(b.recall), "recall_lo": num(b.recall_lo),
-            "recall_hi": num(b.recall_hi), "ap_0.5": num(b.ap), "ap_0.5_lo": num(b.ap_lo), "ap_0.5_hi": num(b.ap_hi),
-            "threshold": num(threshold)}
-
-
-def fp_rows(result: Result, threshold: float, counts: np.ndarray) -> list[dict]:
-    """breakdown.csv's false-positive lines of one result (``counts`` by :data:`breakdown.FP_CAUSES`)."""
-    from benchmarks.bench.breakdown import FP_CAUSES
-
-    total = int(counts.sum())
-    return [{"data": result.data, "stride": result.stride, "method": result.method.name,
-             "attribute": "false positive cause", "bin": c, "threshold": num(threshold), "false_positives": int(n),
-             "share": (n / total) if total else None} for c, n in zip(FP_CAUSES, counts.tolist())]
-
-
-def write_breakdown_csv(path: Path, rows: list[dict]) -> None:
-    """``breakdown.csv``, atomically (None as an empty cell)."""
-    tmp = path.with_suffix(".csv.tmp")
-    with open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(BREAKDOWN_KEYS))
-        w.writeheader()
-        w.writerows([{k: ("" if r.get(k) is None else r.get(k)) for k in BREAKDOWN_KEYS} for r in rows])
-    os.replace(tmp, path)
-
-
-def format_breakdown(rows: list[dict], top: int = 6) -> str:
-    """The bins where the methods' recall differs most, and each result's false positives by cause."""
-    persons = [r for r in rows if r["attribute"] != "false positive cause"]
-    by: dict[tuple, dict[str, dict]] = {}
-    for r in persons:
-        by.setdefault((r["data"], r["stride"], r["attribute"], r["bin"]), {})[r["method"]] = r
-    spread = []
-    for key, ms in by.items():
-        vals = [v["recall"] for v in ms.values() if v["recall"] is not None and v["persons"] >= SUMMARY_MIN_PERSONS]
-        if len(vals) >= 2:
-            spread.append((max(vals) - min(vals), key))
-    lines = [f"where the methods differ most: recall at each method's peak-F1 threshold (0.5 m) by bin of the exact "
-             f"truth, bins with >= {SUMMARY_MIN_PERSONS} counted persons (all bins and AP0.5 with intervals: "
-             "breakdown.csv)"]
-    shown: set = set()
-    for _, key in sorted(spread, key=lambda t: (-t[0], t[1])):
-        ms = by[key]
-        n = next(iter(ms.values()))["persons"]
-        cells = "  ".join(f"{m} {_pct(v['recall'])}" for m, v in ms.items())
-        if (key[0], key[2], key[3], cells) in shown:       # the same bin and recalls at another stride
-            continue
-        shown.add((key[0], key[2], key[3], cells))
-        lines.append(f"{key[0]}  s={key[1]}  {key[2]} {key[3]} ({n} persons):  {cells}")
-        if len(shown) == top:
-            break
-    fps: dict[tuple, list[dict]] = {}
-    for r in rows:
-        if r["attribute"] == "false positive cause":
-            fps.setdefault((r["data"], r["stride"], r["method"]), []).append(r)
-    if fps:
-        lines.append("\nfalse positives above the peak-F1 threshold, by what the beams around them hit")
-        for (d, s, m), rs in fps.items():
-            total = sum(r["false_positives"] for r in rs)
-            top_causes = sorted((r for r in rs if r["false_positives"]), key=lambda r: -r["false_positives"])
-            lines.append(f"{d}  s={s}  {m} ({total}): " + (", ".join(
-                f"{r['bin']} {100 * r['share']:.0f} %" for r in top_causes) or "none"))
-    return "\n".join(lines)
-
-
 def breakdown_plot_path(out: Path, data: str, attribute: str) -> Path:
     """``recall_by_<attribute>.png`` for the suite, ``recall_by_<attribute>_drow_test.png`` for real DROW's."""
     tag = "" if data == "sim" else "_" + data.replace(" ", "_").lower()
     return out / f"recall_by_{attribute}{tag}.png"
-
-
-def plot_breakdown(path: Path, rows: list[dict], attribute: str, data: str) -> None:
-    """Recall against the bins of ``attribute`` on ``data``, one line per (method, stride), with intervals."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from benchmarks.bench.breakdown import BY_KEY
-
-    sel = [r for r in rows if r["data"] == data and r["attribute"] == attribute]
-    if not sel:
-        return
-    names = BY_KEY[attribute].bin_names()
-    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=120)
-    lines = list(dict.fromkeys((r["method"], r["stride"]) for r in sel))
-    for k, (m, s) in enumerate(lines):
-        rs = {r["bin"]: r for r in sel if r["method"] == m and r["stride"] == s}
-        xs = [i + 0.06 * (k - len(lines) / 2) for i, b in enumerate(names) if b in rs and rs[b]["recall"] is not None]
-        ys = [rs[b]["recall"] for b in names if b in rs and rs[b]["recall"] is not None]
-        lo = [rs[b]["recall"] - (rs[b]["recall_lo"] if rs[b]["recall_lo"] is not None else rs[b]["recall"])
-              for b in names if b in rs and rs[b]["recall"] is not None]
-        hi = [(rs[b]["recall_hi"] if rs[b]["recall_hi"] is not None else rs[b]["recall"]) - rs[b]["recall"]
-              for b in names if b in rs and rs[b]["recall"] is not None]
-        ax.errorbar(xs, ys, yerr=[lo, hi], marker="o", capsize=2, linestyle="-" if s == 1 else "--",
-                    label=f"{m}, stride {s}")
-    ax.set_xticks(range(len(names)))
-    ax.set_xticklabels(names, rotation=20, fontsize=8)
-    ax.set_ylim(0, 1.02)
-    ax.set_xlabel(BY_KEY[attribute].title)
-    ax.set_ylabel("recall at the peak-F1 threshold (0.5 m)")
-    ax.set_title(f"{data}: recall by {BY_KEY[attribute].title} (95 % intervals)", fontsize=9)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, ncol=2)
-    fig.tight_layout()
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp)
-    plt.close(fig)
-    os.replace(tmp, path)
 
 
 def write_detections(path: Path, columns: list[dict[str, list]]) -> None:
@@ -383,7 +269,7 @@ def write_detections(path: Path, columns: list[dict[str, list]]) -> None:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from benchmarks.bench.breakdown import ROW_COLUMNS
+    from detector.eval.breakdown import ROW_COLUMNS
 
     types = {"kind": pa.string(), "data": pa.string(), "stride": pa.int32(), "method": pa.string(),
              "recording": pa.string(), "row": pa.int32(), "seq": pa.int64(), "x": pa.float64(), "y": pa.float64(),

@@ -356,35 +356,6 @@ def suite_sequences(suite: Suite, cache_dir: Path, *, max_scans: int | None, bur
 # one benchmark sequence (a recording) with its ground truth
 # ----------------------------------------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
-class SceneTruth:
-    """What the simulator knew about one recording beyond the DROW files (its label sidecar,
-    :mod:`crowdsim.generate`), for the bench's breakdowns (:mod:`benchmarks.bench.breakdown`).
-
-    Fields (A scored scans, S scans, N beams):
-        attrs: per scored scan, the attributes of its persons in the order of ``BenchSequence.persons``: ``id``
-            (k,) int64, ``xy`` (k, 2) world-frame centre, ``velocity`` (k, 2) m/s, ``walking`` (k,) bool, ``group``
-            (k,) int64 (-1: alone), ``occluded`` (k,) float64 (:mod:`crowdsim.sensor.occlusion`, NaN: no beam would
-            reach the legs). None where the sidecar predates these fields (then only distance and beams are binned).
-        person_seq, person_id, person_xy: every person the sidecar describes on any annotated scan (burn-in
-            scans included): its scan's seq, id and world-frame centre, for the motion between two scans of a stream.
-        scanner_pose: (S, 3) the true scanner pose of every scan (x, y, theta).
-        beam_object: (S, N) int32, the agent each beam's echo came from (-1: wall or none); beam_part (S, N) int8
-            (:class:`crowdsim.sensor.ground_truth.Part`), beam_return (S, N) int8 (``ReturnCause``).
-        agent_class: ``{agent id: AgentClass}`` of every agent the sidecar lists.
-    """
-
-    attrs: list | None
-    person_seq: np.ndarray
-    person_id: np.ndarray
-    person_xy: np.ndarray
-    scanner_pose: np.ndarray
-    beam_object: np.ndarray
-    beam_part: np.ndarray
-    beam_return: np.ndarray
-    agent_class: dict
-
-
-@dataclass(frozen=True, eq=False)
 class BenchSequence:
     """One recording as the benchmark uses it: every scan, and ground truth on the annotated ones.
 
@@ -399,50 +370,17 @@ class BenchSequence:
     annotated_rows: np.ndarray   # (A,) rows of the scored (annotated) scans
     persons: list                # A arrays (k, 2) of (r, phi)
     beams: list | None           # A arrays (k,) beams hitting each person, or None (real data)
-    truth: SceneTruth | None = None   # the simulator's exact truth (simulated suites), else None
+    truth: sidecar.SceneTruth | None = None   # the simulator's exact truth (simulated suites), else None
 
     def annotation_index(self) -> np.ndarray:
         return self.annotated_rows
 
 
-#: the sidecar fields of a person's attributes (crowdsim.generate), by SceneTruth.attrs key
-_ATTR_FIELDS = {"id": "agent_id", "xy": "agent_xy", "velocity": "agent_velocity", "walking": "agent_walking",
-                "group": "agent_group", "occluded": "agent_occluded"}
-
-
-def _scene_truth(side: dict, seqs: list, keep: np.ndarray, num_scans: int) -> SceneTruth:
-    """The :class:`SceneTruth` of a recording from its sidecar; ``seqs`` the annotated scans' seqs, ``keep`` which of
-    them are scored."""
-    person = side["agent_class"] == int(AgentClass.PERSON)
-    attrs = None
-    if all(f in side for f in _ATTR_FIELDS.values()):
-        written = side["agent_written"] & person
-        attrs = []
-        for s, k in zip(seqs, keep):
-            if k:
-                m = written & (side["agent_seq"] == s)
-                attrs.append({key: np.asarray(side[f][m]) for key, f in _ATTR_FIELDS.items()})
-    has_xy = "agent_xy" in side
-    pose = np.asarray(side["scanner_pose"], np.float64)[:num_scans]
-    if not has_xy:        # older sidecars: the world positions from the laser-frame (r, phi) and the true pose
-        rphi = np.asarray(side["agent_rphi"], np.float64)
-        th = np.asarray(side["scanner_pose"], np.float64)[side["agent_seq"]]
-        xy = th[:, :2] + np.stack([rphi[:, 0] * np.cos(rphi[:, 1] + th[:, 2]),
-                                   rphi[:, 0] * np.sin(rphi[:, 1] + th[:, 2])], axis=1)
-    else:
-        xy = np.asarray(side["agent_xy"], np.float64)
-    return SceneTruth(attrs, np.asarray(side["agent_seq"][person], np.int64),
-                      np.asarray(side["agent_id"][person], np.int64), xy[person], pose,
-                      np.asarray(side["beam_object"][:num_scans], np.int32),
-                      np.asarray(side["beam_part"][:num_scans], np.int8),
-                      np.asarray(side["beam_return"][:num_scans], np.int8),
-                      dict(zip(np.asarray(side["agent_id"]).tolist(), np.asarray(side["agent_class"]).tolist())))
-
-
 def load_sequences(split_dir: Path, with_beams: bool, max_scans: int | None = None,
                    burn_in: int = 0, names: Collection[str] | None = None) -> list[BenchSequence]:
     """Read every recording of a DROW-format split (or those ``names``, in the split's order); with the crowdsim
-    sidecar (``with_beams``), also each person's beam count and the simulator's truth (:class:`SceneTruth`).
+    sidecar (``with_beams``), also each person's beam count and the simulator's truth
+    (:class:`detector.data.sidecar.SceneTruth`).
 
     ``burn_in``: annotated scans in the first rows are not scored. ``max_scans`` keeps only the first
     scans of each recording (for smoke runs).
@@ -469,7 +407,7 @@ def load_sequences(split_dir: Path, with_beams: bool, max_scans: int | None = No
                 if not np.array_equal(mine, np.asarray(p).reshape(-1, 2)):
                     raise ValueError(f"{csv_path}: the sidecar's persons of seq {s} differ from the .wp file's")
             beams = sidecar.person_beams(side, rec.annotated_seqs, persons)
-            truth = _scene_truth(side, list(rec.annotated_seqs), keep, min(end, rec.num_scans))
+            truth = sidecar.scene_truth(side, list(rec.annotated_seqs), keep, min(end, rec.num_scans))
         rows, persons = rows[keep], [p for p, k in zip(persons, keep) if k]
         beams = None if beams is None else [b for b, k in zip(beams, keep) if k]
         seqs.append(BenchSequence(rec.name, rec.scans[:end], rec.seqs[:end], rows, persons, beams, truth))

@@ -60,8 +60,10 @@ DEFAULT_CONTEXT = {"DR-SPAAM": 10, "DROW3": 1}
 
 
 def score_predictions(preds: Sequence[RecordingPredictions], detector, config: PostprocessConfig,
-                      radii: Sequence[float] = (0.3, 0.5)) -> tuple[EvalResult, dict[str, EvalResult]]:
-    """Group the cached predictions with ``config`` and evaluate overall and per recording."""
+                      radii: Sequence[float] = (0.3, 0.5), frames_out: list | None = None
+                      ) -> tuple[EvalResult, dict[str, EvalResult]]:
+    """Group the cached predictions with ``config`` and evaluate overall and per recording (``frames_out``: gets
+    every scored scan's ``(xy, cls)``, in order)."""
     per_rec: dict[str, list] = {}
     for rp in preds:
         frames = []
@@ -69,6 +71,8 @@ def score_predictions(preds: Sequence[RecordingPredictions], detector, config: P
             xy, cls, _ = detector.postprocess_predictions(sp.scan, sp.pred_cls, sp.pred_reg, config)
             frames.append((xy, cls, sp.persons, sp.ignore))
         per_rec[rp.name] = frames
+    if frames_out is not None:
+        frames_out += [(f[0], f[1]) for frames in per_rec.values() for f in frames]
     overall = evaluate_frames([f for frames in per_rec.values() for f in frames], radii)
     return overall, {name: evaluate_frames(frames, radii) for name, frames in per_rec.items()}
 
@@ -373,7 +377,8 @@ def _evaluate(a: argparse.Namespace, made) -> dict[str, Any]:
               f"(default voting {100 * tuning['default_voting_ap_0_5']:.1f}) with {tuning['best_params']}")
 
     preds = predict_recordings(det, recs, a.stride, context, progress, a.split)
-    overall, per_rec = score_predictions(preds, det, config)
+    frames: list = []
+    overall, per_rec = score_predictions(preds, det, config, frames_out=frames)
     counts = {rp.name: len(rp.scans) for rp in preds}
     table = format_table(overall, per_rec, counts)
     print(f"{det.name} on {root / a.split}: stride {a.stride}, context {context}, {config.method}")
@@ -390,6 +395,7 @@ def _evaluate(a: argparse.Namespace, made) -> dict[str, Any]:
         "recordings": {n: {"num_annotated_scans": counts[n], **r.to_dict()} for n, r in per_rec.items()},
         "seconds": time.perf_counter() - t0,
     }
+    result["breakdown"] = _breakdown(a, recs, frames, overall, det.name, out)
     _write_outputs(out, result, overall, model, made)
     return result
 
@@ -470,8 +476,35 @@ def _run_protocol(a, root: Path, out: Path, recs: list, min_beams: int, made) ->
         "recordings": {n: {"num_annotated_scans": counts[n], **r.to_dict()} for n, r in per_rec.items()},
         "seconds": time.perf_counter() - t0,
     }
+    result["breakdown"] = _breakdown(a, recs, [f for d in dets for f in d], overall, name, out)
     _write_outputs(out, result, overall, name, made)
     return result
+
+
+#: the breakdowns' bootstrap: crowdsim-bench's default resamples and seed, so both give the same intervals
+BREAKDOWN_RESAMPLES, BREAKDOWN_SEED = 1000, 0
+
+
+def _breakdown(a, recs: Sequence[ScoredRecording], frames: list, overall: EvalResult, name: str,
+               out: Path) -> list[dict] | None:
+    """On a simulated folder (crowdsim label sidecars with the per-agent truth): the exact-truth breakdowns of
+    :mod:`detector.eval.breakdown`, the same as crowdsim-bench's for the same folder, detector, stride, burn-in and
+    don't-care rule, printed in summary; the rows go to results.json and ``OUT/breakdown.csv``. None elsewhere
+    (real DROW)."""
+    from detector.data.drow import laser_phi
+    from detector.eval.breakdown import Run, Scored, breakdown_rows, format_breakdown
+    from detector.eval.intervals import resample_counts
+
+    if not recs or any(r.truth is None for r in recs):
+        return None
+    view = Scored(a.split, recs, [p for r in recs for p in r.persons], [g for r in recs for g in r.ignore],
+                  np.concatenate([np.full(len(r.persons), k, np.int64) for k, r in enumerate(recs)]))
+    run = Run(name, a.stride, [np.asarray(f[0], np.float64).reshape(-1, 2) for f in frames],
+              [np.asarray(f[1], np.float64).reshape(-1) for f in frames], overall[0.5].curve)
+    counts = resample_counts(len(recs), BREAKDOWN_RESAMPLES, BREAKDOWN_SEED)
+    rows, _, _ = breakdown_rows(view, [run], [a.stride], counts, laser_phi(recs[0].scans.shape[1]), simulated=True)
+    print(format_breakdown(rows))
+    return rows
 
 
 def _write_outputs(out: Path, result: dict[str, Any], overall: EvalResult, label: str, made) -> None:
@@ -490,6 +523,10 @@ def _write_outputs(out: Path, result: dict[str, Any], overall: EvalResult, label
         plot_pr(overall, tmps["pr_curve.png"], label)
         for name, tmp in tmps.items():
             os.replace(tmp, made.add(out / name))
+        if result.get("breakdown"):              # a simulated folder: the exact-truth breakdowns (atomic too)
+            from detector.eval.breakdown import write_breakdown_csv
+
+            write_breakdown_csv(made.add(out / "breakdown.csv"), result["breakdown"])
         write_json_atomic(made.add(out / "results.json"), result)
     finally:
         for tmp in tmps.values():

@@ -48,6 +48,7 @@ class ScoredRecording:
     persons: list
     ignore: list
     beams: list | None
+    truth: object | None = None      # detector.data.sidecar.SceneTruth of a crowdsim recording, else None
 
     def annotation_index(self) -> np.ndarray:
         return self.rows
@@ -63,12 +64,16 @@ def read_scored(paths: Sequence[Path], *, burn_in: int = 0, min_beams: int = 0) 
         rec = drow.read_recording(p)
         rows = rec.annotation_index()
         persons = [np.asarray(rec.persons[i], np.float64).reshape(-1, 2) for i in range(rec.num_annotated)]
-        beams = None
-        if Path(f"{drow.recording_prefix(p)}.{sidecar.LABELS_SUFFIX}").is_file():
-            beams = sidecar.person_beams(sidecar.read_labels(p), rec.annotated_seqs, persons)
+        beams = truth = None
         keep = scored_rows(rows, burn_in)
+        if Path(f"{drow.recording_prefix(p)}.{sidecar.LABELS_SUFFIX}").is_file():
+            side = sidecar.read_labels(p)
+            beams = sidecar.person_beams(side, rec.annotated_seqs, persons)
+            if beams is not None:             # the sidecar describes these very persons: its truth is theirs
+                truth = sidecar.scene_truth(side, list(rec.annotated_seqs), keep, rec.num_scans)
         persons = [x for x, k in zip(persons, keep) if k]
         beams = None if beams is None else [b for b, k in zip(beams, keep) if k]
         ignore = [dont_care(None if beams is None else beams[i], len(x), min_beams) for i, x in enumerate(persons)]
-        out.append(ScoredRecording(rec.name, rec.seqs, rec.scans, rec.times, rows[keep], persons, ignore, beams))
+        out.append(ScoredRecording(rec.name, rec.seqs, rec.scans, rec.times, rows[keep], persons, ignore, beams,
+                                   truth))
     return out

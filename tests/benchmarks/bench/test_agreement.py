@@ -132,3 +132,20 @@ def test_eval_refuses_a_recording_its_manifest_does_not_list(folder, tmp_path):
         evalcli.run([str(copy), "--split", "test", "--detector", "legs", "--out", str(tmp_path / "e"),
                      "--no-progress"])
     np.testing.assert_equal(len(list((copy / "test").glob("*.bag.csv"))), 4)
+
+
+def test_eval_gives_the_benchs_breakdowns_on_a_simulated_folder(folder, tmp_path):
+    import csv
+
+    target = f"{__name__}:make_stateful"
+    assert bench.main(["--strides", "1,3", "--suite", str(folder), "--no-shipped", "--detector", f"mine={target}",
+                       "--out", str(tmp_path / "b"), "--quiet"]) == 0
+    res = evalcli.run([str(folder), "--split", "test", "--detector", f"mine={target}", "--stride", "3",
+                       "--context", "0", "--burn-in", "12", "--out", str(tmp_path / "e"), "--no-progress"])
+    with open(tmp_path / "b" / "breakdown.csv") as f:
+        ours = [r for r in csv.DictReader(f) if r["stride"] == "3"]
+    with open(tmp_path / "e" / "breakdown.csv") as f:
+        theirs = list(csv.DictReader(f))
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "data"} for r in rows]  # noqa: E731
+    assert len(theirs) > 20 and strip(theirs) == strip(ours)          # every bin, interval and cause the same
+    assert res["breakdown"] and {r["attribute"] for r in res["breakdown"]} >= {"distance", "motion"}

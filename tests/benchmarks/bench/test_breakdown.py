@@ -12,7 +12,7 @@ import pyarrow.parquet as pq
 import pytest
 from scipy.optimize import linear_sum_assignment
 
-from benchmarks.bench import breakdown as bd
+from detector.eval import breakdown as bd
 from benchmarks.bench import cli as bench
 
 STRIDES = (1, 3)
@@ -158,7 +158,8 @@ def test_detections_file_holds_every_scored_detection_and_person(bench_run):
 
 
 def test_fp_cause_names_what_the_beams_around_a_detection_hit():
-    from benchmarks.bench.suite import BenchSequence, SceneTruth
+    from benchmarks.bench.suite import BenchSequence
+    from detector.data.sidecar import SceneTruth
 
     angles = np.deg2rad(np.linspace(-10, 10, 41))
     n = angles.size

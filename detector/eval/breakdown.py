@@ -1,9 +1,11 @@
-"""Where and why a detector fails: the bench's scores broken down by what the simulator knows exactly.
+"""Where and why a detector fails: scores broken down by what the simulator knows exactly (numpy only).
 
-No network runs again: every breakdown re-scores the detections the bench already has.
+No network runs again: every breakdown re-scores detections already made, one list per scored scan, against the
+recordings they were scored on (``crowdsim-bench`` and ``crowdsim-eval`` on simulated folders). A recording here
+is any :class:`detector.eval.streaming.AnnotatedRecording` with ``beams`` (per scored scan, or None) and
+``truth`` (a :class:`detector.data.sidecar.SceneTruth`, or None: then only distance is known).
 
-* :func:`person_table`: every scored person of a data set (in :class:`benchmarks.bench.scoring.ScoredTruth`'s
-  order) with its attributes: distance from the scanner, beams on it, the share of its legs occluded along the
+* :func:`person_table`: every scored person (scan by scan, recording by recording) with its attributes: distance from the scanner, beams on it, the share of its legs occluded along the
   beams (:mod:`crowdsim.sensor.occlusion`), speed, walking or standing, in a group or alone, and, per stride,
   how far it moved (world frame) since the previous scan of its stream and whether the robot moved between
   them. Walking-aid and wheelchair users are not persons (DROW's person protocol), so they are in no bin.
@@ -16,26 +18,27 @@ No network runs again: every breakdown re-scores the detections the bench alread
     of them is neither right nor wrong, :mod:`detector.eval.evaluation`); for the distance bins, as COCO does
     for its size ranges, unmatched detections outside the bin's distance range are left out too;
 
-  each with its 95 % bootstrap interval over recordings, on the bench's own resamples
-  (:mod:`detector.eval.intervals`).
+  each with its 95 % bootstrap interval over recordings, on the caller's resamples
+  (:func:`detector.eval.intervals.resample_counts`).
 * :func:`false_positive_causes`: every false positive above the peak-F1 threshold, by what the beams around it
   hit: a person's leg (the detection is beyond 0.5 m from that person), a walking aid or wheelchair, the static
   map (walls, furniture, pillars), or nothing (no return: through glass, or dark, far or open space). The
   robot's own body is never in its scans, so it is no cause.
 * :func:`detection_rows`: every scored detection and every ground-truth person with these attributes, for
-  ``--detections FILE`` (Parquet, :mod:`benchmarks.bench.outputs`).
+  ``crowdsim-bench --detections FILE`` (Parquet).
 """
 from __future__ import annotations
 
+import csv
 import math
+import os
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
-from benchmarks.bench.methods import Detections
-from benchmarks.bench.scoring import Dataset, Result, detection_recordings
-from crowdsim.sensor.ground_truth import AgentClass, Part, ReturnCause
+from detector.data.labels import AgentClass, Part, ReturnCause
 from detector.eval.evaluation import PRCurve, ap_f1_eer, curve_from_outcomes, evaluate, stack_frames
 from detector.eval.intervals import bootstrap_scores, percentile_interval
 
@@ -53,6 +56,48 @@ FOOTPRINT_M = 0.3
 
 FP_CAUSES = ("person beyond 0.5 m", "walking aid or wheelchair", "wall or furniture", "no return (glass)",
              "no return (dark, far or open)")
+
+
+
+# ----------------------------------------------------------------------------------------------
+# what the breakdowns read
+# ----------------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class Scored:
+    """A data set's scored scans, in order (every recording's in turn).
+
+    Fields:
+        name: the data set's name (``"sim"``, a split).
+        seqs: its recordings (see the module docstring), in order.
+        persons: per scored scan, ``(k, 2)`` ``(r, phi)``; ignore: per scored scan, ``(k,)`` bool don't-care.
+        recording: ``(F,)`` int64, the recording of every scored scan.
+    """
+
+    name: str
+    seqs: Sequence
+    persons: Sequence[np.ndarray]
+    ignore: Sequence[np.ndarray]
+    recording: np.ndarray
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.persons)
+
+    @property
+    def num_recordings(self) -> int:
+        return len(self.seqs)
+
+
+@dataclass(frozen=True, eq=False)
+class Run:
+    """One detector's detections at one stride: per scored scan ``xy`` (K, 2) and ``cls`` (K,), and their DROW
+    curve at :data:`RADIUS` (:func:`detector.eval.evaluation.evaluate`, with the data set's don't-care)."""
+
+    method: str
+    stride: int
+    xy: Sequence[np.ndarray]
+    cls: Sequence[np.ndarray]
+    curve: PRCurve
 
 
 @dataclass(frozen=True)
@@ -117,7 +162,7 @@ class PersonTable:
         return int(self.r.shape[0])
 
 
-def person_table(data: Dataset, strides: Sequence[int]) -> PersonTable:
+def person_table(data: Scored, strides: Sequence[int]) -> PersonTable:
     """The attributes of every scored person of ``data`` (see the module docstring)."""
     cols: dict[str, list] = {k: [] for k in ("recording", "frame", "row", "id", "rphi", "beams", "occluded", "speed",
                                              "walking", "group")}
@@ -129,7 +174,7 @@ def person_table(data: Dataset, strides: Sequence[int]) -> PersonTable:
         lookup = {}
         if truth is not None:
             lookup = {(int(s), int(i)): xy for s, i, xy in zip(truth.person_seq, truth.person_id, truth.person_xy)}
-        for a, row in enumerate(seq.annotated_rows.tolist()):
+        for a, row in enumerate(seq.annotation_index().tolist()):
             p = np.asarray(seq.persons[a], np.float64).reshape(-1, 2)
             n = len(p)
             cols["recording"].append(np.full(n, k))
@@ -153,7 +198,7 @@ def person_table(data: Dataset, strides: Sequence[int]) -> PersonTable:
             frame += 1
     cat = lambda parts: np.concatenate(parts) if parts else np.zeros(0)             # noqa: E731
     rphi = np.concatenate(cols["rphi"]) if cols["rphi"] else np.zeros((0, 2))
-    counted = ~np.concatenate(data.gt.ignore) if data.gt.ignore else np.zeros(0, bool)
+    counted = ~np.concatenate(data.ignore) if data.ignore else np.zeros(0, bool)
     return PersonTable(cat(cols["recording"]).astype(np.int64), cat(cols["frame"]).astype(np.int64),
                        cat(cols["row"]).astype(np.int64), cat(cols["id"]), rphi[:, 0], rphi[:, 1], counted,
                        cat(cols["beams"]), cat(cols["occluded"]), cat(cols["speed"]), cat(cols["walking"]),
@@ -236,12 +281,12 @@ class _Stacked:
     det_range: np.ndarray
 
 
-def _stack(dets: Detections, data: Dataset) -> _Stacked:
+def _stack(run: Run, data: Scored) -> _Stacked:
     from detector.data.drow import rphi_to_xy
 
-    frames = ((xy, cls, rphi_to_xy(p)) for xy, cls, p in zip(dets.xy, dets.cls, data.gt.persons))
+    frames = ((xy, cls, rphi_to_xy(p)) for xy, cls, p in zip(run.xy, run.cls, data.persons))
     dxy, dsc, dfr, gxy, gfr, _ = stack_frames(frames)
-    return _Stacked(dxy, dsc, dfr, gxy, gfr, detection_recordings(dets, data.gt.recording), np.hypot(*dxy.T))
+    return _Stacked(dxy, dsc, dfr, gxy, gfr, data.recording[dfr], np.hypot(*dxy.T))
 
 
 def _bin_curve(st: _Stacked, ignore: np.ndarray, drop_outside: tuple[float, float] | None) -> PRCurve:
@@ -281,33 +326,33 @@ class BinScore:
     ap_hi: float
 
 
-def breakdown(result: Result, data: Dataset, table: PersonTable, counts: np.ndarray | None,
+def breakdown(run: Run, data: Scored, table: PersonTable, counts: np.ndarray | None,
               cache: dict | None = None) -> tuple[float, list[BinScore]]:
-    """The peak-F1 threshold of ``result`` and its :class:`BinScore` rows, every attribute the data set knows.
+    """The peak-F1 threshold of ``run`` and its :class:`BinScore` rows, every attribute the data set knows.
 
     ``counts``: the bench's ``(B, G)`` resample counts of the data set's recordings (None: no intervals).
     ``cache``: shared between results of one data set; a stateless detector's detections are scored once for
     the bins that do not depend on the stride.
     """
     cache = {} if cache is None else cache
-    threshold = peak_f1_threshold(result.scores[RADIUS].curve)
-    st = cache.get(("stack", id(result.detections)))
+    threshold = peak_f1_threshold(run.curve)
+    st = cache.get(("stack", id(run.xy)))         # runs with the same detection lists share their scores
     if st is None:
-        st = cache[("stack", id(result.detections))] = _stack(result.detections, data)
+        st = cache[("stack", id(run.xy))] = _stack(run, data)
     base_ignore = ~table.counted
     rows = []
     for attr in ATTRIBUTES:
-        idx = bin_index(table, attr, result.stride)
+        idx = bin_index(table, attr, run.stride)
         if not (idx >= 0).any():
             continue                                     # not known for this data set (real DROW: only distance)
         for b, name in enumerate(attr.bin_names()):
-            key = (id(result.detections), attr.key, b, result.stride if attr.per_stride else None)
+            key = (id(run.xy), attr.key, b, run.stride if attr.per_stride else None)
             got = cache.get(key)
             if got is None:
                 inside = idx == b
                 drop = (attr.edges[b], attr.edges[b + 1]) if attr.key == "distance" else None
                 curve = _bin_curve(st, base_ignore | ~inside, drop)
-                counted = np.bincount(table.recording[inside & table.counted], minlength=data.gt.num_recordings)
+                counted = np.bincount(table.recording[inside & table.counted], minlength=data.num_recordings)
                 got = cache[key] = _bin_score(attr.key, name, curve, threshold, st.det_group, counted, counts)
             rows.append(got)
     return threshold, rows
@@ -334,9 +379,9 @@ def _bin_score(attr: str, name: str, curve: PRCurve, threshold: float, det_group
 # ----------------------------------------------------------------------------------------------
 # false positives, by what the beams around them hit
 # ----------------------------------------------------------------------------------------------
-def false_positives(result: Result, threshold: float) -> np.ndarray:
+def false_positives(run: Run, threshold: float) -> np.ndarray:
     """Input indices of the detections that are false positives above ``threshold`` (0.5 m, don't-care dropped)."""
-    c = result.scores[RADIUS].curve
+    c = run.curve
     if not math.isfinite(threshold):
         return np.zeros(0, np.int64)
     return c.det_indices[~c.is_tp & (c.thresholds >= np.float32(threshold))]
@@ -374,31 +419,31 @@ def fp_cause(seq, row: int, xy: np.ndarray, beam_angles: np.ndarray) -> int:
     return 3 if glass * 2 > causes.size else 4
 
 
-def false_positive_causes(result: Result, data: Dataset, threshold: float, beam_angles: np.ndarray) -> np.ndarray:
+def false_positive_causes(run: Run, data: Scored, threshold: float, beam_angles: np.ndarray) -> np.ndarray:
     """``(len(FP_CAUSES),)`` int64: the result's false positives above ``threshold`` by :func:`fp_cause` (all
     zeros without the simulator's truth)."""
     out = np.zeros(len(FP_CAUSES), np.int64)
-    fps = false_positives(result, threshold)
+    fps = false_positives(run, threshold)
     if not fps.size:
         return out
-    where = _det_locations(result.detections, data)
+    where = _det_locations(run, data)
     for i in fps.tolist():
         k, a, j, f = where[i]
         seq = data.seqs[k]
-        c = fp_cause(seq, int(seq.annotated_rows[a]), result.detections.xy[f][j], beam_angles)
+        c = fp_cause(seq, int(seq.annotation_index()[a]), run.xy[f][j], beam_angles)
         if c >= 0:
             out[c] += 1
     return out
 
 
-def _det_locations(dets: Detections, data: Dataset) -> list[tuple[int, int, int, int]]:
+def _det_locations(run: Run, data: Scored) -> list[tuple[int, int, int, int]]:
     """For every input detection: (recording, its scored scan's index in that recording, the detection's index in
     its scan, the scored scan's index in the data set)."""
     out = []
     f = 0
     for k, seq in enumerate(data.seqs):
-        for a in range(len(seq.annotated_rows)):
-            out += [(k, a, j, f) for j in range(len(dets.xy[f]))]
+        for a in range(len(seq.annotation_index())):
+            out += [(k, a, j, f) for j in range(len(run.xy[f]))]
             f += 1
     return out
 
@@ -406,7 +451,7 @@ def _det_locations(dets: Detections, data: Dataset) -> list[tuple[int, int, int,
 # ----------------------------------------------------------------------------------------------
 # every detection and every person, for --detections
 # ----------------------------------------------------------------------------------------------
-def detection_rows(result: Result, data: Dataset, table: PersonTable, threshold: float,
+def detection_rows(run: Run, data: Scored, table: PersonTable, threshold: float,
                    beam_angles: np.ndarray) -> dict[str, list]:
     """Columns (equal-length lists, None where a field does not apply) of one result's scored detections and its
     data set's persons, for ``--detections``:
@@ -420,8 +465,8 @@ def detection_rows(result: Result, data: Dataset, table: PersonTable, threshold:
     """
     from scipy.optimize import linear_sum_assignment
 
-    dets = result.detections
-    curve = result.scores[RADIUS].curve
+    dets = run
+    curve = run.curve
     tp = np.full(sum(len(x) for x in dets.xy), None, dtype=object)
     tp[curve.det_indices] = curve.is_tp
     where = _det_locations(dets, data)
@@ -431,12 +476,12 @@ def detection_rows(result: Result, data: Dataset, table: PersonTable, threshold:
         for k in ROW_COLUMNS:
             cols[k].append(kw.get(k))
 
-    base = dict(data=data.name, stride=result.stride, method=result.method.name,
+    base = dict(data=data.name, stride=run.stride, method=run.method,
                 threshold=None if not math.isfinite(threshold) else threshold)
     above = lambda s: bool(math.isfinite(threshold) and np.float32(s) >= np.float32(threshold))  # noqa: E731
     for i, (k, a, j, f) in enumerate(where):
         seq = data.seqs[k]
-        row = int(seq.annotated_rows[a])
+        row = int(seq.annotation_index()[a])
         xy = dets.xy[f][j]
         score = float(dets.cls[f][j])
         cause = None
@@ -448,7 +493,7 @@ def detection_rows(result: Result, data: Dataset, table: PersonTable, threshold:
             true_positive=None if tp[i] is None else bool(tp[i]), above_threshold=above(score), fp_cause=cause)
     detected = np.zeros(table.num_persons, bool)
     gxy = np.stack([table.r * np.cos(table.phi), table.r * np.sin(table.phi)], axis=1)
-    for f in range(data.gt.num_frames):
+    for f in range(data.num_frames):
         ps = np.flatnonzero((table.frame == f) & table.counted)
         if not ps.size or not len(dets.xy[f]):
             continue
@@ -470,9 +515,9 @@ def detection_rows(result: Result, data: Dataset, table: PersonTable, threshold:
             beams=None if np.isnan(table.beams[i]) else int(table.beams[i]), occluded=num(table.occluded[i]),
             speed=num(table.speed[i]), walking=None if np.isnan(table.walking[i]) else bool(table.walking[i]),
             in_group=None if np.isnan(table.group[i]) else bool(table.group[i] >= 0),
-            motion=num(table.motion[result.stride][i]),
-            robot_moving=None if np.isnan(table.robot_moving[result.stride][i])
-            else bool(table.robot_moving[result.stride][i]))
+            motion=num(table.motion[run.stride][i]),
+            robot_moving=None if np.isnan(table.robot_moving[run.stride][i])
+            else bool(table.robot_moving[run.stride][i]))
     return cols
 
 
@@ -480,3 +525,140 @@ def detection_rows(result: Result, data: Dataset, table: PersonTable, threshold:
 ROW_COLUMNS = ("kind", "data", "stride", "method", "recording", "row", "seq", "x", "y", "r", "phi", "score",
                "threshold", "true_positive", "above_threshold", "fp_cause", "person_id", "counted", "detected",
                "beams", "occluded", "speed", "walking", "in_group", "motion", "robot_moving")
+
+# ----------------------------------------------------------------------------------------------
+# every run of a data set, and what is shown of them: breakdown.csv, the summary, the plots
+# ----------------------------------------------------------------------------------------------
+def breakdown_rows(data: Scored, runs: Sequence[Run], strides: Sequence[int], counts: np.ndarray | None,
+                   beam_angles: np.ndarray, simulated: bool = True) -> tuple[list[dict], PersonTable, dict]:
+    """breakdown.csv's rows of every run on ``data`` (bins, then false-positive causes on simulated data), the
+    person table and each run's peak-F1 threshold (by ``id(run)``)."""
+    table = person_table(data, strides)
+    cache: dict = {}
+    rows, thresholds = [], {}
+    for run in runs:
+        threshold, bins = breakdown(run, data, table, counts, cache)
+        thresholds[id(run)] = threshold
+        rows += [breakdown_row(data.name, run, threshold, b) for b in bins]
+        if simulated:
+            rows += fp_rows(data.name, run, threshold, false_positive_causes(run, data, threshold, beam_angles))
+    return rows, table, thresholds
+
+
+#: breakdown.csv's columns: one line a (data, stride, method, attribute, bin), then one a false-positive cause
+BREAKDOWN_KEYS = ("data", "stride", "method", "attribute", "bin", "persons", "recall", "recall_lo", "recall_hi",
+                  "ap_0.5", "ap_0.5_lo", "ap_0.5_hi", "threshold", "false_positives", "share")
+#: bins with fewer counted persons are left out of the summary (their intervals are too wide to rank them)
+SUMMARY_MIN_PERSONS = 20
+
+
+def num(v: float | None) -> float | None:
+    """A number for JSON / CSV: NaN (nothing measured) becomes None."""
+    return None if v is None or (isinstance(v, float) and math.isnan(v)) else float(v)
+
+
+def _pct(v: float | None) -> str:
+    return "-" if v is None else f"{100 * v:.1f}"
+
+
+def breakdown_row(data: str, run: Run, threshold: float, b: BinScore) -> dict:
+    """One results.json / breakdown.csv entry of a :class:`BinScore`."""
+    return {"data": data, "stride": run.stride, "method": run.method, "attribute": b.attribute,
+            "bin": b.bin, "persons": b.persons, "recall": num(b.recall), "recall_lo": num(b.recall_lo),
+            "recall_hi": num(b.recall_hi), "ap_0.5": num(b.ap), "ap_0.5_lo": num(b.ap_lo), "ap_0.5_hi": num(b.ap_hi),
+            "threshold": num(threshold)}
+
+
+def fp_rows(data: str, run: Run, threshold: float, counts: np.ndarray) -> list[dict]:
+    """breakdown.csv's false-positive lines of one run (``counts`` by :data:`FP_CAUSES`)."""
+    total = int(counts.sum())
+    return [{"data": data, "stride": run.stride, "method": run.method,
+             "attribute": "false positive cause", "bin": c, "threshold": num(threshold), "false_positives": int(n),
+             "share": (n / total) if total else None} for c, n in zip(FP_CAUSES, counts.tolist())]
+
+
+def write_breakdown_csv(path: Path, rows: list[dict]) -> None:
+    """``breakdown.csv``, atomically (None as an empty cell)."""
+    tmp = path.with_suffix(".csv.tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(BREAKDOWN_KEYS))
+        w.writeheader()
+        w.writerows([{k: ("" if r.get(k) is None else r.get(k)) for k in BREAKDOWN_KEYS} for r in rows])
+    os.replace(tmp, path)
+
+
+def format_breakdown(rows: list[dict], top: int = 6) -> str:
+    """The bins where the methods' recall differs most, and each result's false positives by cause."""
+    persons = [r for r in rows if r["attribute"] != "false positive cause"]
+    by: dict[tuple, dict[str, dict]] = {}
+    for r in persons:
+        by.setdefault((r["data"], r["stride"], r["attribute"], r["bin"]), {})[r["method"]] = r
+    spread = []
+    for key, ms in by.items():
+        vals = [v["recall"] for v in ms.values() if v["recall"] is not None and v["persons"] >= SUMMARY_MIN_PERSONS]
+        if len(vals) >= 2:
+            spread.append((max(vals) - min(vals), key))
+    lines = [f"where the methods differ most: recall at each method's peak-F1 threshold (0.5 m) by bin of the exact "
+             f"truth, bins with >= {SUMMARY_MIN_PERSONS} counted persons (all bins and AP0.5 with intervals: "
+             "breakdown.csv)"]
+    shown: set = set()
+    for _, key in sorted(spread, key=lambda t: (-t[0], t[1])):
+        ms = by[key]
+        n = next(iter(ms.values()))["persons"]
+        cells = "  ".join(f"{m} {_pct(v['recall'])}" for m, v in ms.items())
+        if (key[0], key[2], key[3], cells) in shown:       # the same bin and recalls at another stride
+            continue
+        shown.add((key[0], key[2], key[3], cells))
+        lines.append(f"{key[0]}  s={key[1]}  {key[2]} {key[3]} ({n} persons):  {cells}")
+        if len(shown) == top:
+            break
+    fps: dict[tuple, list[dict]] = {}
+    for r in rows:
+        if r["attribute"] == "false positive cause":
+            fps.setdefault((r["data"], r["stride"], r["method"]), []).append(r)
+    if fps:
+        lines.append("\nfalse positives above the peak-F1 threshold, by what the beams around them hit")
+        for (d, s, m), rs in fps.items():
+            total = sum(r["false_positives"] for r in rs)
+            top_causes = sorted((r for r in rs if r["false_positives"]), key=lambda r: -r["false_positives"])
+            lines.append(f"{d}  s={s}  {m} ({total}): " + (", ".join(
+                f"{r['bin']} {100 * r['share']:.0f} %" for r in top_causes) or "none"))
+    return "\n".join(lines)
+
+
+def plot_breakdown(path: Path, rows: list[dict], attribute: str, data: str) -> None:
+    """Recall against the bins of ``attribute`` on ``data``, one line per (method, stride), with intervals."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sel = [r for r in rows if r["data"] == data and r["attribute"] == attribute]
+    if not sel:
+        return
+    names = BY_KEY[attribute].bin_names()
+    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=120)
+    lines = list(dict.fromkeys((r["method"], r["stride"]) for r in sel))
+    for k, (m, s) in enumerate(lines):
+        rs = {r["bin"]: r for r in sel if r["method"] == m and r["stride"] == s}
+        xs = [i + 0.06 * (k - len(lines) / 2) for i, b in enumerate(names) if b in rs and rs[b]["recall"] is not None]
+        ys = [rs[b]["recall"] for b in names if b in rs and rs[b]["recall"] is not None]
+        lo = [rs[b]["recall"] - (rs[b]["recall_lo"] if rs[b]["recall_lo"] is not None else rs[b]["recall"])
+              for b in names if b in rs and rs[b]["recall"] is not None]
+        hi = [(rs[b]["recall_hi"] if rs[b]["recall_hi"] is not None else rs[b]["recall"]) - rs[b]["recall"]
+              for b in names if b in rs and rs[b]["recall"] is not None]
+        ax.errorbar(xs, ys, yerr=[lo, hi], marker="o", capsize=2, linestyle="-" if s == 1 else "--",
+                    label=f"{m}, stride {s}")
+    ax.set_xticks(range(len(names)))
+    ax.set_xticklabels(names, rotation=20, fontsize=8)
+    ax.set_ylim(0, 1.02)
+    ax.set_xlabel(BY_KEY[attribute].title)
+    ax.set_ylabel("recall at the peak-F1 threshold (0.5 m)")
+    ax.set_title(f"{data}: recall by {BY_KEY[attribute].title} (95 % intervals)", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp)
+    plt.close(fig)
+    os.replace(tmp, path)
