@@ -373,6 +373,47 @@ def test_at_the_detection_range_half_the_beams_return():
     assert abs(k / n - 0.5) < 0.08
 
 
+def test_a_corridor_wall_goes_dark_at_a_glancing_angle_where_a_door_jamb_still_returns():
+    """The incidence law behind the care scenes' layout (issue 23): along a corridor the side wall is seen at
+    a glancing angle, and a spot wholly on it returns ``rho cos(incidence) / t^2`` (cos = d / t for a wall at
+    lateral distance d), so it goes dark beyond ``t = (rho d / threshold)^(1/3)``, 9.3 m for a painted wall
+    1.35 m away; the jamb of a door recess 15 m down the wall faces the scanner and returns. Oracle: the
+    closed-form ray cast of every beam and that power against the threshold (fixed: no fluctuation)."""
+    from crowdsim.sensor.ground_truth import ReturnCause
+    # (echoes off: the centre ray stands for the spot, also at the jamb's edges, where a spot straddles two
+    # surfaces a few cm apart)
+    spec = DROW.replace(time_skew=False, detection_sigma=0.0, noise_sigma=0.0, range_resolution=0.0, echoes=False)
+    rho, d = 0.60, 1.35
+    # the wall y = d with a door 1 m wide at x = 14..15, recessed 0.2 m: its jamb at x = 15 faces the scanner
+    segs = [((-1.0, d), (14.0, d)), ((14.0, d), (14.0, d + 0.2)), ((14.0, d + 0.2), (15.0, d + 0.2)),
+            ((15.0, d + 0.2), (15.0, d)), ((15.0, d), (100.0, d))]
+    a, b = np.array([s[0] for s in segs]), np.array([s[1] for s in segs])
+    g = SweepGeometry.build(seg_a=a, seg_b=b, seg_reflectivity=np.full(len(segs), rho))
+    s = measure(spec, g, 0.0, np.random.default_rng(0))
+    assert (rho * d / spec.detection_threshold) ** (1 / 3) == pytest.approx(9.32, abs=0.01)
+    jamb = dark = lit = 0
+    for k, phi in enumerate(spec.beam_angles()):
+        if not 0.02 < phi < 1.5:                               # the beams toward the wall
+            continue
+        o, u = np.zeros(2), np.array([math.cos(phi), math.sin(phi)])
+        hits = [(ray_segment(o, u, sa, sb), i) for i, (sa, sb) in enumerate(zip(a, b))]
+        t, i = min(hits)
+        e = (b[i] - a[i]) / np.hypot(*(b[i] - a[i]))
+        power = rho * abs(u[0] * e[1] - u[1] * e[0]) / t ** 2   # cos(incidence) = |u x e|
+        if abs(power / spec.detection_threshold - 1) < 1e-6:
+            continue                                           # (on the threshold itself: either)
+        if power > spec.detection_threshold:
+            assert s.ranges[k] == pytest.approx(t, abs=1e-9), (k, t)
+            lit += 1
+            jamb += i == 3
+        else:
+            why = ReturnCause.TOO_DARK if t <= spec.max_range else ReturnCause.OUT_OF_RANGE
+            assert s.ranges[k] == spec.no_return and s.beam_return[k] == why, (k, t)
+            dark += why == ReturnCause.TOO_DARK
+            assert t > 9.3
+    assert lit > 50 and dark >= 2 and jamb >= 1
+
+
 def test_glass_passes_the_beam_and_is_named_when_nothing_returns():
     from crowdsim.sensor.ground_truth import ReturnCause
     spec = DROW.replace(time_skew=False)
