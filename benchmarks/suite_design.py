@@ -11,7 +11,8 @@ before it), so a design of R recordings of S scans is scored on the detections o
 recordings at rows below S, with the bench's one burn-in (:func:`benchmarks.bench.suite.burn_in_for`), and
 its intervals are the bench's own (:func:`benchmarks.bench.scoring.bootstrap_samples`,
 :func:`benchmarks.bench.scoring.paired_differences`). The printout gives, per design, the widest paired interval
-of every network row's "stride s - stride 1" and of every pair of network rows at stride 1, and the design's
+of every network row's "stride s - stride 1" and of every pair of network rows at stride 1 (AP0.5 points), and the
+design's
 cost from the per-pass times measured here (the passes a design makes: a stateful detector streams every scan
 at every stride, a stateless one only its scored scans, once).
 """
@@ -113,7 +114,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         table.append({"recordings": r, "scans": s, "scored": data.gt.num_frames, "counted": data.gt.num_counted,
                       "widths": widths, "cost_s": cost})
         print(f"{r:>3} x {s:<3} scored {data.gt.num_frames:>4}  counted {data.gt.num_counted:>5}  "
-              f"cost {cost:6.0f} s  " + "  ".join(f"{k}: {v:.1f}" for k, v in widths.items()), flush=True)
+              f"cost {cost:6.0f} s  " + "  ".join(f"{k}: {100 * v:.1f}" for k, v in widths.items()), flush=True)
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"pool": args.pool, "strides": strides, "burn_in": burn_in, "per_pass_s": per_pass,

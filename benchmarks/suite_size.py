@@ -41,7 +41,7 @@ import numpy as np
 
 from benchmarks.bench.methods import Detections, Method, default_methods, run_method
 from benchmarks.bench.scoring import ScoredTruth, detection_recordings, score, scored_truth
-from benchmarks.bench.suite import BURN_IN, default_cache_dir, open_suite, suite_sequences
+from benchmarks.bench.suite import burn_in_for, default_cache_dir, open_suite, suite_sequences
 from crowdsim.sensor.scanner import get_scanner
 from detector.eval.evaluation import DEFAULT_MIN_BEAMS
 from detector.runtime.protocol import is_stateless
@@ -124,7 +124,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--bootstrap", type=int, default=400, help="resamples per size tried")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--min-beams", type=int, default=DEFAULT_MIN_BEAMS)
-    p.add_argument("--burn-in", type=int, default=BURN_IN)
+    p.add_argument("--burn-in", type=int, default=burn_in_for(range(1, 6)),
+                   help="unscored first scans of each recording (default: the bench's for --strides 1,2,3,4,5)")
     p.add_argument("--cache", type=Path, default=None, help="the bench's suite cache (default: its own)")
     p.add_argument("--json", type=Path, default=None, help="write the figures here too")
     return p
