@@ -1,33 +1,62 @@
-"""Training throughput: supervised scans per second of the shipped DR-SPAAM recipe against a plain step.
+"""Training throughput: supervised scans per second of each network's recipes against today's recipe (issue 24).
 
-Run: ``OMP_NUM_THREADS=2 .venv/bin/python -m benchmarks.perf_train [--repeats 5]``
+Run: ``OMP_NUM_THREADS=2 .venv/bin/python -m benchmarks.perf_train [--repeats 5] [--networks DR-SPAAM,DROW3,DROW]``
 
-Both steps train the same network (DR-SPAAM, window 11) on the same input (crops of ``--crop-points``
-cutouts of 56 samples) with the same optimizer (Adam, amsgrad), forward, loss, backward and step
-included, interleaved step by step in this process:
+Every recipe's step trains its own network on fixed inputs with the same optimizer (Adam, amsgrad), forward, loss,
+backward and step included (and, for the sampled recipes, the draw), all steps interleaved one after another in
+this process, so that load on the machine hits every recipe alike. The ratios are against *today's* recipe of the
+same network, the Makefile's ``make models`` (blocks 1-``--freeze-blocks`` frozen, crops of ``--crop-points``):
 
-* **plain**: the published recipe's step, ``--batch-size`` samples of ``T = --num-scans`` scans each,
-  every scan's blocks 1-2 and the gate run, the loss on the newest scan only: ``batch`` supervised
-  scans per step;
-* **shipped**: the shipped recipe's step (the Makefile's ``make models``): ``--chunks`` chunks of
-  ``--sequence`` consecutive scans streamed with the template carried
-  (:meth:`detector.nets.models.DrSpaam.forward_frames`), the loss on every scan after ``--burn-in``, the
-  first ``--freeze-blocks`` conv blocks frozen: ``chunks * (sequence - burn_in)`` supervised scans.
+* DR-SPAAM (window 11):
 
-The inputs are random cutouts and labels (the time does not depend on their values). Prints the median
-step time (p10-p90), supervised scans per second of each and their ratio. Compare ratios within one
-run: this machine's timings vary between runs and more when other jobs share the cores.
+  * **plain**: the published recipe's step, ``--batch-size`` samples of ``T = --num-scans`` scans each, every
+    scan's blocks 1-2 and the gate run, the loss on the newest scan only: ``batch`` supervised scans per step;
+    nothing frozen;
+  * **shipped** (today): ``--chunks`` chunks of ``--sequence`` consecutive scans streamed with the template
+    carried (:meth:`detector.nets.models.DrSpaam.forward_frames`), the loss on every scan after ``--burn-in``:
+    ``chunks * (sequence - burn_in)`` supervised scans.
+
+* DROW3:
+
+  * **shipped** (today): the same chunks as DR-SPAAM's (``make models`` trains DROW3 with ``--sequence``); the
+    burn-in scans run without a loss;
+  * **samples**: the published samples (T = 1), ``--drow-batch-size`` scans per step, every cutout of the crop;
+  * **sampled**: ``--drow-batch-size`` whole scans of ``--scan-points`` cutouts, only the positives, the
+    near-positives (``--near-beams``) and ``--sample-negatives`` other negatives per scan run, the loss
+    reweighted (:mod:`detector.train.sampling`, ``crowdsim-train --sample-negatives``).
+
+* DROW (T=5):
+
+  * **shipped** (today): ``--drow-batch-size`` samples of five scans, every cutout of the crop;
+  * **sampled**: the same batch of whole scans, sampled as DROW3's.
+
+The inputs are random cutouts (the time does not depend on their values). The labels of the sampled recipes
+decide how many cutouts run: each scan has ``--persons`` runs of ``--person-beams`` positive beams at random
+places (the defaults, 2 runs of 6, match crowdsim-generate's DROW-like defaults: 11.8 positives in 2.0 runs per
+scan, 28 cutouts kept for sure with ``--near-beams 5``, measured on 400 scans). Prints, per recipe, the median
+step time (p10-p90), the supervised scans and the cutouts fed per supervised scan (each of its T scans' counted),
+supervised scans per second,
+and the ratio to today's recipe. The data loader's work (cutouts of every scan, in both recipes: about 0.5 ms a
+scan, 5 ms a five-scan sample on this machine) is not in the step. Compare ratios within one run: this
+machine's timings vary between runs and more when other jobs share the cores.
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
+from typing import Callable
 
 import numpy as np
 import torch
 
-from detector.runtime.modelfile import build_model
 from detector.nets.loss import detection_loss
+from detector.runtime.modelfile import build_model
+from detector.train.sampling import NEAR_BEAMS, near_positive_mask, sampled_forward_loss
+
+NETWORKS = ("DR-SPAAM", "DROW3", "DROW")
+TODAY = "shipped"           # today's recipe of every network (the Makefile's make models)
+M = 56                      # samples per cutout
 
 
 def _batch(gen: torch.Generator, B: int, N: int, T: int, M: int):
@@ -37,9 +66,18 @@ def _batch(gen: torch.Generator, B: int, N: int, T: int, M: int):
     return x, cls, reg
 
 
+def person_labels(rng: np.random.Generator, B: int, N: int, persons: int, person_beams: int) -> torch.Tensor:
+    """``(B, N)`` class targets with ``persons`` runs of ``person_beams`` positives per scan at random places."""
+    cls = np.zeros((B, N), np.int64)
+    for b in range(B):
+        for s in rng.integers(0, max(N - person_beams, 1), persons):
+            cls[b, s:s + person_beams] = 1
+    return torch.from_numpy(cls)
+
+
 def plain_step(net, opt, x, cls, reg) -> int:
-    logits, off, _ = net(x)
-    loss = detection_loss(logits, off, cls, reg)[0]
+    out = net(x)
+    loss = detection_loss(out[0], out[1], cls, reg)[0]
     opt.zero_grad(set_to_none=True)
     loss.backward()
     opt.step()
@@ -59,57 +97,169 @@ def shipped_step(net, opt, x, cls, reg, burn_in: int) -> int:
     return B * int(keep.sum())
 
 
+def sampled_step(net, opt, x, cls, reg, num_negatives: int, near_beams: int, rng: np.random.Generator) -> int:
+    """One step of the sampled recipe (a new draw every step, as in training); returns the supervised scans."""
+    loss, _, _, _ = sampled_forward_loss(net, x, cls, reg, num_negatives, rng, near_beams)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    opt.step()
+    return x.shape[0]
+
+
+@dataclasses.dataclass
+class Recipe:
+    """One timed step: its network, a closure doing one step (returns the supervised scans) and its description."""
+
+    network: str
+    name: str
+    what: str
+    step: Callable[[], int]
+    cutouts_per_scan: float         # cutouts into the network (each of the T scans') per supervised scan
+    times: list = dataclasses.field(default_factory=list)
+    scans: int = 0
+
+
+def _net(model: str, frozen: int):
+    net = build_model(model, window_size=11).train()
+    for i in range(1, frozen + 1):
+        getattr(net, f"conv_block_{i}").requires_grad_(False).eval()
+    opt = torch.optim.Adam([q for q in net.parameters() if q.requires_grad], lr=1e-4, amsgrad=True)
+    return net, opt
+
+
+def build_recipes(a: argparse.Namespace) -> list[Recipe]:
+    """The recipes of ``a.networks``, each with its own network, optimizer and fixed input."""
+    gen = torch.Generator().manual_seed(0)
+    N, F = a.crop_points, a.freeze_blocks
+    recipes = []
+
+    def chunk_inputs():
+        x, _, _ = _batch(gen, a.chunks, N, a.sequence, M)
+        seq_cls = (torch.rand(a.chunks, a.sequence, N, generator=gen) < 0.05).long()
+        seq_reg = torch.randn(a.chunks, a.sequence, N, 2, generator=gen) * 0.2
+        return x, seq_cls, seq_reg
+
+    def sampled(model: str, T: int) -> Recipe:
+        net, opt = _net(model, F)
+        x, _, reg = _batch(gen, a.drow_batch_size, a.scan_points, T, M)
+        cls = person_labels(np.random.default_rng(1), a.drow_batch_size, a.scan_points, a.persons, a.person_beams)
+        rng = np.random.default_rng(2)
+        sure = near_positive_mask(cls, a.near_beams)
+        far = ((cls == 0).numpy() & ~sure).sum(axis=1)
+        per_scan = float((sure.sum(axis=1) + np.minimum(far, a.sample_negatives)).mean())
+        return Recipe(model, "sampled", f"{a.drow_batch_size} whole scans of {a.scan_points} x T={T}, "
+                                        f"{per_scan:.0f} cutouts run each (N={a.sample_negatives}, near "
+                                        f"{a.near_beams}), blocks 1-{F} frozen",
+                      lambda: sampled_step(net, opt, x, cls, reg, a.sample_negatives, a.near_beams, rng), per_scan * T)
+
+    if "DR-SPAAM" in a.networks:
+        net_p, opt_p = _net("DR-SPAAM", 0)
+        plain_in = _batch(gen, a.batch_size, N, a.num_scans, M)
+        recipes.append(Recipe("DR-SPAAM", "plain", f"{a.batch_size} samples x T={a.num_scans}, loss on the newest "
+                                                    "scan, nothing frozen",
+                              lambda: plain_step(net_p, opt_p, *plain_in), float(N * a.num_scans)))
+        net_s, opt_s = _net("DR-SPAAM", F)
+        seq = chunk_inputs()
+        recipes.append(Recipe("DR-SPAAM", "shipped", f"{a.chunks} chunks x {a.sequence} scans, burn-in {a.burn_in}, "
+                                                      f"blocks 1-{F} frozen",
+                              lambda: shipped_step(net_s, opt_s, *seq, a.burn_in),
+                              N * a.sequence / (a.sequence - a.burn_in)))
+    if "DROW3" in a.networks:
+        net_c, opt_c = _net("DROW3", F)
+        seq3 = chunk_inputs()
+        recipes.append(Recipe("DROW3", "shipped", f"{a.chunks} chunks x {a.sequence} scans, burn-in {a.burn_in}, "
+                                                   f"blocks 1-{F} frozen",
+                              lambda: shipped_step(net_c, opt_c, *seq3, a.burn_in),
+                              N * a.sequence / (a.sequence - a.burn_in)))
+        net_1, opt_1 = _net("DROW3", F)
+        one = _batch(gen, a.drow_batch_size, N, 1, M)
+        recipes.append(Recipe("DROW3", "samples", f"{a.drow_batch_size} samples x T=1, crops of {N}, blocks 1-{F} "
+                                                   "frozen", lambda: plain_step(net_1, opt_1, *one), float(N)))
+        recipes.append(sampled("DROW3", 1))
+    if "DROW" in a.networks:
+        net_5, opt_5 = _net("DROW", F)
+        five = _batch(gen, a.drow_batch_size, N, 5, M)
+        recipes.append(Recipe("DROW", "shipped", f"{a.drow_batch_size} samples x T=5, crops of {N}, blocks 1-{F} "
+                                                  "frozen", lambda: plain_step(net_5, opt_5, *five), float(5 * N)))
+        recipes.append(sampled("DROW", 5))
+    return recipes
+
+
+def measure(recipes: list[Recipe], repeats: int) -> list[dict]:
+    """Time every recipe's step ``repeats`` times (after one warm-up step each), interleaved; one row per recipe."""
+    for r in range(repeats + 1):
+        for rec in recipes:
+            t0 = time.perf_counter()
+            rec.scans = rec.step()
+            if r:
+                rec.times.append(time.perf_counter() - t0)
+    rows = []
+    for rec in recipes:
+        t = np.asarray(rec.times)
+        rows.append({"network": rec.network, "recipe": rec.name, "what": rec.what, "median_s": float(np.median(t)),
+                     "p10_s": float(np.percentile(t, 10)), "p90_s": float(np.percentile(t, 90)),
+                     "supervised_scans": rec.scans, "cutouts_per_scan": rec.cutouts_per_scan,
+                     "scans_per_s": rec.scans / float(np.median(t))})
+    today = {row["network"]: row["scans_per_s"] for row in rows if row["recipe"] == TODAY}
+    for row in rows:
+        row["vs_today"] = row["scans_per_s"] / today[row["network"]] if row["network"] in today else None
+    return rows
+
+
+def print_rows(rows: list[dict], a: argparse.Namespace) -> None:
+    names = {"DR-SPAAM": "DR-SPAAM (window 11)", "DROW3": "DROW3", "DROW": "DROW (T=5)"}
+    print(f"training steps, crops of {a.crop_points} cutouts x {M} samples, float32, {torch.get_num_threads()} torch "
+          f"threads, median of {a.repeats} steps (p10-p90); x: supervised scans per second against today's recipe "
+          f"({TODAY}) of the same network:")
+    for net in NETWORKS:
+        mine = [r for r in rows if r["network"] == net]
+        if not mine:
+            continue
+        print(f" {names[net]}")
+        for r in mine:
+            print(f"  {r['recipe']:8s} {r['median_s']:7.2f} s ({r['p10_s']:.2f}-{r['p90_s']:.2f})  "
+                  f"{r['supervised_scans']:3d} supervised scans, {r['cutouts_per_scan']:4.0f} cutouts/scan  "
+                  f"{r['scans_per_s']:6.2f} scans/s  x{r['vs_today']:.2f}   ({r['what']})")
+    by = {(r["network"], r["recipe"]): r["scans_per_s"] for r in rows}
+    if ("DR-SPAAM", "plain") in by and ("DR-SPAAM", "shipped") in by:
+        print(f"  shipped / plain: x{by['DR-SPAAM', 'shipped'] / by['DR-SPAAM', 'plain']:.2f} supervised scans per "
+              "second (DR-SPAAM)")
+
+
+def _networks(text: str) -> tuple[str, ...]:
+    nets = tuple(s.strip() for s in text.split(",") if s.strip())
+    bad = [n for n in nets if n not in NETWORKS]
+    if bad or not nets:
+        raise argparse.ArgumentTypeError(f"{text!r}: a comma-separated list of {', '.join(NETWORKS)}")
+    return nets
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--repeats", type=int, default=5, help="timed steps of each (after one warm-up step)")
+    p.add_argument("--networks", type=_networks, default=NETWORKS, help="comma-separated: DR-SPAAM, DROW3, DROW")
     p.add_argument("--crop-points", type=int, default=224, help="cutouts per scan (the shipped recipe's crop)")
-    p.add_argument("--batch-size", type=int, default=8, help="plain: samples per step (published: 8)")
-    p.add_argument("--num-scans", type=int, default=10, help="plain: T scans per sample (published: 10)")
-    p.add_argument("--chunks", type=int, default=4, help="shipped: chunks per step")
-    p.add_argument("--sequence", type=int, default=8, help="shipped: scans per chunk")
-    p.add_argument("--burn-in", type=int, default=2, help="shipped: scans per chunk without a loss")
-    p.add_argument("--freeze-blocks", type=int, default=2, help="shipped: frozen conv blocks")
+    p.add_argument("--batch-size", type=int, default=8, help="DR-SPAAM plain: samples per step (published: 8)")
+    p.add_argument("--num-scans", type=int, default=10, help="DR-SPAAM plain: T scans per sample (published: 10)")
+    p.add_argument("--chunks", type=int, default=4, help="shipped DR-SPAAM / DROW3: chunks per step")
+    p.add_argument("--sequence", type=int, default=8, help="shipped DR-SPAAM / DROW3: scans per chunk")
+    p.add_argument("--burn-in", type=int, default=2, help="shipped DR-SPAAM / DROW3: scans per chunk without a loss")
+    p.add_argument("--freeze-blocks", type=int, default=2, help="frozen conv blocks (every recipe but plain)")
+    p.add_argument("--drow-batch-size", type=int, default=24,
+                   help="DROW (T=5) shipped, DROW3 samples and both sampled recipes: scans per step (make models: 24)")
+    p.add_argument("--scan-points", type=int, default=450, help="sampled: cutouts of a whole scan")
+    p.add_argument("--sample-negatives", type=int, default=32, help="sampled: far negatives run per scan")
+    p.add_argument("--near-beams", type=int, default=NEAR_BEAMS, help="sampled: negatives within this many beams "
+                                                                      "of a positive always run")
+    p.add_argument("--persons", type=int, default=2, help="sampled: runs of positive beams per scan")
+    p.add_argument("--person-beams", type=int, default=6, help="sampled: positive beams per run")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     a = p.parse_args(argv)
     if a.threads:
         torch.set_num_threads(a.threads)
     torch.manual_seed(0)
-    gen = torch.Generator().manual_seed(0)
-    nets, opts = {}, {}
-    for name in ("plain", "shipped"):
-        net = build_model("DR-SPAAM", window_size=11).train()
-        if name == "shipped":
-            for i in range(1, a.freeze_blocks + 1):
-                getattr(net, f"conv_block_{i}").requires_grad_(False).eval()
-        nets[name] = net
-        opts[name] = torch.optim.Adam([q for q in net.parameters() if q.requires_grad], lr=1e-4, amsgrad=True)
-    N, M = a.crop_points, 56
-    plain_in = _batch(gen, a.batch_size, N, a.num_scans, M)
-    x, _, _ = _batch(gen, a.chunks, N, a.sequence, M)
-    seq_cls = (torch.rand(a.chunks, a.sequence, N, generator=gen) < 0.05).long()
-    seq_reg = torch.randn(a.chunks, a.sequence, N, 2, generator=gen) * 0.2
-    times = {"plain": [], "shipped": []}
-    scans = {}
-    for r in range(a.repeats + 1):
-        for name in ("plain", "shipped"):
-            t0 = time.perf_counter()
-            if name == "plain":
-                scans[name] = plain_step(nets[name], opts[name], *plain_in)
-            else:
-                scans[name] = shipped_step(nets[name], opts[name], x, seq_cls, seq_reg, a.burn_in)
-            if r:
-                times[name].append(time.perf_counter() - t0)
-    print(f"DR-SPAAM (window 11) training step, crops of {N} cutouts x {M} samples, float32, "
-          f"{torch.get_num_threads()} torch threads, median of {a.repeats} steps (p10-p90):")
-    rate = {}
-    for name, what in (("plain", f"{a.batch_size} samples x T={a.num_scans}, loss on the newest scan"),
-                       ("shipped", f"{a.chunks} chunks x {a.sequence} scans, burn-in {a.burn_in}, "
-                                   f"blocks 1-{a.freeze_blocks} frozen")):
-        t = np.asarray(times[name])
-        rate[name] = scans[name] / float(np.median(t))
-        print(f"  {name:8s} {np.median(t):7.2f} s ({np.percentile(t, 10):.2f}-{np.percentile(t, 90):.2f})  "
-              f"{scans[name]:3d} supervised scans  {rate[name]:6.2f} scans/s   ({what})")
-    print(f"  shipped / plain: x{rate['shipped'] / rate['plain']:.2f} supervised scans per second")
+    rows = measure(build_recipes(a), a.repeats)
+    print_rows(rows, a)
     return 0
 
 

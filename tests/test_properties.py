@@ -460,3 +460,135 @@ def test_detector_inputs(detector, n, dtype, specials, run):
             assert xy.shape == (len(cls), 2) and np.isfinite(xy).all() and mask.shape == (450,)
     else:
         assert str(checked).startswith("Detector: scan")
+
+
+# --- issue 26: a plug-in's BaseException, a manifest that cannot vouch for its folder, ONNX metadata --------------
+class _PluginBase(BaseException):
+    """A plug-in's own BaseException subclass."""
+
+
+RAISED = st.one_of(st.builds(SystemExit, st.one_of(st.none(), st.integers(-3, 300), st.text(max_size=5))),
+                   st.sampled_from([GeneratorExit(), KeyboardInterrupt(), _PluginBase("x"), RuntimeError("bug"),
+                                    MemoryError(), StopIteration(), RecursionError()]))
+
+
+@given(RAISED, st.sampled_from(["reset", "__call__", "observe", "detect_streams"]), st.integers(0, 3))
+def test_whatever_a_plugin_raises_is_a_detector_error_naming_it(exc, where, ok_scans):
+    """Any exception out of a plug-in, BaseException included (but the user's Ctrl-C, with a SIGINT delivered:
+    tests/detector/runtime/test_protocol.py), is a one-line DetectorError naming the detector and the call."""
+    from detector.runtime.protocol import CheckedDetector
+
+    class Plugin:
+        armed = False
+
+        def reset(self):
+            if self.armed and where == "reset":
+                raise exc
+
+        def observe(self, ranges):
+            if self.armed and where == "observe":
+                raise exc
+
+        def __call__(self, ranges):
+            if self.armed and where == "__call__":
+                raise exc
+            return np.zeros((0, 2)), np.zeros(0)
+
+        def detect_streams(self, ranges, slots, new, scored):
+            if self.armed:
+                raise exc
+            return [(np.zeros((0, 2)), np.zeros(0))] * len(slots)
+
+    det = CheckedDetector(Plugin(), "p", 450)
+    scan = np.full(450, 4.0)
+    for _ in range(ok_scans):
+        det(scan)
+    det.det.armed = True
+    call = {"reset": det.reset, "__call__": lambda: det(scan), "observe": lambda: det.observe(scan),
+            "detect_streams": lambda: det.detect_streams(scan[None], np.zeros(1, np.int64), np.ones(1, bool),
+                                                         np.ones(1, bool))}[where]
+    ok, e = outcome(call)
+    assert not ok and isinstance(e, DetectorError) and e.__cause__ is exc
+    assert str(e).startswith("detector 'p'") and f"{where}()" in str(e) and type(exc).__name__ in str(e)
+    if where in ("__call__", "observe"):
+        assert f"at scan {ok_scans} of its stream" in str(e)
+
+
+@pytest.fixture(scope="module")
+def generated_set(tmp_path_factory):
+    """A tiny crowdsim-generate data set (3 recordings: train 2, test 1)."""
+    from crowdsim import generate as gen
+
+    root = tmp_path_factory.mktemp("gen") / "ds"
+    assert gen.main([str(root), "--recordings", "3", "--scans", "8", "--scenarios", "corridor", "--annotate", "all",
+                     "--seed", "2", "--split", "0.67,0,0.33", "--no-progress"]) == 0
+    return root
+
+
+# a change to the manifest that leaves it unable to vouch for the folder: (what, how to make it)
+_MANIFEST_EDITS = {
+    "drop an entry": lambda m, i: m["recordings"].pop(i % len(m["recordings"])),
+    "rename an entry": lambda m, i: m["recordings"][i % len(m["recordings"])].update(name="sim_99999_hall"),
+    "drop its checksums": lambda m, i: m["recordings"][i % len(m["recordings"])].pop("files"),
+    "alter a checksum": lambda m, i: m["recordings"][i % len(m["recordings"])]["files"].update(csv="0" * 64),
+    "another format": lambda m, i: m.update(format=["my-tool/1", None, 3, "crowdsim-generat/1"][i % 4]),
+    "move an entry": lambda m, i: m["recordings"][i % len(m["recordings"])].update(split="val"),
+}
+
+
+@given(st.lists(st.tuples(st.sampled_from(sorted(_MANIFEST_EDITS)), st.integers(0, 9)), max_size=3))
+@settings(suppress_health_check=FUNC_SCOPED)
+def test_only_a_manifest_that_vouches_for_its_folder_is_read(generated_set, tmp_path_factory, edits):
+    """check_dataset (what train, eval and the bench call first) passes the data set as generated, and refuses
+    it, naming the folder or its manifest.json, after any edit that makes the manifest no longer describe it."""
+    import copy
+    import shutil
+
+    from detector.data.manifest import check_dataset
+
+    root = tmp_path_factory.mktemp("m") / "ds"
+    shutil.copytree(generated_set, root)
+    original = json.loads((root / "manifest.json").read_text())
+    m = copy.deepcopy(original)
+    for what, i in edits:
+        _MANIFEST_EDITS[what](m, i)
+    (root / "manifest.json").write_text(json.dumps(m))
+    event(", ".join(sorted({w for w, _ in edits})) or "as generated")
+    ok, e = outcome(check_dataset, root, ["train", "test"])
+    assert ok == (m == original), (edits, e)
+    if not ok:
+        assert str(root) in str(e) and isinstance(e, DatasetError)
+
+
+_META_VALUES = st.one_of(st.integers(-2, 2000).map(str), st.sampled_from(["abc", "", " 5", "1e3", "5.0", "٣", "+5"]),
+                         st.text(max_size=4))
+
+
+@given(st.sampled_from(["DR-SPAAM", "DROW3", "DROW", "dr_spaam", "DROW7", "", "DR-AM"]), _META_VALUES, _META_VALUES,
+       st.sampled_from(["none", "int8", "int4", ""]))
+@example("DROW", "5", "17", "none").via("valid")
+@example("DROW", "٣", "17", "none").via("a digit, not ASCII: int() reads it, the exporter never writes it")
+@example("DROW3", " 1", "17", "int8").via("padded")
+def test_onnx_metadata_is_accepted_only_as_the_exporter_writes_it(model, num_scans, window, quantization):
+    """detector.runtime.onnx.check_metadata: a known model, whole numbers in range, a known quantization; else a
+    one-line ValueError naming the file and the key."""
+    from types import SimpleNamespace
+
+    from detector.runtime.modelfile import MODEL_NAMES, canonical_model_name
+    from detector.runtime.onnx import check_metadata
+
+    meta = {"crowdsim.model": model, "crowdsim.num_scans": num_scans, "crowdsim.window_size": window,
+            "crowdsim.quantization": quantization}
+    props = [SimpleNamespace(key=k, value=v) for k, v in meta.items()]
+
+    def whole(text: str, hi: int) -> bool:
+        return text.isascii() and text.isdigit() and 1 <= int(text) <= hi
+
+    known = model in MODEL_NAMES                      # exactly as the exporter writes it
+    valid = known and whole(num_scans, 100) and whole(window, 1001) and quantization in ("none", "int8")
+    ok, e = outcome(check_metadata, "m.onnx", props, ours=(ValueError,))
+    assert ok == valid, (meta, e)
+    if ok:
+        assert canonical_model_name(e["crowdsim.model"]) in MODEL_NAMES
+    else:
+        assert str(e).startswith("m.onnx: metadata crowdsim.")

@@ -239,9 +239,9 @@ def check_dataset(root: str | os.PathLike, splits: Iterable[str]) -> None:
         if len(problems) == listed > 1 and all("differs" in p.why for p in problems):
             # nothing the manifest lists is what it says: most likely not this folder's manifest
             raise DatasetError(f"{root / MANIFEST_FILE}: matches none of the {listed} recordings it lists in the "
-                               f"{' and '.join(sorted(keep))} split(s) (every one's SHA-256 differs, e.g. {problems[0]}): "
-                               "it is another data set's manifest, or every recording was altered; put the data "
-                               "set's own manifest back, or generate the data set again")
+                               f"{' and '.join(sorted(keep))} split(s) (every one's SHA-256 differs, e.g. "
+                               f"{problems[0]}): it is another data set's manifest, or every recording was altered; "
+                               "put the data set's own manifest back, or generate the data set again")
         raise DatasetError(f"{root}: {len(problems)} recording(s) are missing or damaged ({shown}) against "
                            f"{root / MANIFEST_FILE}; run the crowdsim-generate command that made the data set again: "
                            "it re-simulates them")

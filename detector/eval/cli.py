@@ -17,7 +17,7 @@ Results: AP0.3, AP0.5, peak-F1 and EER (those two at 0.5 m, as in the paper) per
 overall (:mod:`detector.eval.evaluation`), printed as a table, written to ``OUT/results.json`` with the
 precision-recall curves in ``OUT/curves.npz``, and plotted like the paper's Fig. 3 in
 ``OUT/pr_curve.png`` (0.5 m solid, 0.3 m dashed). ``--out`` is checked before the work: never the data set's
-folder or inside it, never the checkpoint; an earlier run's three files there are replaced only with ``--force``,
+folder or inside it, never the checkpoint; an earlier run's files there are replaced only with ``--force``,
 and a file of the same name that crowdsim-eval did not write never is. A run that fails leaves ``--out`` as it
 found it.
 
@@ -325,11 +325,20 @@ def _ours_png(p: Path) -> bool:
         return im.format == "PNG" and str(im.info.get("Software", "")).startswith(PROG)
 
 
+def _ours_csv(p: Path) -> bool:
+    """``breakdown.csv`` as :func:`detector.eval.breakdown.write_breakdown_csv` writes it: its header line."""
+    from detector.eval.breakdown import BREAKDOWN_KEYS
+
+    with open(p, encoding="utf-8", newline="") as f:
+        return f.readline().rstrip("\r\n") == ",".join(BREAKDOWN_KEYS)
+
+
 def _output_files() -> dict[str, Any]:
     """The files of ``--out``, each with how to tell an earlier run's (replaced with ``--force``) from a user's."""
     from detector.cli import json_written_by
 
-    return {"results.json": json_written_by(PROG), "curves.npz": _ours_npz, "pr_curve.png": _ours_png}
+    return {"results.json": json_written_by(PROG), "curves.npz": _ours_npz, "pr_curve.png": _ours_png,
+            "breakdown.csv": _ours_csv}
 
 
 def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
@@ -508,7 +517,7 @@ def _breakdown(a, recs: Sequence[ScoredRecording], frames: list, overall: EvalRe
 
 
 def _write_outputs(out: Path, result: dict[str, Any], overall: EvalResult, label: str, made) -> None:
-    """The three files, each written to a temporary and renamed (so a replaced file is the old or the new one),
+    """The files, each written to a temporary and renamed (so a replaced file is the old or the new one),
     ``results.json`` last; ``made`` (:class:`detector.cli.Outputs`) removes the new ones if this fails."""
     made.folder(out)
     curves = {}

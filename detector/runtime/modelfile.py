@@ -45,17 +45,21 @@ def checkpoint_model(path: str) -> tuple[str, dict[str, Any]]:
     if str(path).endswith(".onnx"):
         from detector.runtime.onnx import read_metadata
 
-        meta = read_metadata(path)
+        meta = read_metadata(path)          # checked there: a known model, whole numbers (the file named if not)
         model = canonical_model_name(meta["crowdsim.model"])
         return model, ({"num_scans": int(meta["crowdsim.num_scans"])} if model == "DROW" else {})
-    from detector.runtime.checkpoint import load_checkpoint
+    from detector.runtime.checkpoint import CheckpointError, load_checkpoint
 
     ckpt = load_checkpoint(path)
     model = ckpt.get("model")
     cfg = ckpt.get("model_config") or {}
     if model is None:
         model = "DR-SPAAM" if any(k.startswith("gate.") for k in ckpt["model_state"]) else "DROW3"
-    model = canonical_model_name(model)
+    try:
+        model = canonical_model_name(model)
+    except ValueError:                  # never run as another network; the file named
+        raise CheckpointError(f"checkpoint {path}: model = {model!r}: not one of {', '.join(MODEL_NAMES)} (a file "
+                              "of another program, or edited)") from None
     kwargs: dict[str, Any] = {}
     if model == "DROW":
         kwargs["num_scans"] = int(cfg.get("num_scans", 5))

@@ -43,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["OnnxNetwork", "read_metadata", "describe", "require_extra", "OPSET", "TEMPLATE_SHAPE"]
+__all__ = ["OnnxNetwork", "read_metadata", "check_metadata", "describe", "require_extra", "OPSET", "TEMPLATE_SHAPE"]
 
 OPSET = 18
 TEMPLATE_SHAPE = (256, 14)          # DR-SPAAM's block-2 features per cutout: channels, points
@@ -60,16 +60,68 @@ def require_extra(module: str):
 
 
 def read_metadata(path: str | Path) -> dict[str, str]:
-    """The ``crowdsim.*`` metadata of an exported model (ValueError if it is not one of ours)."""
+    """The ``crowdsim.*`` metadata of an exported model, checked (:func:`check_metadata`).
+
+    Raises:
+        ValueError: naming the file: not a readable ONNX model, not one of ours, or metadata that is not what
+            the exporter writes (an unknown model, a ``num_scans`` that is not a whole number, ...).
+    """
+    return check_metadata(path, _load(path).metadata_props)
+
+
+def _load(path: str | Path):
     onnx = require_extra("onnx")
     try:
-        proto = onnx.load_model(str(path), load_external_data=False)
+        return onnx.load_model(str(path), load_external_data=False)
     except Exception as e:  # noqa: BLE001 - any parse failure: name the file
         raise ValueError(f"{path}: not a readable ONNX model: {e}") from e
-    meta = {p.key: p.value for p in proto.metadata_props}
+
+
+#: the whole-number metadata fields and their ranges (what :func:`detector.runtime.export.export_onnx` writes)
+_INT_FIELDS = {"crowdsim.num_scans": (1, 100), "crowdsim.window_size": (1, 1_001)}
+#: ``crowdsim.model``: the exporter writes :data:`detector.runtime.modelfile.MODEL_NAMES` exactly (Detector's
+#: canonical names; not imported from there: modelfile reads this module)
+EXPORTED_MODELS = ("DR-SPAAM", "DROW3", "DROW")
+
+
+def check_metadata(path: str | Path, props) -> dict[str, str]:
+    """``{key: value}`` of an exported model's ``metadata_props``, refused (ValueError naming ``path``, the key
+    and the value) unless it names a known model (DR-SPAAM, DROW3, DROW), whole numbers in range for
+    ``crowdsim.num_scans`` and ``crowdsim.window_size`` and a known ``crowdsim.quantization``: a file is never
+    run as another network than the one it holds."""
+    meta = {p.key: p.value for p in props}
     if "crowdsim.model" not in meta:
         raise ValueError(f"{path}: no crowdsim.model in its metadata (not exported by detector.runtime.onnx)")
+
+    def bad(key: str, why: str) -> ValueError:
+        return ValueError(f"{path}: metadata {key} = {meta.get(key)!r}: {why} (not as detector.runtime.export "
+                          "writes it: a damaged or edited file)")
+
+    if meta["crowdsim.model"] not in EXPORTED_MODELS:
+        raise bad("crowdsim.model", f"not one of {', '.join(EXPORTED_MODELS)}")
+    for key, (lo, hi) in _INT_FIELDS.items():
+        if key not in meta:
+            raise bad(key, "missing")
+        text = meta[key]
+        if not (text.isascii() and text.isdigit()) or not lo <= int(text) <= hi:     # as str(int) writes it
+            raise bad(key, f"must be a whole number from {lo} to {hi}")
+    if meta.get("crowdsim.quantization", "none") not in ("none", "int8"):
+        raise bad("crowdsim.quantization", "must be none or int8")
     return meta
+
+
+def _first_nan_initializer(proto) -> str | None:
+    """``"name (k of n values)"`` of the first floating-point weight of the graph holding NaN, or None (not inf:
+    the exported attention masks with a ``-inf`` constant)."""
+    from onnx import numpy_helper
+
+    for init in proto.graph.initializer:
+        a = numpy_helper.to_array(init)
+        if a.dtype.kind == "f":
+            bad = int(np.isnan(a).sum())
+            if bad:
+                return f"{init.name} ({bad} of {a.size} values)"
+    return None
 
 
 # ----------------------------------------------------------------------------------------------
@@ -88,8 +140,13 @@ class OnnxNetwork:
         self.path = Path(path)
         if not self.path.is_file():
             raise ValueError(f"OnnxNetwork: field path = {str(path)!r}: no such file")
-        self.metadata = read_metadata(self.path)
-        self.model_name = self.metadata["crowdsim.model"]
+        proto = _load(self.path)
+        self.metadata = check_metadata(self.path, proto.metadata_props)
+        bad = _first_nan_initializer(proto)
+        if bad is not None:         # as load_checkpoint refuses a diverged checkpoint
+            raise ValueError(f"{self.path}: NaN weights in the graph: {bad}: a diverged or damaged model")
+        del proto
+        self.model_name = self.metadata["crowdsim.model"]          # one of EXPORTED_MODELS, checked
         self.num_scans = int(self.metadata["crowdsim.num_scans"])
         self.window_size = int(self.metadata["crowdsim.window_size"])
         self.quantization = self.metadata.get("crowdsim.quantization", "none")
@@ -104,6 +161,7 @@ class OnnxNetwork:
         opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         self.session = ort.InferenceSession(str(self.path), sess_options=opts, providers=["CPUExecutionProvider"])
         self._template: np.ndarray | None = None
+        self.calls = 0                  # since the last reset, for the error messages
 
     @property
     def template(self) -> np.ndarray | None:
@@ -123,6 +181,7 @@ class OnnxNetwork:
     def reset(self) -> None:
         """Forget the template: the next scan starts a new sequence."""
         self._template = None
+        self.calls = 0
 
     def feed(self, cutout: np.ndarray) -> dict[str, np.ndarray]:
         """The session inputs for ``cutout (N, T, M)`` in the current state."""
@@ -137,6 +196,14 @@ class OnnxNetwork:
     def run(self, cutout: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(pred_cls (N,), pred_reg (N, 2))`` float32 of ``cutout (N, T, M)``; DR-SPAAM carries its template."""
         out = self.session.run(None, self.feed(cutout))
+        self.calls += 1
+        for name, a in zip(("pred_cls", "pred_reg"), out):     # (a NaN template shows there on the next call)
+            bad = ~np.isfinite(a)
+            if bad.any():           # never grouped into detections: say which file, output and call
+                cut = np.asarray(cutout)
+                raise ValueError(f"{self.path}: output {name} has {int(bad.sum())} non-finite value(s) on call "
+                                 f"{self.calls} since the last reset (a scan of {cut.shape[0]} cutouts; its input "
+                                 f"{'is' if np.isfinite(cut).all() else 'is not'} finite)")
         if self.model_name == "DR-SPAAM":
             self._template = out[2]
         return out[0], out[1]

@@ -44,6 +44,16 @@ Naming a detector (:func:`resolve`), the same everywhere (bench, eval, the pytes
 :class:`CheckedDetector` wraps any of them for a runner: it checks every output (shape, finiteness) and
 turns whatever goes wrong into a :class:`DetectorError` that names the detector and the scan.
 
+What a plug-in raises is its failure, whatever it is: any exception out of its import, factory, ``reset``,
+``__call__``, ``observe`` or ``detect_streams`` (or out of the arrays it returns), ``BaseException`` included
+(``SystemExit(0)``, ``GeneratorExit``, a ``KeyboardInterrupt`` of its own making), becomes a
+:class:`DetectorError`: a failed row, never a silent exit. The one exception is the user's Ctrl-C, which
+still interrupts the run as anywhere else: a ``KeyboardInterrupt`` passes through when a SIGINT reached the
+process during the plug-in's call. To tell the two apart, the first wrapper replaces Python's default SIGINT
+handler (in the main thread, and only where it is still the default) by one that counts the signals and then
+does what the default does (raise ``KeyboardInterrupt``). Where another SIGINT handler is installed, the two
+cannot be told apart and every ``KeyboardInterrupt`` passes through as the user's.
+
 This module is numpy-only; a checkpoint factory imports torch when it is called.
 """
 from __future__ import annotations
@@ -51,6 +61,8 @@ from __future__ import annotations
 import importlib
 import json
 import re
+import signal
+import threading
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping, Protocol, Sequence, runtime_checkable
 
@@ -139,6 +151,42 @@ class DetectorError(ValueError):
 
 
 # ----------------------------------------------------------------------------------------------
+# a plug-in's own BaseException versus the user's Ctrl-C (see the module docstring)
+# ----------------------------------------------------------------------------------------------
+_sigints = 0            # SIGINTs delivered while _count_sigint was the handler
+
+
+def _count_sigint(signum: int, frame: Any) -> None:
+    """Python's default SIGINT handler (raise ``KeyboardInterrupt``), counting the signal first."""
+    global _sigints
+    _sigints += 1
+    signal.default_int_handler(signum, frame)
+
+
+def _watch_sigint() -> int:
+    """Install :func:`_count_sigint` where Python's default handler is (main thread only); the count so far."""
+    if threading.current_thread() is threading.main_thread() and \
+            signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, _count_sigint)
+    return _sigints
+
+
+def _raised(e: BaseException) -> str:
+    """``"RuntimeError: why"``, ``"SystemExit(0)"``, ``"GeneratorExit"``: what a plug-in raised, in one line."""
+    if isinstance(e, SystemExit):
+        return f"SystemExit({e.code!r}) (a plug-in must not exit the runner)"
+    return f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
+
+
+def _users_interrupt(e: BaseException, sigints_before: int) -> bool:
+    """Whether ``e``, raised out of a plug-in since the count was ``sigints_before``, is the user's Ctrl-C: a
+    ``KeyboardInterrupt`` with a SIGINT delivered meanwhile (or with a SIGINT handler not ours: cannot tell)."""
+    if not isinstance(e, KeyboardInterrupt):
+        return False
+    return signal.getsignal(signal.SIGINT) is not _count_sigint or _sigints != sigints_before
+
+
+# ----------------------------------------------------------------------------------------------
 # naming and loading
 # ----------------------------------------------------------------------------------------------
 _IMPORT_PATH = re.compile(r"^[A-Za-z_][\w]*(\.[A-Za-z_][\w]*)*:[A-Za-z_][\w]*(\.[A-Za-z_][\w]*)*$")
@@ -204,12 +252,15 @@ def load_factory(target: str, name: str | None = None) -> DetectorFactory:
     if path.startswith("ckpt:"):
         return checkpoint_factory(path[len("ckpt:"):])
     module_name, _, attr = path.partition(":")
+    before = _watch_sigint()
     try:
         obj: Any = importlib.import_module(module_name)
         for part in attr.split("."):
             obj = getattr(obj, part)
-    except Exception as e:  # noqa: BLE001 - a plug-in may fail to import in any way; name it
-        raise DetectorError(f"{who}: cannot load {path}: {type(e).__name__}: {e}") from e
+    except BaseException as e:  # noqa: BLE001 - a plug-in may fail to import in any way (sys.exit too); name it
+        if _users_interrupt(e, before):
+            raise
+        raise DetectorError(f"{who}: cannot load {path}: {_raised(e)}") from e
     if not callable(obj):
         raise DetectorError(f"{who}: {path} is a {type(obj).__name__}, not a factory")
     return obj
@@ -223,13 +274,22 @@ def build(spec: DetectorSpec, beam_angles: np.ndarray, scan_period: float, **ext
     """
     factory = spec.factory()
     kwargs = {**extra, **dict(spec.kwargs)}
+    before = _watch_sigint()
     try:
         det = factory(beam_angles=np.asarray(beam_angles, np.float64).copy(), scan_period=float(scan_period),
                       **kwargs)
-    except Exception as e:  # noqa: BLE001 - a plug-in may fail in any way; name it
+    except BaseException as e:  # noqa: BLE001 - a plug-in may fail in any way (SystemExit too); name it
+        if _users_interrupt(e, before):
+            raise
         raise DetectorError(f"detector {spec.name!r}: its factory {resolve(spec.target)} failed: "
-                            f"{type(e).__name__}: {e}") from e
-    missing = [m for m in ("reset", "__call__") if not callable(getattr(det, m, None))]
+                            f"{_raised(e)}") from e
+    try:
+        missing = [m for m in ("reset", "__call__") if not callable(getattr(det, m, None))]
+    except BaseException as e:  # noqa: BLE001 - a property of the plug-in's
+        if _users_interrupt(e, before):
+            raise
+        raise DetectorError(f"detector {spec.name!r}: its {type(det).__name__}'s attributes raised "
+                            f"{_raised(e)}") from e
     if missing:
         raise DetectorError(f"detector {spec.name!r}: its factory returned a {type(det).__name__} without "
                             f"{' and '.join(missing)}()")
@@ -312,28 +372,39 @@ class CheckedDetector:
     """A detector as a runner sees it: every output checked, every failure a :class:`DetectorError` naming it.
 
     ``observe`` falls back to a call whose result is dropped; ``detect_streams`` is there only if the
-    wrapped detector has it and does not say ``batched = False`` (:attr:`batched`). ``scan_index`` counts
-    the scans fed since the last reset, so an error says where in the stream it happened.
+    wrapped detector has it and does not say ``batched = False`` (:attr:`batched`). ``scans_fed`` counts
+    the scans fed since the last reset, so an error says where in the stream it happened. Whatever the
+    plug-in raises, ``BaseException`` included, is a :class:`DetectorError`, but the user's Ctrl-C (see the
+    module docstring).
     """
 
     def __init__(self, det: Any, name: str, num_beams: int) -> None:
         self.det, self.name, self.num_beams = det, str(name), int(num_beams)
         self.scans_fed = 0          # since the last reset, for the error messages
-        # a detector may have detect_streams and still say that it gains nothing from it (batched = False)
-        self.batched = callable(getattr(det, "detect_streams", None)) and getattr(det, "batched", True) is not False
-        self.stateless = is_stateless(det)
-        self._observe = getattr(det, "observe", None) if callable(getattr(det, "observe", None)) else None
+        _watch_sigint()
+
+        def probe() -> None:
+            # a detector may have detect_streams and still say that it gains nothing from it (batched = False)
+            self.batched = (callable(getattr(det, "detect_streams", None))
+                            and getattr(det, "batched", True) is not False)
+            self.stateless = is_stateless(det)
+            self._observe = getattr(det, "observe", None) if callable(getattr(det, "observe", None)) else None
+
+        self._guard("its attributes", probe)
 
     def _where(self) -> str:
         return f"detector {self.name!r} at scan {self.scans_fed} of its stream"
 
-    def _guard(self, what: str, fn: Callable[[], Any]) -> Any:
+    def _guard(self, what: str, fn: Callable[[], Any], where: str | None = None) -> Any:
+        before = _sigints
         try:
             return fn()
         except DetectorError:
             raise
-        except Exception as e:  # noqa: BLE001 - a plug-in may fail in any way; name it and where
-            raise DetectorError(f"{self._where()}: {what} raised {type(e).__name__}: {e}") from e
+        except BaseException as e:  # noqa: BLE001 - a plug-in may fail in any way (SystemExit too); name it, where
+            if _users_interrupt(e, before):
+                raise
+            raise DetectorError(f"{where or self._where()}: {what} raised {_raised(e)}") from e
 
     def reset(self) -> None:
         """Start a new, unrelated sequence."""
@@ -342,8 +413,8 @@ class CheckedDetector:
 
     def __call__(self, ranges: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Detections of the next scan: ``(xy (K, 2) float64, scores (K,) float64)``, checked."""
-        out = self._guard("__call__()", lambda: self.det(ranges))
-        xy_scores = check_output(out, self._where())
+        # the output's checks run plug-in code too (its arrays' __array__, __len__): guarded as well
+        xy_scores = self._guard("__call__()", lambda: check_output(self.det(ranges), self._where()))
         self.scans_fed += 1
         return xy_scores
 
@@ -352,7 +423,7 @@ class CheckedDetector:
         if self._observe is not None:
             self._guard("observe()", lambda: self._observe(ranges))
         else:                       # the result is dropped, but a broken one is reported where it happens
-            check_output(self._guard("__call__()", lambda: self.det(ranges)), self._where())
+            self._guard("__call__()", lambda: check_output(self.det(ranges), self._where()))
         self.scans_fed += 1
 
     def detect_streams(self, ranges: np.ndarray, slots: np.ndarray, new: np.ndarray,
@@ -361,14 +432,16 @@ class CheckedDetector:
         if not self.batched:
             raise AttributeError(f"detector {self.name!r} has no detect_streams()")
         where = f"detector {self.name!r} in a batch of {len(slots)} streams"
-        try:
+
+        def run() -> list:
             out = self.det.detect_streams(ranges, slots, new, scored)
-        except Exception as e:  # noqa: BLE001
-            raise DetectorError(f"{where}: detect_streams() raised {type(e).__name__}: {e}") from e
-        if not isinstance(out, Sequence) or len(out) != len(slots):
-            raise DetectorError(f"{where}: detect_streams() returned {type(out).__name__} "
-                                f"{'of ' + str(len(out)) if isinstance(out, Sequence) else ''}, expected {len(slots)} entries")
-        return [check_output(o, f"{where}, slot {int(s)}") if sc else None for o, s, sc in zip(out, slots, scored)]
+            if not isinstance(out, Sequence) or len(out) != len(slots):
+                raise DetectorError(f"{where}: detect_streams() returned {type(out).__name__} "
+                                    f"{'of ' + str(len(out)) if isinstance(out, Sequence) else ''}, expected "
+                                    f"{len(slots)} entries")
+            return [check_output(o, f"{where}, slot {int(s)}") if sc else None for o, s, sc in zip(out, slots, scored)]
+
+        return self._guard("detect_streams()", run, where)
 
     def __repr__(self) -> str:
         return f"CheckedDetector({self.name!r}, {self.det!r})"

@@ -32,7 +32,7 @@ from detector.nets.cutout import CutoutConfig
 from detector.data.drow import DrowFormatError, Recording, laser_phi
 from detector.data.sidecar import person_beams, read_labels
 
-__all__ = ["gate_parameters", "gate_distance", "stream_validate", "attention_share"]
+__all__ = ["gate_parameters", "gate_distance", "stream_validate", "attention_share", "check_beam_counts"]
 
 def gate_parameters(net: torch.nn.Module) -> dict[str, torch.Tensor]:
     """Copies of the attention gate's parameters (``gate.*``), float32 on the CPU; empty for DROW3."""
@@ -98,12 +98,40 @@ def _beam_objects(rec: Recording) -> np.ndarray | None:
     return np.asarray(obj, dtype=np.int64)
 
 
-def _person_beams(rec: Recording) -> list[np.ndarray] | None:
+def _person_beams(rec: Recording, strict: bool = False) -> list[np.ndarray] | None:
     """How many beams hit each annotated person (:func:`detector.data.sidecar.person_beams`), or None without a
-    sidecar that describes every person."""
-    side = _sidecar(rec)
+    sidecar that describes every person (``strict``: an unreadable one raises its DrowFormatError)."""
+    side = (read_labels(rec.path) if rec.path is not None else None) if strict else _sidecar(rec)
     return None if side is None else person_beams(side, rec.annotated_seqs,
                                                        [rec.persons[a] for a in range(rec.num_annotated)])
+
+
+def check_beam_counts(recordings: Sequence[Recording], min_beams: int, option: str = "min_beams") -> None:
+    """A don't-care rule (``min_beams > 0``) needs every recording's beam counts: a recording whose label sidecar
+    is missing, unreadable, or does not describe every annotated person is refused, never validated as if the
+    rule were off.
+
+    Raises:
+        ValueError: naming ``option``, its value and the sidecar file.
+    """
+    from detector.data.drow import recording_prefix
+    from detector.data.sidecar import LABELS_SUFFIX
+
+    if min_beams <= 0:
+        return
+    for rec in recordings:
+        side = None if rec.path is None else f"{recording_prefix(rec.path)}.{LABELS_SUFFIX}"
+        if side is None:
+            why = f"recording {rec.name} has no file, so no label sidecar"
+        else:
+            try:
+                why = None if _person_beams(rec, strict=True) is not None else \
+                    f"{side} does not give the beam counts of every annotated person (a foreign or altered file)"
+            except DrowFormatError as e:
+                why = str(e)
+        if why is not None:
+            raise ValueError(f"{option} = {min_beams}: {why}; without beam counts the rule cannot be applied "
+                             f"({option} 0 counts every person)")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -147,8 +175,9 @@ def stream_validate(net: torch.nn.Module, recordings: Sequence[Recording], devic
             the bench).
         max_scans: at most this many scans of each recording (None: all).
         batch: recordings run in lockstep per network call.
-        min_beams: persons hit by fewer beams are don't-care, as in the bench (``--min-beams``), where the
-            sidecar says how many beams hit each (0: every person counts, the plain DROW rule).
+        min_beams: persons hit by fewer beams are don't-care, as in the bench (``--min-beams``), from the
+            sidecar's count of the beams that hit each (0: every person counts, the plain DROW rule); every
+            recording must then have a sidecar with those counts (:func:`check_beam_counts`).
         num_scans, scan_stride: DROW's T and the spacing of its scans (1 for DR-SPAAM and DROW3).
         cutout: the cutout the network was trained with (default: the fixed cutout of DROW3 and
             DR-SPAAM; DROW's is ``CutoutConfig(fixed=False)``, as :class:`detector.Detector` cuts for it).
@@ -159,6 +188,7 @@ def stream_validate(net: torch.nn.Module, recordings: Sequence[Recording], devic
     """
     from detector.eval.evaluation import evaluate_frames
 
+    check_beam_counts(recordings, min_beams)
     was_training = net.training
     net.eval()
     how = _Streaming(device, burn_in, min_beams, num_scans, scan_stride,

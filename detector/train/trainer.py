@@ -40,6 +40,14 @@ the defaults stay the published recipe):
 * ``--gate-bn-batches N`` (optional, off in ``make models``): before every validation snapshot, the
   attention gate's BatchNorm statistics are re-estimated with dropout off on ``N`` fixed training batches
   (:func:`recompute_gate_bn`); training itself is unchanged.
+* ``--sample-negatives N --near-beams K`` (DROW3, DROW): per scan only every positive cutout, the negatives
+  within ``K`` beams of one and ``N`` of the other negatives (drawn for each step from ``[seed, step]``) run
+  through the network, the drawn ones weighted by the inverse of their inclusion probability, so that the
+  loss's expectation is the full scan's (:mod:`detector.train.sampling`); with ``--crop-points 0`` whole scans
+  for the price of a few dozen cutouts each (``benchmarks/perf_train.py``).
+* ``--init-from`` a DROW3 or DROW (T) checkpoint applies a function-preserving map
+  (:mod:`detector.train.warmstart`): DROW (T') from DROW3 gives DROW3's outputs on T' identical scans, DR-SPAAM
+  from DROW3 gives DROW3's on the first scan of each stream (its gate fresh, seeded).
 * the ablations ``--model DR-AM`` (the paper's DR-AM: the template blended at the same beam, i.e.
   DR-SPAAM with an attention window of 1) and ``--freeze-gate`` (DR-SPAAM with its gate frozen at its
   initialisation; BatchNorm's statistics still follow the data). Their checkpoints say so in ``name``
@@ -79,6 +87,7 @@ from detector.data.drow import list_recordings
 from detector.data.samples import DrowSamples
 from detector.train.torch_data import DrowTorchDataset, collate_samples
 from detector.train.train_data import ChunkItems, SampleItems, collate_chunks, cut_windows, epoch_batches
+from detector.train.sampling import NEAR_BEAMS, sample_cutouts, sampled_detection_loss, step_rng
 
 __all__ = ["TrainArgs", "build_parser", "parse_args", "check_args", "check_paths", "output_paths", "train", "main",
            "lr_at", "DEFAULT_NUM_SCANS", "run_name", "MODEL_CHOICES", "recompute_gate_bn",
@@ -90,10 +99,33 @@ MODEL_CHOICES = ("DR-SPAAM", "DROW3", "DROW", "DR-AM")
 _RESUME_FIXED = ("model", "num_scans", "scan_stride", "epochs", "batch_size", "crop_points", "precision",
                  "seed", "lr_start", "lr_end", "window_size", "flip_prob", "train_split", "init_from", "sequence",
                  "burn_in", "gate_lr_scale", "freeze_blocks", "freeze_steps", "freeze_gate", "lr_hold", "steps",
-                 "gate_bn_batches")
+                 "gate_bn_batches", "sample_negatives", "near_beams")
 
 
 PROG = "crowdsim-train"
+
+#: the largest value of each size-like option, checked before the work (the message gives it)
+LIMITS = {
+    "--num-scans": 100,                 # T scans per sample (the paper: 5 for DROW, 10 for DR-SPAAM)
+    "--scan-stride": 1_000,
+    "--epochs": 1_000_000,
+    "--batch-size": 4_096,              # samples held at once
+    "--crop-points": 100_000,           # cutouts per sample (a scan has one per beam)
+    "--workers": 256,                   # DataLoader processes
+    "--checkpoint-every": 10**9,
+    "--window-size": 1_001,             # DR-SPAAM's attention window, in cutouts
+    "--seed": 2**63 - 1,                # torch.manual_seed's range
+    "--sequence": 100_000,              # scans per chunk, held at once
+    "--burn-in": 100_000,
+    "--val-burn-in": 1_000_000,         # rows: crowdsim-generate's longest recording
+    "--val-min-beams": 100_000,         # beams on one person: more than any scanner has
+    "--gate-bn-batches": 100_000,
+    "--steps": 10**9, "--freeze-steps": 10**9, "--val-every": 10**9, "--max-steps": 10**9,
+    "--val-scans": 1_000_000,
+    "--val-max-samples": 1_000_000,     # recordings
+    "--sample-negatives": 100_000,      # cutouts per scan (a scan has one per beam)
+    "--near-beams": 100_000,
+}
 
 
 def _opt(default: Any, help: str, **meta: Any) -> Any:
@@ -161,6 +193,11 @@ class TrainArgs:
     gate_bn_batches: int = _opt(0, "DR-SPAAM: before every validation snapshot, re-estimate the attention gate's "
                                    "BatchNorm statistics with dropout off on N fixed training batches (0: off, the "
                                    "published running averages)")
+    sample_negatives: int = _opt(0, "DROW3 / DROW: per scan only the positive and near-positive cutouts and N of the "
+                                    "other negatives run, reweighted so that the loss's expectation is the full "
+                                    "scan's (detector.train.sampling; 0: every cutout)", metavar="N")
+    near_beams: int = _opt(NEAR_BEAMS, "with --sample-negatives: the negatives within this many beams of a positive "
+                                       "are always kept", metavar="K")
 
     def __post_init__(self) -> None:
         from detector.cli import UsageError
@@ -217,11 +254,11 @@ def check_args(a: TrainArgs) -> None:
     for name, low in (("num_scans", 1), ("scan_stride", 1), ("epochs", 1), ("batch_size", 1), ("crop_points", 0),
                       ("workers", 0), ("checkpoint_every", 1), ("window_size", 1), ("seed", 0), ("sequence", 0),
                       ("burn_in", 0), ("val_burn_in", 0), ("val_min_beams", 0), ("gate_bn_batches", 0)):
-        check_int(opt(name), getattr(a, name), lo=low)
+        check_int(opt(name), getattr(a, name), lo=low, hi=LIMITS.get(opt(name)))
     check_int("--freeze-blocks", a.freeze_blocks, lo=0, hi=4)
     for name in ("steps", "freeze_steps", "val_every", "val_scans"):
         if getattr(a, name) is not None:
-            check_int(opt(name), getattr(a, name), lo=1)
+            check_int(opt(name), getattr(a, name), lo=1, hi=LIMITS.get(opt(name)))
     if check_number("--lr-hold", a.lr_hold, lo=0.0, hi=1.0) == 1.0:
         raise UsageError("--lr-hold = 1.0: must be below 1 (the run must decay at some point)")
     check_number("--gate-lr-scale", a.gate_lr_scale, lo=0.0)
@@ -240,12 +277,20 @@ def check_args(a: TrainArgs) -> None:
             raise UsageError(f"--burn-in = {a.burn_in}: must be smaller than --sequence = {a.sequence}")
         if a.scan_stride != 1:
             raise UsageError(f"--scan-stride = {a.scan_stride}: sequence training streams consecutive scans (stride 1)")
+    check_int("--sample-negatives", a.sample_negatives, lo=0, hi=LIMITS["--sample-negatives"])
+    check_int("--near-beams", a.near_beams, lo=0, hi=LIMITS["--near-beams"])
+    if a.sample_negatives and a.model not in ("DROW3", "DROW"):
+        raise UsageError(f"--sample-negatives = {a.sample_negatives}: {a.model}'s attention mixes every cutout with "
+                         "its neighbours, so it needs all of them; cutouts are sampled for DROW3 and DROW only")
+    if a.sample_negatives and a.sequence:
+        raise UsageError(f"--sample-negatives = {a.sample_negatives} with --sequence = {a.sequence}: a stateless "
+                         "network gains nothing from chunks; drop --sequence (every annotated scan is a sample)")
     if a.model == "DROW3" and a.num_scans != 1:
         raise UsageError(f"--num-scans = {a.num_scans}: DROW3 is the single-scan model; use --model DROW for T > 1")
     if a.val_max_samples is not None:
-        check_int("--val-max-samples", a.val_max_samples, lo=0)
+        check_int("--val-max-samples", a.val_max_samples, lo=0, hi=LIMITS["--val-max-samples"])
     if a.max_steps is not None:
-        check_int("--max-steps", a.max_steps, lo=1)
+        check_int("--max-steps", a.max_steps, lo=1, hi=LIMITS["--max-steps"])
     lr_start = check_number("--lr-start", a.lr_start, lo=0.0, lo_open=True)
     check_number("--lr-end", a.lr_end, lo=0.0, hi=lr_start, lo_open=True)
     check_number("--flip-prob", a.flip_prob, lo=0.0, hi=1.0)
@@ -271,12 +316,14 @@ def check_paths(a: TrainArgs) -> None:
     """The file system before training starts: the data set, the checkpoint to start from, every output path.
 
     An existing ``--out`` is only ever continued (``--resume``), never overwritten: a checkpoint there
-    without ``--resume``, or a file that is not a checkpoint, is refused.
+    without ``--resume``, or a file that is not a checkpoint, is refused. So are its best and final copies: an
+    earlier run's are replaced only by a ``--resume``d run, a file crowdsim-train did not write never is. No
+    output may be ``--init-from`` or lie inside DATA_DIR.
 
     Raises:
         UsageError: naming the option and the path. DatasetError: an unfinished or damaged generated data set.
     """
-    from detector.cli import UsageError, check_input_file, check_output_file
+    from detector.cli import UsageError, check_input_file, check_not_input, check_output_file, check_replaceable
     from detector.runtime.checkpoint import CheckpointError
     from detector.data.manifest import check_dataset
 
@@ -292,6 +339,7 @@ def check_paths(a: TrainArgs) -> None:
     out, best, final = output_paths(a)
     for what, path in (("--out", out), ("--out's best copy", best), ("--out's final copy", final)):
         check_output_file(what, path)
+        check_not_input(what, path, [a.init_from] if a.init_from is not None else [], folders=[root])
     if out.exists() and not a.resume:
         try:
             load_checkpoint(out)
@@ -300,6 +348,18 @@ def check_paths(a: TrainArgs) -> None:
             what = f"exists and is not a readable checkpoint ({str(e).split(': ', 1)[-1]})"
         raise UsageError(f"--out = {str(out)!r}: {what}; it is not overwritten: --resume continues a checkpoint, "
                          "or choose another --out")
+    for what, path in (("--out's best copy", best), ("--out's final copy", final)):
+        try:
+            check_replaceable(what, path, force=a.resume, ours=_written_by_train, prog=PROG)
+        except UsageError as e:
+            raise UsageError(str(e).replace("--force replaces it", "--resume continues its run, or choose "
+                                                                   "another --out")) from None
+
+
+def _written_by_train(path: Path) -> bool:
+    """Whether ``path`` is a checkpoint crowdsim-train wrote (its metadata holds the run's arguments)."""
+    ck = load_checkpoint(path)
+    return ck.get("format") is not None and isinstance(ck.get("args"), dict)
 
 
 def lr_at(step: int, total_steps: int, lr_start: float, lr_end: float, hold: float = 0.0) -> float:
@@ -375,19 +435,51 @@ def _param_groups(net: torch.nn.Module, args: TrainArgs) -> list[dict]:
 
 
 def _warm_start(net: torch.nn.Module, args: TrainArgs, train_set: dict) -> None:
-    """``--init-from``: the weights of another run or the published files (the gate kept fresh if absent)."""
+    """``--init-from``: the weights of another run or the published files.
+
+    From a DROW3 or DROW (T) file the function-preserving map of :mod:`detector.train.warmstart` is applied
+    (recorded as ``train_set["init_map"]``): DROW (T') gets block 3's first weight times ``T / T'``, so that on
+    ``T'`` identical scans it computes what the source does; DR-SPAAM gets the backbone (rescaled to one scan) and
+    keeps its own fresh, seeded gate (``init_fresh``), so that on the first scan of a stream it is the source. A
+    file without a model name and without gate keys is taken as DROW3 (T=1), as :class:`detector.Detector` takes
+    it."""
+    from detector.runtime.checkpoint import CheckpointError
+    from detector.train.warmstart import FUSION_KEY, dr_spaam_from_drow, rescale_fusion
+
     src = load_checkpoint(args.init_from)
-    # DR-SPAAM's layers are DROW's plus the attention gate, so a trained DROW backbone is a valid
-    # warm start: the gate keeps its fresh (seeded) initialisation and learns in this run.
+    state = src["model_state"]
     src_model = canonical_model_name(src["model"]) if src.get("model") else None
-    keep_fresh = ("gate.",) if architecture(args) == "DR-SPAAM" and src_model in ("DROW3", "DROW") else ()
-    fresh = load_model_state(net, src["model_state"], args.init_from, keep_fresh=keep_fresh)
+    if src_model is None and not any(k.startswith("gate.") for k in state):
+        src_model = "DROW3"
+    src_scans = None
+    if src_model in ("DROW3", "DROW"):
+        src_scans = int((src.get("model_config") or {}).get("num_scans", 5)) if src_model == "DROW" else 1
+    src_name = "DROW3" if src_scans == 1 else f"DROW (T={src_scans})"
+    fresh, init_map = [], None
+    if src_scans is not None and architecture(args) == "DR-SPAAM":
+        try:
+            state = dr_spaam_from_drow(state, net.state_dict(), src_scans)
+        except ValueError as e:
+            raise CheckpointError(f"checkpoint {args.init_from}: {e}") from None
+        fresh = [k for k in state if k.startswith("gate.")]
+        init_map = (f"{src_name} -> {run_name(args)}: backbone copied"
+                    + (f", {FUSION_KEY} x {src_scans}/1" if src_scans != 1 else "") + ", gate fresh")
+    elif src_scans is not None:
+        scans = args.num_scans if args.model == "DROW" else 1
+        if scans != src_scans and FUSION_KEY in state:
+            state = rescale_fusion(state, src_scans, scans)
+            init_map = f"{src_name} -> {run_name(args)}: {FUSION_KEY} x {src_scans}/{scans}"
+    load_model_state(net, state, args.init_from)
     train_set["init_from"] = Path(args.init_from).name
+    if init_map is not None:
+        train_set["init_map"] = init_map
     if fresh:
         train_set["init_fresh"] = sorted({k.split(".")[0] for k in fresh})
     print(f"{PROG}: initialised from {args.init_from} ({src.get('model') or 'published'} weights"
           + (f", step {src['global_step']}" if src.get("global_step") is not None else "")
-          + (f"; kept fresh: {', '.join(train_set['init_fresh'])}" if fresh else "") + ")", file=sys.stderr)
+          + (f"; {init_map}" if init_map else "")
+          + (f"; kept fresh: {', '.join(train_set['init_fresh'])}" if fresh and not init_map else "") + ")",
+          file=sys.stderr)
 
 
 class _Data:
@@ -409,7 +501,7 @@ def _build_data(args: TrainArgs, root: Path, cutout: CutoutConfig) -> _Data:
     """Training items (published samples, or chunks with ``--sequence``) and the validation data: whole
     recordings to stream, for every model. Every recording is read now: a malformed line fails here,
     naming its file, not an hour into an epoch."""
-    from detector.train.diagnostics import read_validation
+    from detector.train.diagnostics import check_beam_counts, read_validation
 
     if args.sequence:
         samples = DrowSamples(root, args.train_split, num_scans=1, all_scans=True)
@@ -428,6 +520,8 @@ def _build_data(args: TrainArgs, root: Path, cutout: CutoutConfig) -> _Data:
         data = _Data(items, collate_samples, None, 1, len(samples.paths), cutout)
     if args.val_max_samples != 0 and (root / args.val_split).is_dir() and list_recordings(root / args.val_split):
         data.val = read_validation(root, args.val_split)[:args.val_max_samples]
+        # the don't-care rule asked for is applied or refused now, never dropped at the first snapshot
+        check_beam_counts(data.val, args.val_min_beams, "--val-min-beams")
     return data
 
 
@@ -531,11 +625,16 @@ def recompute_gate_bn_checkpoint(src: str | os.PathLike, dst: str | os.PathLike,
     return maps
 
 
-def _step_loss(net, batch: dict, args: TrainArgs, device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int]:
-    """Forward and loss of one batch: ``(loss, cls_loss, reg_loss, supervised scans)``."""
+def _step_loss(net, batch: dict, args: TrainArgs, device, step: int = 0
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int]:
+    """Forward and loss of one batch: ``(loss, cls_loss, reg_loss, supervised scans)``; with ``--sample-negatives``
+    only the cutouts drawn for optimizer step ``step`` run (:mod:`detector.train.sampling`)."""
     x = batch["input"].to(device, non_blocking=True)
     target_cls = batch["target_cls"].to(device, non_blocking=True)
     target_reg = batch["target_reg"].to(device, non_blocking=True)
+    sample = None
+    if args.sample_negatives and not args.sequence:
+        sample = sample_cutouts(target_cls, args.sample_negatives, step_rng(args.seed, step), args.near_beams)
     with autocast(device, args.precision):
         if args.sequence:
             logits, reg, _ = net.forward_frames(x)                       # (B, L, N, 1), (B, L, N, 2)
@@ -544,9 +643,12 @@ def _step_loss(net, batch: dict, args: TrainArgs, device) -> tuple[torch.Tensor,
             target_cls, target_reg = target_cls.reshape(B * L, N), target_reg.reshape(B * L, N, 2)
             supervised = int(batch["supervised"].sum())
         else:
-            logits, reg = forward(net, x)
+            logits, reg = forward(net, x if sample is None else sample.take(x))
             supervised = int(x.shape[0])
-    loss, cls_loss, reg_loss = detection_loss(logits.float(), reg.float(), target_cls, target_reg)
+    if sample is not None:
+        loss, cls_loss, reg_loss = sampled_detection_loss(logits.float(), reg.float(), target_cls, target_reg, sample)
+    else:
+        loss, cls_loss, reg_loss = detection_loss(logits.float(), reg.float(), target_cls, target_reg)
     return loss, cls_loss, reg_loss, supervised
 
 
@@ -705,6 +807,8 @@ def _announce(run: _Run) -> None:
           + f" in {args.precision} on {torch_summary(run.device)}; {root / args.train_split}: {data.num_recordings} "
           f"recordings, {len(data.items)} items"
           + (f"; crops of {args.crop_points} cut {100 * cut:.1f} % of the attention windows" if cut else "")
+          + (f"; per scan the positives, the negatives within {args.near_beams} beams of one and "
+             f"{args.sample_negatives} others run (sampled loss)" if args.sample_negatives else "")
           + (f"; validating on {root / args.val_split}" if data.val is not None else "; no validation")
           + f"; {run.steps_per_epoch} steps/epoch, {run.total_steps} steps -> {run.out}", file=sys.stderr)
 
@@ -769,7 +873,7 @@ def _train_step(run: _Run, st: _Progress, batch: dict, bar) -> None:
     for group in opt.param_groups:
         group["lr"] = lr * group.get("lr_scale", 1.0)
     _freeze(net, args, st.global_step)
-    loss, cls_loss, reg_loss, supervised = _step_loss(net, batch, args, run.device)
+    loss, cls_loss, reg_loss, supervised = _step_loss(net, batch, args, run.device, st.global_step)
     if not bool(torch.isfinite(loss)):   # refused before it reaches the weights (STYLE.md section 6)
         raise ValueError(f"step {st.global_step + 1}: the loss is {float(loss.detach())} (classification "
                          f"{float(cls_loss.detach())}, offsets {float(reg_loss.detach())}); stopped "

@@ -169,3 +169,169 @@ def test_cli_errors(data, tmp_path, capsys):
     assert "no recordings" in capsys.readouterr().err
     assert eval_cli.main([str(data), "--ckpt", str(DROW3), "--model", "DR-SPAAM", "--out", str(tmp_path)]) == 2
     assert "missing keys" in capsys.readouterr().err
+
+
+# --- issue 26: nothing silently wrong (a plug-in's BaseException, --out's rules, bounded options) --------------
+def _one_line(capsys, rc: int, status: int, *needles: str) -> str:
+    """The single stderr line of a failed run (exit ``status``), which must contain every needle."""
+    out, err = capsys.readouterr()
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert rc == status and len(lines) == 1 and "Traceback" not in err, (rc, err)
+    assert lines[0].startswith("crowdsim-eval: ") and all(n in lines[0] for n in needles), (needles, lines[0])
+    return lines[0]
+
+
+def _tree(root) -> dict:
+    """Every file under ``root`` with its bytes (what a refused or failed run must leave as it was)."""
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+class _Hostile:
+    """A protocol detector whose third scored call raises what ``EXC`` holds (or sends itself a Ctrl-C)."""
+
+    EXC: list = []
+
+    def __init__(self, **kwargs) -> None:
+        self.calls = 0
+
+    def reset(self) -> None:
+        pass
+
+    def __call__(self, ranges):
+        import os
+        import signal
+        import time
+
+        self.calls += 1
+        if self.calls == 3:
+            if self.EXC[0] == "ctrl-c":
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(5)
+            raise self.EXC[0]
+        return np.zeros((0, 2)), np.zeros(0)
+
+
+@pytest.fixture
+def hostile(monkeypatch):
+    """``--detector h=hostile_eval:make``; set ``hostile[0]`` to what its third call raises."""
+    import sys
+    import types
+
+    mod = types.ModuleType("hostile_eval")
+    mod.make = lambda **kw: _Hostile(**kw)
+    monkeypatch.setitem(sys.modules, "hostile_eval", mod)
+    monkeypatch.setattr(_Hostile, "EXC", [])
+    return _Hostile.EXC
+
+
+@pytest.mark.parametrize("exc", [SystemExit(0), SystemExit(None), GeneratorExit(), KeyboardInterrupt(),
+                                 RuntimeError("bug")], ids=repr)
+def test_any_exception_out_of_a_detector_is_exit_1_naming_it_and_nothing_written(data, tmp_path, capsys, hostile,
+                                                                                   exc):
+    """Issue 26 class 4: SystemExit(0) out of __call__ made crowdsim-eval exit 0 writing and printing nothing."""
+    hostile.append(exc)
+    out = tmp_path / "res"
+    rc = eval_cli.main([str(data), "--detector", "h=hostile_eval:make", "--context", "1", "--out", str(out),
+                        "--no-progress"])
+    line = _one_line(capsys, rc, 1, "detector 'h' at scan 0 of its stream: __call__() raised", type(exc).__name__)
+    assert "error" not in line.split(":")[1]      # a failed detector (1), not a usage error (2)
+    assert not out.exists()
+
+
+def test_the_users_ctrl_c_still_interrupts_eval(data, tmp_path, capsys, hostile):
+    hostile.append("ctrl-c")
+    out = tmp_path / "res"
+    rc = eval_cli.main([str(data), "--detector", "h=hostile_eval:make", "--out", str(out), "--no-progress"])
+    _, err = capsys.readouterr()
+    assert rc == 130 and err.strip() == "crowdsim-eval: interrupted; nothing was written to --out", err
+    assert not out.exists()
+
+
+def _user_png(path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(1, 1))
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def test_out_replaces_an_earlier_run_only_with_force_and_a_users_file_never(data, tmp_path, capsys):
+    """Issue 26 class 7: --out replaced an earlier run's results.json, or a user's own; checked before the work."""
+    base = [str(data), "--detector", "legs", "--no-progress", "--out"]
+    out = tmp_path / "res"
+    assert eval_cli.main([*base, str(out)]) == 0
+    assert json.loads((out / "results.json").read_text())["format"] == "crowdsim-eval/1"
+    capsys.readouterr()
+    before = _tree(out)
+    rc = eval_cli.main([*base, str(out)])
+    _one_line(capsys, rc, 2, f"--out = '{out / 'results.json'}': exists (an earlier output of crowdsim-eval); "
+                             "--force replaces it")
+    assert _tree(out) == before
+    assert eval_cli.main([*base, str(out), "--force", "--stride", "2"]) == 0
+    assert json.loads((out / "results.json").read_text())["stride"] == 2
+    assert set(_tree(out)) == set(before)             # the same three files, replaced; no temporaries left
+    # a user's own file of the same name: never replaced, not even with --force (each of the three)
+    for name, write in (("results.json", lambda p: p.write_text('{"mine": 1}')),
+                        ("curves.npz", lambda p: np.savez(p, x=np.zeros(3))),
+                        ("pr_curve.png", _user_png), ("breakdown.csv", lambda p: p.write_text("my,table\n"))):
+        mine = tmp_path / f"mine_{name}"
+        mine.mkdir()
+        write(mine / name)
+        kept = _tree(mine)
+        capsys.readouterr()
+        rc = eval_cli.main([*base, str(mine), "--force"])
+        _one_line(capsys, rc, 2, f"--out = '{mine / name}': exists and was not written by crowdsim-eval",
+                  "not even with --force")
+        assert _tree(mine) == kept
+
+
+@pytest.mark.parametrize("where", [".", "test", "test/sub"])
+def test_out_inside_the_data_set_is_refused(data, tmp_path, capsys, where):
+    """Issue 26 class 7: --out could be the data split folder itself."""
+    before = _tree(data)
+    out = data / where
+    rc = eval_cli.main([str(data), "--detector", "legs", "--no-progress", "--out", str(out), "--force"])
+    _one_line(capsys, rc, 2, f"--out = '{out}': lies inside the input data set folder {data}")
+    assert _tree(data) == before and (where != "test/sub" or not out.exists())
+
+
+def test_a_failure_while_writing_leaves_nothing_half_written(data, tmp_path, capsys, monkeypatch):
+    """Issue 26 class 8: every failure removes what the run started writing (and the folder it made); an earlier
+    run's files, replaced with --force, are the old ones still."""
+    def broken(*a, **k):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(eval_cli, "plot_pr", broken)
+    out = tmp_path / "a" / "res"
+    rc = eval_cli.main([str(data), "--detector", "legs", "--no-progress", "--out", str(out)])
+    _one_line(capsys, rc, 2, "No space left on device")
+    assert not (tmp_path / "a").exists()
+    monkeypatch.undo()
+    assert eval_cli.main([str(data), "--detector", "legs", "--no-progress", "--out", str(out)]) == 0
+    before = _tree(out)
+    monkeypatch.setattr(eval_cli, "plot_pr", broken)
+    assert eval_cli.main([str(data), "--detector", "legs", "--no-progress", "--out", str(out), "--force",
+                          "--stride", "2"]) == 2
+    assert _tree(out) == before
+
+
+@pytest.mark.parametrize("argv, needles", [
+    (["--stride", "1e23"], ["argument --stride: invalid int value: '1e23'"]),
+    (["--stride", "99999999999999999999"], ["--stride = 99999999999999999999: must be <= 1000"]),
+    (["--context", "1000001"], ["--context = 1000001: must be <= 1000"]),
+    (["--burn-in", "10000000000"], ["--burn-in = 10000000000: must be <= 1000000"]),
+    (["--min-beams", "1000000"], ["--min-beams = 1000000: must be <= 100000"]),
+    (["--trials", "1000000000"], ["--trials = 1000000000: must be <= 100000"]),
+    (["--seed", str(2**32)], [f"--seed = {2**32}: must be <= {2**32 - 1}"]),
+    (["--num-scans", "1000"], ["--num-scans = 1000: must be <= 100"]),
+    (["--window-size", "99999"], ["--window-size = 99999: must be <= 1001"]),
+])
+def test_size_like_options_are_bounded_before_the_work(data, tmp_path, capsys, argv, needles):
+    """Issue 26 class 11: crowdsim-eval --stride 1e23 and other sizes; the bound is in the message."""
+    out = tmp_path / "res"
+    rc = eval_cli.main([str(data), "--ckpt", str(DROW3), "--model", "DROW", "--out", str(out), *argv])
+    _one_line(capsys, rc, 2, *needles)
+    assert not out.exists()

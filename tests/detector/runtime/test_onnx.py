@@ -70,3 +70,89 @@ def test_golden_dr_spaam_onnx_streams_its_template(golden_io, tmp_path):
         Detector(path, precision="bfloat16")
     with pytest.raises(ValueError, match="not an .onnx file"):
         Detector(src, backend="onnxruntime")
+
+
+# --- issue 26: a file is never run as another network, and every failure names the file (and the scan) ---------
+@pytest.fixture(scope="module")
+def drow3_onnx(golden_io, tmp_path_factory):
+    """The golden DROW3 weights exported once: the file the tampered copies below start from."""
+    return export_golden("DROW3", golden_io, tmp_path_factory.mktemp("onnx"))[1]
+
+
+def _tampered(src, dst, *, meta: dict | None = None, nan_weight: bool = False):
+    """A copy of the exported model ``src`` at ``dst`` with metadata values replaced, or one weight made NaN."""
+    import onnx
+    from onnx import numpy_helper
+
+    proto = onnx.load_model(str(src))
+    for p in proto.metadata_props:
+        if meta and p.key in meta:
+            p.value = meta[p.key]
+    if nan_weight:
+        init = next(i for i in proto.graph.initializer if numpy_helper.to_array(i).size > 100)
+        a = numpy_helper.to_array(init).copy()
+        a.reshape(-1)[3] = np.nan
+        init.CopyFrom(numpy_helper.from_array(a, init.name))
+    onnx.save_model(proto, str(dst))
+    return dst
+
+
+@pytest.mark.parametrize("key, value, why", [
+    ("crowdsim.num_scans", "abc", "must be a whole number from 1 to 100"),       # the issue's case (class 10)
+    ("crowdsim.num_scans", "0", "must be a whole number from 1 to 100"),
+    ("crowdsim.window_size", "1e9", "must be a whole number from 1 to 1001"),
+    ("crowdsim.model", "DROW7", "not one of DR-SPAAM, DROW3, DROW"),               # run today (class 11)
+    ("crowdsim.model", "", "not one of"),
+    ("crowdsim.model", "dr_spaam", "not one of"),                                # the exporter writes DR-SPAAM
+    ("crowdsim.quantization", "int4", "must be none or int8"),
+])
+def test_onnx_metadata_is_checked_naming_the_file(drow3_onnx, tmp_path, key, value, why):
+    """Issue 26 classes 10 and 11: metadata num_scans='abc' failed without the file's name; an unknown model ran."""
+    from detector.runtime.modelfile import checkpoint_model
+    from detector.runtime.protocol import DetectorError, DetectorSpec
+
+    bad = _tampered(drow3_onnx, tmp_path / "bad.onnx", meta={key: value})
+    want = f"{bad}: metadata {key} = {value!r}: {why}"
+    for load in (lambda: Detector(bad), lambda: checkpoint_model(str(bad))):
+        with pytest.raises(ValueError) as e:
+            load()
+        assert want in str(e.value)
+    with pytest.raises(DetectorError) as e:                 # through the plug-in path: the detector named too
+        DetectorSpec("x", f"ckpt:{bad}").build(np.linspace(-2, 2, 450), 0.08)
+    assert "detector 'x'" in str(e.value) and want in str(e.value)
+
+
+def test_the_exported_model_names_are_the_networks_names():
+    from detector.runtime.modelfile import MODEL_NAMES
+    from detector.runtime.onnx import EXPORTED_MODELS
+
+    assert EXPORTED_MODELS == MODEL_NAMES
+
+
+def test_nan_in_an_onnx_model_names_the_file_and_the_scan(drow3_onnx, tmp_path):
+    """Issue 26 class 10: a NaN ONNX output came without the file or the scan. A NaN weight is refused at load;
+    a NaN output (whatever made it) names the file, the output and the call, and through the protocol wrapper
+    the detector and the scan of its stream."""
+    bad = _tampered(drow3_onnx, tmp_path / "nan.onnx", nan_weight=True)
+    with pytest.raises(ValueError, match=rf"{bad}: NaN weights in the graph: \S+ \(1 of \d+ values\)"):
+        Detector(bad)
+    det = Detector(drow3_onnx)
+    scan = np.full(det.num_beams, 5.0)
+    det(scan)
+    run = det.net.session.run
+
+    def nan_run(names, feeds):
+        out = run(names, feeds)
+        out[0] = out[0].copy()
+        out[0][7] = np.nan
+        return out
+
+    det.net.session.run = nan_run
+    with pytest.raises(ValueError, match=rf"{drow3_onnx}: output pred_cls has 1 non-finite value\(s\) on call 2 "
+                                         "since the last reset"):
+        det(scan)
+    checked = CheckedDetector(det, "d", det.num_beams)
+    checked.reset()
+    with pytest.raises(Exception, match=rf"detector 'd' at scan 0 of its stream: __call__\(\) raised ValueError: "
+                                        rf"{drow3_onnx}: output pred_cls"):
+        checked(scan)

@@ -102,6 +102,140 @@ def test_wrapper_counts_scans_and_names_the_failure():
         det(scan)
 
 
+class _Mine(BaseException):
+    """A plug-in's own BaseException subclass."""
+
+
+#: what a plug-in may raise that is not an Exception (issue 26 class 4): each must be that plug-in's failure
+BASE_EXCEPTIONS = [SystemExit(0), SystemExit(None), GeneratorExit(), KeyboardInterrupt(), _Mine("boom")]
+
+
+class Hostile:
+    """A detector that raises ``exc`` from ``where``: one of its methods, or the arrays it returns."""
+
+    def __init__(self, exc: BaseException, where: str) -> None:
+        self.exc, self.where = exc, where
+        if where == "detect_streams":
+            self.detect_streams = self._raise
+
+    def _raise(self, *args):
+        raise self.exc
+
+    def reset(self):
+        if self.where == "reset":
+            raise self.exc
+
+    def observe(self, ranges):
+        if self.where == "observe":
+            raise self.exc
+
+    def __call__(self, ranges):
+        if self.where == "__call__":
+            raise self.exc
+        exc = self.exc
+
+        class Poisoned:                       # np.asarray(xy) runs the plug-in's code too
+            def __array__(self, *a, **k):
+                raise exc
+
+        return (Poisoned(), np.zeros(0)) if self.where == "output" else (np.zeros((0, 2)), np.zeros(0))
+
+
+@pytest.mark.parametrize("exc", BASE_EXCEPTIONS, ids=lambda e: type(e).__name__ + repr(getattr(e, "code", "")))
+@pytest.mark.parametrize("where", ["reset", "__call__", "observe", "output", "detect_streams"])
+def test_any_base_exception_out_of_a_plugin_is_its_failure(exc, where):
+    """SystemExit(0), GeneratorExit, a KeyboardInterrupt raised by the plug-in itself (no SIGINT), its own
+    BaseException: a DetectorError naming the detector, the call and the scan, never an exit or a silent stop."""
+    det = CheckedDetector(Hostile(exc, where), "h", 450)
+    scan = np.full(450, 5.0)
+    det.det.where = "nowhere"
+    det(scan)                                  # a first scan that works
+    det.det.where = where
+    with pytest.raises(DetectorError) as e:
+        {"reset": det.reset, "__call__": lambda: det(scan), "observe": lambda: det.observe(scan),
+         "output": lambda: det(scan),
+         "detect_streams": lambda: det.detect_streams(scan[None], np.zeros(1, np.int64), np.ones(1, bool),
+                                                      np.ones(1, bool))}[where]()
+    msg = str(e.value)
+    call = {"output": "__call__", "reset": "reset"}.get(where, where)
+    assert msg.startswith("detector 'h'") and f"{call}()" in msg and type(exc).__name__ in msg, msg
+    assert ("in a batch of 1 streams" if where == "detect_streams" else
+            "at scan 0" if where == "reset" else "at scan 1 of its stream") in msg, msg
+    assert e.value.__cause__ is exc
+
+
+@pytest.mark.parametrize("exc", BASE_EXCEPTIONS, ids=lambda e: type(e).__name__ + repr(getattr(e, "code", "")))
+def test_base_exceptions_of_import_and_factory_are_failures(exc, monkeypatch):
+    import sys
+    import types
+
+    def make(**kw):
+        raise exc
+
+    mod = types.ModuleType("hostile_factories")
+    mod.make = make
+    monkeypatch.setitem(sys.modules, "hostile_factories", mod)
+    with pytest.raises(DetectorError, match=rf"detector 'h': its factory hostile_factories:make failed: "
+                                            rf"{type(exc).__name__}"):
+        DetectorSpec("h", "hostile_factories:make").build(PHI, 0.08)
+
+    class Finder:                               # a module whose import raises it (sys.exit() at import time)
+        def find_spec(self, name, path=None, target=None):
+            if name != "hostile_at_import":
+                return None
+            import importlib.util
+
+            return importlib.util.spec_from_loader(name, self)
+
+        def create_module(self, spec):
+            return None
+
+        def exec_module(self, module):
+            raise exc
+
+    monkeypatch.setattr(sys, "meta_path", [Finder(), *sys.meta_path])
+    with pytest.raises(DetectorError, match=rf"detector 'hostile_at_import:make': cannot load "
+                                            rf"hostile_at_import:make: {type(exc).__name__}"):
+        load_factory("hostile_at_import:make")
+
+
+def test_the_users_ctrl_c_still_interrupts_a_plugin():
+    """A KeyboardInterrupt with a SIGINT delivered during the plug-in's call is the user's: it passes through (the
+    run stops as Ctrl-C stops it anywhere); so does every KeyboardInterrupt where a SIGINT handler not the
+    wrapper's is installed (it cannot tell them apart)."""
+    import os
+    import signal
+    import time
+
+    class CtrlC:
+        def reset(self):
+            pass
+
+        def __call__(self, ranges):
+            os.kill(os.getpid(), signal.SIGINT)        # the user's Ctrl-C, while the plug-in runs
+            time.sleep(5)                              # interrupted at once
+            raise AssertionError("not interrupted")
+
+    det = CheckedDetector(CtrlC(), "c", 450)
+    assert signal.getsignal(signal.SIGINT).__name__ == "_count_sigint"
+    t0 = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        det(np.zeros(450))
+    assert time.monotonic() - t0 < 4
+    with pytest.raises(DetectorError, match="raised KeyboardInterrupt"):     # the plug-in's own, no signal
+        CheckedDetector(Hostile(KeyboardInterrupt(), "__call__"), "k", 450)(np.zeros(450))
+
+    def theirs(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGINT, theirs)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            CheckedDetector(Hostile(KeyboardInterrupt(), "__call__"), "k", 450)(np.zeros(450))
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 # --- the stream runner: one stream at a time, or batched -----------------------------------------------------
 class SlotRecorder:
     """A stateful protocol detector with the batched call: each slot keeps the rows it has seen since its
@@ -235,8 +369,11 @@ def test_eval_cli_takes_a_detector(tmp_path, capsys):
     assert res["detector"] == "detector.runtime.legs:make_detector" and res["detector_args"] == {"pair_distance": 0.45}
     assert res["overall"]["0.5"]["ap"] > 0.5 and res["context"] == 10      # two persons, clear legs
     assert (out / "pr_curve.png").exists()
-    assert eval_cli.main([str(data), "--detector", "test-raises", "--out", str(out), "--no-progress"]) == 1
+    kept = (out / "results.json").read_bytes()
+    assert eval_cli.main([str(data), "--detector", "test-raises", "--out", str(out), "--no-progress",
+                          "--force"]) == 1
     assert "detector 'test-raises'" in capsys.readouterr().err
+    assert (out / "results.json").read_bytes() == kept           # a failed run replaces nothing
     assert eval_cli.main([str(data), "--detector", "legs", "--tune-postprocess", "--out", str(out)]) == 2
     assert "needs --ckpt" in capsys.readouterr().err
     assert eval_cli.main([str(data), "--out", str(out)]) == 2

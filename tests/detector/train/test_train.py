@@ -301,3 +301,165 @@ def test_init_dr_spaam_from_a_drow_backbone(data, tmp_path, uninterrupted):
     assert not torch.allclose(w["model_state"][floats[0]], c["model_state"][floats[0]])
     with pytest.raises(CheckpointError, match=r"unexpected keys: gate\."):
         run(data, tmp_path / "bad.pt", *DROW3_RUN, "--init-from", str(warm), "--max-steps", "1")
+
+
+# --- issue 26: only what the manifest lists, no rule dropped, no output replaced, every size bounded ------------
+GEN_TINY = ["--recordings", "3", "--scans", "24", "--scenarios", "corridor", "--annotate", "all", "--seed", "2",
+            "--split", "0.67,0.33,0", "--no-progress"]
+
+
+@pytest.fixture(scope="module")
+def generated(tmp_path_factory):
+    """A crowdsim-generate data set (manifest, label sidecars): 2 train recordings, 1 val."""
+    from crowdsim import generate as gen
+
+    root = tmp_path_factory.mktemp("gen") / "ds"
+    assert gen.main([str(root), *GEN_TINY]) == 0
+    return root
+
+
+def _copy(root, tmp_path):
+    import shutil
+
+    shutil.copytree(root, tmp_path / "ds")
+    return tmp_path / "ds"
+
+
+def _one_line(capsys, rc: int, *needles: str) -> str:
+    """The single stderr line of a refused run (exit 2), which must contain every needle."""
+    _, err = capsys.readouterr()
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert rc == 2 and len(lines) == 1 and lines[0].startswith("crowdsim-train: error: "), (rc, err)
+    assert all(n in lines[0] for n in needles), (needles, lines[0])
+    return lines[0]
+
+
+TINY = ("--model", "DROW3", "--epochs", "1", "--batch-size", "8", "--crop-points", "16", "--max-steps", "1")
+
+
+@pytest.mark.parametrize("split", ["train", "val"])
+def test_a_recording_the_manifest_does_not_list_is_never_trained_on(generated, tmp_path, capsys, split):
+    """Issue 26 class 3: a recording copied into train/ was trained on ("2 recordings")."""
+    import shutil
+
+    root = _copy(generated, tmp_path)
+    src = sorted((root / "train").glob("*.bag.csv"))[0].name[: -len(".bag.csv")]
+    for f in (root / "train").glob(f"{src}.bag.*"):
+        shutil.copy(f, root / split / f.name.replace(src, "stray"))
+    out = tmp_path / "m.pt"
+    rc = T.main(args_for(root, out, *TINY))
+    _one_line(capsys, rc, f"{split}/stray.bag.csv is not listed in its manifest.json")
+    assert not out.exists()
+    # validation off: the val split is not read, so what lies there does not matter; train/ still does
+    rc = T.main(args_for(root, out, *TINY, "--val-max-samples", "0"))
+    if split == "val":
+        assert rc == 0 and out.exists()
+    else:
+        _one_line(capsys, rc, "train/stray.bag.csv is not listed")
+
+
+def test_another_data_sets_manifest_is_refused_naming_it(generated, tmp_path, capsys):
+    """Issue 26 class 3: a manifest.json swapped for another data set's was accepted. The same names but other
+    recordings (another seed), a manifest without checksums, and one of another format: each refused, naming the
+    file, by train (and eval: the same check_dataset)."""
+    import json
+
+    from crowdsim import generate as gen
+    from detector.eval import cli as eval_cli
+
+    other = tmp_path / "other"
+    assert gen.main([str(other), *GEN_TINY[:-4], "3", *GEN_TINY[-3:]]) == 0      # --seed 3
+    capsys.readouterr()
+    root = _copy(generated, tmp_path)
+    manifest = root / "manifest.json"
+    out = tmp_path / "m.pt"
+    theirs = json.loads((other / "manifest.json").read_text())
+    bare = {**theirs, "recordings": [{k: v for k, v in r.items() if k != "files"} for r in theirs["recordings"]]}
+    for text, needles in [
+        ((other / "manifest.json").read_text(), [f"{manifest}: matches none of the 3 recordings it lists",
+                                                 "another data set's manifest"]),
+        (json.dumps(bare), [f"{manifest}: lists train/sim_00000_corridor and 2 more recording(s) without "
+                            "checksums ('files')"]),
+        (json.dumps({**theirs, "format": "my-tool/2"}), [f"{manifest}: not a crowdsim-generate manifest (format "
+                                                         "'my-tool/2')"]),
+    ]:
+        manifest.write_text(text)
+        _one_line(capsys, T.main(args_for(root, out, *TINY)), *needles)
+        assert not out.exists()
+        rc = eval_cli.main([str(root), "--split", "val", "--detector", "legs", "--out", str(tmp_path / "e"),
+                            "--no-progress"])
+        err = capsys.readouterr().err
+        assert rc == 2 and str(manifest) in err and not (tmp_path / "e").exists(), err
+
+
+def test_val_min_beams_without_beam_counts_is_refused_naming_the_file(generated, data, tmp_path, capsys):
+    """Issue 26 class 6: --val-min-beams 3 with a corrupt labels.npz validated as if the option were off."""
+    root = _copy(generated, tmp_path)
+    (root / "manifest.json").unlink()                  # a plain folder: the checksums would catch it first
+    labels = sorted((root / "val").glob("*.labels.npz"))[0]
+    out = tmp_path / "m.pt"
+    assert T.main(args_for(root, out, *TINY, "--val-min-beams", "3")) == 0      # the intact sidecar: applied
+    out.unlink()
+    capsys.readouterr()
+    labels.write_bytes(b"PK\x03\x04 not a zip")
+    rc = T.main(args_for(root, out, *TINY, "--val-min-beams", "3"))
+    _one_line(capsys, rc, f"--val-min-beams = 3: {labels}: not a valid .npz", "--val-min-beams 0 counts every person")
+    assert not out.exists()
+    labels.unlink()                                    # no sidecar at all (the real DROW data, or converted bags)
+    _one_line(capsys, T.main(args_for(root, out, *TINY, "--val-min-beams", "3")),
+              f"--val-min-beams = 3: {labels}: cannot read sidecar")
+    # a sidecar that does not describe the recording's persons (another recording's)
+    other = sorted((generated / "train").glob("*.labels.npz"))[0]
+    labels.write_bytes(other.read_bytes())
+    _one_line(capsys, T.main(args_for(root, out, *TINY, "--val-min-beams", "3")),
+              f"--val-min-beams = 3: {labels} does not give the beam counts of every annotated person")
+    assert T.main(args_for(root, out, *TINY, "--val-min-beams", "0")) == 0      # the rule off: everyone counts
+
+
+def test_outputs_never_replace_an_input_or_a_file_train_did_not_write(data, tmp_path, capsys, uninterrupted):
+    """Issue 26 class 7 for crowdsim-train: --out (and its .best/.final copies) inside DATA_DIR, or the --init-from
+    file, and a user's file named like a copy; an earlier run's copies are replaced only by a --resume'd run."""
+    _, src = uninterrupted
+    before = {p: p.read_bytes() for p in data.rglob("*") if p.is_file()}
+    rc = T.main(args_for(data, data / "train" / "m.pt", *TINY))
+    _one_line(capsys, rc, f"--out = '{data / 'train' / 'm.pt'}': lies inside the input data set folder {data}")
+    assert {p: p.read_bytes() for p in data.rglob("*") if p.is_file()} == before
+    init = tmp_path / "w.best.pt"
+    init.write_bytes(src.read_bytes())
+    rc = T.main(args_for(data, tmp_path / "w.pt", *TINY, "--init-from", str(init)))
+    _one_line(capsys, rc, f"--out's best copy = '{init}': is the input {init}")
+    mine = tmp_path / "mine.final.pt"
+    mine.write_text("my notes")
+    for extra in ((), ("--resume",)):
+        rc = T.main(args_for(data, tmp_path / "mine.pt", *TINY, *extra))
+        _one_line(capsys, rc, f"--out's final copy = '{mine}': exists and was not written by crowdsim-train")
+        assert mine.read_text() == "my notes"
+    # an earlier run's copies: refused without --resume, continued with it
+    out = tmp_path / "run.pt"
+    assert T.main(args_for(data, out, "--model", "DROW3", "--epochs", "1", "--batch-size", "8", "--crop-points",
+                           "16", "--val-max-samples", "1")) == 0
+    out.unlink()
+    capsys.readouterr()
+    best = out.with_name("run.best.pt")
+    kept = best.read_bytes()
+    rc = T.main(args_for(data, out, *TINY))
+    _one_line(capsys, rc, f"--out's best copy = '{best}': exists (an earlier output of crowdsim-train); --resume "
+                          "continues its run")
+    assert best.read_bytes() == kept
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--batch-size", "99999999999999999999"], "--batch-size = 99999999999999999999: must be <= 4096"),
+    (["--workers", "100000"], "--workers = 100000: must be <= 256"),
+    (["--num-scans", "1000000"], "--num-scans = 1000000: must be <= 100"),
+    (["--crop-points", "10000000"], "--crop-points = 10000000: must be <= 100000"),
+    (["--seed", str(2**64)], f"--seed = {2**64}: must be <= {2**63 - 1}"),
+    (["--sequence", "1000000000"], "--sequence = 1000000000: must be <= 100000"),
+    (["--val-scans", "10000000"], "--val-scans = 10000000: must be <= 1000000"),
+    (["--steps", "1e23"], "argument --steps: invalid int value: '1e23'"),
+])
+def test_size_like_options_are_bounded_before_the_work(data, tmp_path, capsys, argv, needle):
+    """Issue 26 class 11 for crowdsim-train: every size-like option bounded, the bound in the message."""
+    model = ["--model", "DROW"] if "--num-scans" in argv else ["--model", "DROW3"]
+    _one_line(capsys, T.main(args_for(data, tmp_path / "m.pt", *model, *argv)), needle)
+    assert not any(tmp_path.iterdir())
