@@ -52,9 +52,9 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _rrd_is_ours(path: Path) -> bool:
-    from rerun.chunk import RrdReader
+    from crowdsim.io.recording import written_by_crowdsim
 
-    return any(str(r.application_id).startswith("crowdsim") for r in RrdReader(path).recordings())
+    return written_by_crowdsim(path)
 
 
 def _png_is_ours(path: Path) -> bool:

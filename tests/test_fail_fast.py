@@ -531,7 +531,7 @@ def test_help_shows_each_default_once():
                 assert action.help, (name, action.dest)
     flat = {k: " ".join(v.split()) for k, v in texts.items()}
     assert "--stride STRIDE temporal stride to test (stride 1 is always added) (default: 3)" in flat["bench"]
-    assert "--precision {float32,bfloat16} the networks' arithmetic" in flat["bench"]
+    assert "--precision {float32,bfloat16,int8} the networks' arithmetic" in flat["bench"]
     assert "(default: float32)" in flat["bench"] and "(default: float32)" in flat["eval"]
     assert "DROW: scans fused (default: checkpoint's, else 5) " in flat["eval"]
     assert "--workers WORKERS DataLoader worker processes (default: 0)" in flat["train"]

@@ -241,5 +241,5 @@ def test_the_test_plugins_are_visible_to_the_tests_only():
     cp.optionxform = str
     cp.read(pkg / "crowdsim_test_plugin-0.1.0.dist-info" / "entry_points.txt")
     assert dict(cp["crowdsim.detectors"]) == declared
-    dists = [d for d in md.distributions() if d.metadata["Name"] == "crowdsim-test-plugin"]
-    assert len(dists) == 1 and Path(str(dists[0]._path)).parent == pkg     # found here, not in site-packages
+    found = {Path(str(d._path)).resolve() for d in md.distributions() if d.metadata["Name"] == "crowdsim-test-plugin"}
+    assert found == {(pkg / "crowdsim_test_plugin-0.1.0.dist-info").resolve()}    # here only, not in site-packages

@@ -72,6 +72,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import sys
 import time
 from pathlib import Path
@@ -91,8 +92,8 @@ from benchmarks.bench.suite import (BURN_IN_PER_STRIDE, DEFAULT_SUITE, MIN_RECOR
                                     burn_in_for, default_cache_dir, first_recordings, load_sequences, note,
                                     open_suite, suite_sequences)
 from crowdsim.sensor.scanner import get_scanner
-from detector.cli import (ArgumentParser, UsageError, check_int, check_output_dir, check_output_file, parse_int_list,
-                          run_main)
+from detector.cli import (ArgumentParser, UsageError, check_int, check_new_output_file, check_not_input,
+                          check_output_dir, check_replaceable, json_written_by, parse_int_list, run_main)
 from detector.data.manifest import check_dataset
 from detector.eval.evaluation import DEFAULT_MIN_BEAMS
 from detector.runtime.protocol import ENTRY_POINT_GROUP, CheckedDetector, DetectorError, is_stateless
@@ -109,6 +110,15 @@ def _suite_help() -> str:
             "streamed and scored exactly like a built-in suite; refused if unfinished or altered, not --annotate "
             f"all, or not the DROW scanner's beams and rate; fewer than {MIN_RECORDINGS} recordings: a warning "
             f"(wide intervals). Default: {DEFAULT_SUITE}")
+
+
+#: the largest value of each size-like option, checked before any work (one line naming the option and the bound)
+LIMITS = {"--stride": 1_000, "--bootstrap": 100_000, "--seed": 2**32 - 1, "--burn-in": 1_000_000,
+          "--min-beams": 100_000, "--recordings": 1_000_000, "--max-scans": 1_000_000, "--threads": 1_024}
+#: the files a run writes into --out; any of them there means an earlier run's folder (or a user's)
+OUT_FILES = ("results.json", "results.csv", "breakdown.csv")
+#: the ``"format"`` of results.json: how a later run tells an earlier run's folder (``--force``) from a user's
+FORMAT = f"{PROG}/1"
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -173,6 +183,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=None,
                    help="torch threads of the networks (here and in every --ray task; default: torch's own, this "
                         "machine's cores)")
+    p.add_argument("--force", action="store_true",
+                   help="replace an earlier crowdsim-bench run's outputs (--out's files, --detections, --rerun); "
+                        "files crowdsim-bench did not write are never replaced")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
 
@@ -196,12 +209,13 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     if args.burn_in is None:
         args.burn_in = burn_in_for(args.strides)
     if args.recordings is not None:
-        check_int("--recordings", args.recordings, lo=1)
+        check_int("--recordings", args.recordings, lo=1, hi=LIMITS["--recordings"])
     _set_threads(args)
     for opt in ("min_beams", "bootstrap", "seed", "burn_in"):
-        check_int("--" + opt.replace("_", "-"), getattr(args, opt), lo=0)
+        name = "--" + opt.replace("_", "-")
+        check_int(name, getattr(args, opt), lo=0, hi=LIMITS[name])
     if args.max_scans is not None:
-        check_int("--max-scans", args.max_scans, lo=1)
+        check_int("--max-scans", args.max_scans, lo=1, hi=LIMITS["--max-scans"])
         if not args.no_sim and args.burn_in >= args.max_scans:
             raise UsageError(f"--burn-in = {args.burn_in} with --max-scans = {args.max_scans}: no scan would be "
                              "scored (the first --burn-in scans of each recording are not)")
@@ -218,15 +232,42 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     except ValueError as e:
         raise UsageError(f"--device = {args.device!r}: {e}") from None
     _check_backend(args)
-    check_output_dir("--out", args.out)
-    if args.cache is not None:
-        check_output_dir("--cache", args.cache)
-    if args.rerun is not None:
-        check_output_file("--rerun", args.rerun, suffix=".rrd")
-    if args.detections is not None:
-        check_output_file("--detections", args.detections, suffix=".parquet")
+    _check_outputs(args)
     args.methods = _methods(args)
     return args
+
+
+def _check_outputs(args) -> None:
+    """Every output path before the work: none is an input or inside an input data set (the suite's folder,
+    ``--drow-dir``, a ``--ckpt``), and an existing one is replaced only when an earlier crowdsim-bench run wrote it
+    and ``--force`` is given (:mod:`detector.cli`'s rules)."""
+    from crowdsim.io.recording import written_by_crowdsim
+
+    folders = [p for p in ((args.suite.root if args.suite is not None else None), args.drow_dir) if p is not None]
+    inputs = [c.partition("=")[2] or c for c in args.ckpt]
+    out = check_output_dir("--out", args.out)
+    check_not_input("--out", out, inputs, folders=folders)
+    ours = json_written_by(PROG)
+    there = [n for n in OUT_FILES if os.path.lexists(out / n)]
+    if there:
+        check_replaceable("--out", out / "results.json", force=args.force, ours=ours, prog=PROG)
+        if not os.path.lexists(out / "results.json"):
+            raise UsageError(f"--out = {str(out)!r}: holds {there[0]} that crowdsim-bench did not write (no "
+                             "results.json beside it): it is never replaced; choose another folder")
+    if args.cache is not None:
+        check_output_dir("--cache", args.cache)
+    for opt, path, suffix, probe in (("--rerun", args.rerun, ".rrd", written_by_crowdsim),
+                                     ("--detections", args.detections, ".parquet", _parquet_is_ours)):
+        if path is not None:
+            check_new_output_file(opt, path, suffix=suffix, inputs=inputs, folders=folders, force=args.force,
+                                  ours=probe, prog=PROG)
+
+
+def _parquet_is_ours(path: Path) -> bool:
+    import pyarrow.parquet as pq
+
+    meta = pq.read_schema(path).metadata or {}
+    return meta.get(b"format", b"").decode(errors="replace").startswith(f"{PROG}/")
 
 
 def _set_threads(args) -> None:
@@ -235,7 +276,7 @@ def _set_threads(args) -> None:
 
     if args.threads is None:
         args.threads = torch.get_num_threads()
-    check_int("--threads", args.threads, lo=1, hi=1024)
+    check_int("--threads", args.threads, lo=1, hi=LIMITS["--threads"])
     torch.set_num_threads(args.threads)
 
 
@@ -265,8 +306,10 @@ def _check_backend(args) -> None:
 def _parse_strides(args) -> list[int]:
     if args.strides_text is not None:
         strides = parse_int_list("--strides", args.strides_text, lo=1)
+        for v in strides:
+            check_int("--strides", v, lo=1, hi=LIMITS["--stride"])
     else:
-        strides = [1, check_int("--stride", args.stride, lo=1)]
+        strides = [1, check_int("--stride", args.stride, lo=1, hi=LIMITS["--stride"])]
     return sorted(set(strides))
 
 
@@ -538,7 +581,7 @@ def _write(args, suite: Suite | None, datasets: Sequence[Dataset], results: Sequ
     """The files in ``--out`` (results.json with the breakdowns, results.csv, breakdown.csv, one precision-recall
     plot per data set and stride, recall against distance and against the motion between scans per data set),
     ``--detections`` and the ``--rerun`` recording (the first data set's, the detectors that never failed)."""
-    info = results_info(args, suite, datasets, failed, rows, differences, wall_s)
+    info = {"format": FORMAT, **results_info(args, suite, datasets, failed, rows, differences, wall_s)}
     info["breakdown"] = breakdown
     write_results(args.out, info, rows)
     write_breakdown_csv(args.out / "breakdown.csv", breakdown)

@@ -279,7 +279,8 @@ def write_detections(path: Path, columns: list[dict[str, list]]) -> None:
              "occluded": pa.float64(), "speed": pa.float64(), "walking": pa.bool_(), "in_group": pa.bool_(),
              "motion": pa.float64(), "robot_moving": pa.bool_()}
     merged = {k: [v for c in columns for v in c[k]] for k in ROW_COLUMNS}
-    table = pa.table({k: pa.array(merged[k], type=types[k]) for k in ROW_COLUMNS})
+    table = pa.table({k: pa.array(merged[k], type=types[k]) for k in ROW_COLUMNS},
+                     metadata={"format": f"{PROG}/1"})       # how a later --force run knows the file as its own
     tmp = path.with_name(path.name + ".tmp")
     pq.write_table(table, tmp)
     os.replace(tmp, path)

@@ -179,3 +179,11 @@ class SimRecorder:
 
 
 __all__ = ["SimRecorder", "CLASS_COLORS", "PART_COLORS"]
+
+
+def written_by_crowdsim(path: str | Path) -> bool:
+    """Whether the rerun recording at ``path`` was written by one of crowdsim's commands (its application id
+    starts with ``crowdsim``: ``crowdsim-sim``, ``crowdsim-bench``): an earlier output ``--force`` may replace."""
+    from rerun.chunk import RrdReader
+
+    return any(str(r.application_id).startswith("crowdsim") for r in RrdReader(Path(path)).recordings())
