@@ -1,7 +1,8 @@
 """Per-stage timings and frames per second of the streaming ``detector.Detector`` on the golden scans.
 
 Run: ``.venv/bin/python -m benchmarks.perf_detector [--rounds 30] [--threads 2] [--no-bf16] [--no-onnx]
-[--calib DATA] [--json out.json] [--batch-sizes 1,4,8,16] [--batch-rounds 5] [--no-batched | --batched-only]``
+[--calib DATA] [--json out.json] [--batch-sizes 1,4,8,16] [--batch-rounds 5] [--batch-executions module,fast]
+[--no-batched | --batched-only]``
 
 For DROW3 and DR-SPAAM (w17), PyTorch float32 and bfloat16 and ONNX Runtime float32 and int8 (:mod:`detector.runtime.onnx`:
 exported from the same weights at the start of the run; int8 calibrated on ``--calib``, a ``crowdsim-generate``
@@ -14,11 +15,14 @@ per call on the golden 450-beam scans (fed in order, again and again, so DR-SPAA
 * ``call``: a whole ``detector(scan)`` (cutout, network, NMS), timed on its own, and FPS = 1000 / call.
 
 The variants run interleaved call by call (timings.md: this VM's jitter is +-25 %, so only
-interleaved numbers compare). The in-run baseline is the same Detector with the network's module path
-(``use_fast_path = False``: ``nn.Conv1d`` / ``nn.BatchNorm1d`` per layer, the published layout), fp32.
-Ratios are given against it and against the reference code's figures on the 2-core reference VM
-(shared/reference/timings.md: cutout 3.90 ms, DR-SPAAM network 147 ms, DROW3 network 166 ms, NMS
-1.18 ms, voting 2.65 ms, whole call DR-SPAAM 161.85 ms / DROW3 148.36 ms); those were measured on
+interleaved numbers compare). The in-run baseline is the same Detector with the network's module path forced
+(``execution="module"``: ``nn.Conv1d`` / ``nn.BatchNorm1d`` per layer, the published layout), fp32; beside it the
+fast path forced (``fp32 fast``) and the Detector's default (``fp32``, ``execution="auto"``: the path it measured
+faster at start-up, :mod:`detector.runtime.execution`; the run prints what it chose and the figures it chose by,
+and the network stage of the three side by side). Ratios are given against the baseline and against the
+reference code's figures on the 2-core reference VM (shared/reference/timings.md: cutout 3.90 ms, DR-SPAAM
+network 147 ms, DROW3 network 166 ms, NMS 1.18 ms, voting 2.65 ms, whole call DR-SPAAM 161.85 ms / DROW3
+148.36 ms); those were measured on
 another machine (with AMX), so they compare only roughly. Goals (2 cores): DR-SPAAM fp32 call at least
 1.3x faster than 161.85 ms, bf16 under 50 ms; on a CPU without bf16 units, the int8 ONNX network at least 1.5x
 faster than PyTorch float32 (the network stage, the same run).
@@ -27,8 +31,10 @@ Batched streams (``Detector.detect_streams``, :class:`detector.runtime.protocol.
 independent streams of the golden scans (stream b starts at scan b), scans per second of B one-stream Detectors
 called in turn (the per-call path: ``det(scan)``, each with its own template or scan buffer) against one Detector
 advancing all B streams in one ``detect_streams`` call, every row scored; DROW3, DROW (T=5, on the DROW3 golden
-weights, the same network) and DR-SPAAM, float32 on the CPU. The two paths alternate round by round (one round:
-every stream advances by one scan), and the ratio is batched / per-call throughput of the same run.
+weights, the same network) and DR-SPAAM, float32 on the CPU, for each execution path of ``--batch-executions``
+(forced ``module`` and ``fast`` by default; ``auto``: the Detector's own choice). The two ways alternate round by
+round (one round: every stream advances by one scan), and the ratio is batched / per-call throughput of the same
+run. Whether the Detector batches by default (``Detector.batched``) is printed with its execution choice.
 """
 from __future__ import annotations
 
@@ -90,46 +96,66 @@ def time_stages(det: Detector, scan: np.ndarray) -> dict[str, float]:
     return out
 
 
-def _golden_detector(model: str, phi: np.ndarray) -> Detector:
+def _golden_detector(model: str, phi: np.ndarray, execution: str = "auto") -> Detector:
     """The golden-weights Detector of ``model``; DROW (T=5) runs the DROW3 network on five scans."""
     if model == "DROW":
-        return Detector(STATE["DROW3"], model="DROW", num_scans=5, beam_angles=phi)
-    return Detector(STATE[model], model=model, beam_angles=phi)
+        return Detector(STATE["DROW3"], model="DROW", num_scans=5, beam_angles=phi, execution=execution)
+    return Detector(STATE[model], model=model, beam_angles=phi, execution=execution)
 
 
-def measure_batched(models, batch_sizes, rounds: int, warmup: int, scans: np.ndarray, phi: np.ndarray) -> list[dict]:
-    """Scans per second of B streams, per call and batched (see the module docstring); one row per model and B."""
+def measure_batched(models, batch_sizes, rounds: int, warmup: int, scans: np.ndarray, phi: np.ndarray,
+                    executions=("auto",)) -> list[dict]:
+    """Scans per second of B streams, per call and batched (see the module docstring); one row per model,
+    execution (``Detector(execution=...)``) and B, in that order."""
     rows = []
-    for model in models:
-        for B in batch_sizes:
-            singles = [_golden_detector(model, phi) for _ in range(B)]
-            batched = _golden_detector(model, phi)
-            slots, scored = np.arange(B), np.ones(B, bool)
-            spent = {"per-call": 0.0, "batched": 0.0}
-            for r in range(warmup + rounds):
-                batch = scans[(np.arange(B) + r) % len(scans)]           # (B, N): stream b at scan b + r
-                t0 = time.perf_counter()
-                for det, scan in zip(singles, batch):
-                    det(scan)
-                t1 = time.perf_counter()
-                batched.detect_streams(batch, slots, np.full(B, r == 0), scored)
-                t2 = time.perf_counter()
-                if r >= warmup:
-                    spent["per-call"] += t1 - t0
-                    spent["batched"] += t2 - t1
-            per_call, fused = B * rounds / spent["per-call"], B * rounds / spent["batched"]
-            rows.append({"model": model, "streams": B, "per_call_scans_per_s": per_call,
-                         "batched_scans_per_s": fused, "ratio": fused / per_call})
+    for model, how, B in [(m, h, b) for m in models for h in executions for b in batch_sizes]:
+        singles = [_golden_detector(model, phi, how) for _ in range(B)]
+        batched = _golden_detector(model, phi, how)
+        slots, scored = np.arange(B), np.ones(B, bool)
+        spent = {"per-call": 0.0, "batched": 0.0}
+        for r in range(warmup + rounds):
+            batch = scans[(np.arange(B) + r) % len(scans)]           # (B, N): stream b at scan b + r
+            t0 = time.perf_counter()
+            for det, scan in zip(singles, batch):
+                det(scan)
+            t1 = time.perf_counter()
+            batched.detect_streams(batch, slots, np.full(B, r == 0), scored)
+            t2 = time.perf_counter()
+            if r >= warmup:
+                spent["per-call"] += t1 - t0
+                spent["batched"] += t2 - t1
+        per_call, fused = B * rounds / spent["per-call"], B * rounds / spent["batched"]
+        rows.append({"model": model, "execution": how, "path": batched.execution.path, "streams": B,
+                     "per_call_scans_per_s": per_call, "batched_scans_per_s": fused, "ratio": fused / per_call})
     return rows
 
 
-def print_batched(rows: list[dict], rounds: int) -> None:
-    """The batched-streams table: scans/s of both paths and their ratio."""
+def print_batched(rows: list[dict], rounds: int, choices: dict[str, str] | None = None) -> None:
+    """The batched-streams table: scans/s of both ways and their ratio (interleaved), and both against the first
+    execution's per-call figure of the same model and B (``vs 1st``: measured in turn, not interleaved, so only
+    roughly comparable); then each model's default choice."""
     print(f"\nbatched streams: scans/s over {rounds} alternating rounds (float32, cpu, every row scored)")
-    print(f"{'model':<10}  {'B':>3}  {'per-call':>9}  {'batched':>9}  {'ratio':>6}")
+    print(f"{'model':<10}  {'execution':<9}  {'B':>3}  {'per-call':>9}  {'batched':>9}  {'ratio':>6}  {'vs 1st':>13}")
+    first: dict[tuple[str, int], float] = {}
     for r in rows:
-        print(f"{r['model']:<10}  {r['streams']:>3}  {r['per_call_scans_per_s']:9.1f}  "
-              f"{r['batched_scans_per_s']:9.1f}  x{r['ratio']:5.2f}")
+        ref = first.setdefault((r["model"], r["streams"]), r["per_call_scans_per_s"])
+        print(f"{r['model']:<10}  {r['execution']:<9}  {r['streams']:>3}  {r['per_call_scans_per_s']:9.1f}  "
+              f"{r['batched_scans_per_s']:9.1f}  x{r['ratio']:5.2f}  "
+              f"x{r['per_call_scans_per_s'] / ref:4.2f} x{r['batched_scans_per_s'] / ref:4.2f}")
+    for model, what in (choices or {}).items():
+        print(f"  {model} default (execution='auto'): {what}")
+
+
+def print_paths(med: dict, chosen: dict[str, str], models, devices) -> None:
+    """The network stage of each model's fp32 variants: module path, fast path and the default's choice, as
+    ratios against the module path of the same run and device (x > 1: faster)."""
+    print("\nexecution paths, network stage, median ms (x: module path / this, > 1 faster):")
+    for model in models:
+        for dev in devices:
+            module = med[f"{model} {dev} fp32 {'baseline' if dev == 'cpu' else 'module'}"]["network"]
+            fast, auto = med[f"{model} {dev} fp32 fast"]["network"], med[f"{model} {dev} fp32"]["network"]
+            print(f"  {model} {dev}: module {module:.1f}, fast {fast:.1f} (x{module / fast:.2f}), default {auto:.1f} "
+                  f"(x{module / auto:.2f}): {chosen[f'{model} {dev} fp32']}")
 
 
 def export_onnx_variants(models, calib: str | None) -> dict[str, dict[str, Path]]:
@@ -167,6 +193,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--batch-sizes", default="1,4,8,16", help="streams per batched call (batched-streams section)")
     ap.add_argument("--batch-rounds", type=int, default=5, help="timed rounds of the batched-streams section")
     ap.add_argument("--batch-models", default="DROW3,DROW,DR-SPAAM", help="models of the batched-streams section")
+    ap.add_argument("--batch-executions", default="module,fast",
+                    help="Detector(execution=...) values of the batched-streams section (auto: the default's choice)")
     section = ap.add_mutually_exclusive_group()
     section.add_argument("--no-batched", action="store_true", help="skip the batched-streams section")
     section.add_argument("--batched-only", action="store_true", help="run the batched-streams section only")
@@ -188,15 +216,16 @@ def main(argv=None) -> dict:
     onnx_files = {} if args.no_onnx else export_onnx_variants(args.models.split(","), args.calib)
     for model in args.models.split(","):
         for dev in devices:
-            if dev == "cpu":
-                base = Detector(STATE[model], model=model, beam_angles=phi, device=dev)
-                base.net.use_fast_path = False
-                variants[f"{model} {dev} fp32 baseline"] = base
+            # both paths forced (the CPU's module path is the baseline), then the Detector's own choice ("auto")
+            for label, how in ((("baseline" if dev == "cpu" else "module"), "module"), ("fast", "fast")):
+                variants[f"{model} {dev} fp32 {label}"] = Detector(STATE[model], model=model, beam_angles=phi,
+                                                                   device=dev, execution=how)
             for p in precisions:
                 variants[f"{model} {dev} {'fp32' if p == 'float32' else 'bf16'}"] = \
                     Detector(STATE[model], model=model, beam_angles=phi, device=dev, precision=p)
         for tag, path in onnx_files.get(model, {}).items():
             variants[f"{model} cpu ort-{tag}"] = Detector(path, beam_angles=phi)
+    chosen = {k: str(det.execution) for k, det in variants.items()}     # "auto" measures here, before the timing
 
     times = {k: {s: [] for s in STAGES} for k in variants}
     for r in range(args.warmup + args.rounds):
@@ -222,6 +251,8 @@ def main(argv=None) -> dict:
               f"x{REF['call'][model] / m['call']:5.2f}  " + (f"x{base['call'] / m['call']:5.2f}" if base else ""))
     print(f"{'reference (timings.md)':<{w}}  {REF['cutout']:7.2f}  {'147/166':>8}  {REF['nms']:6.2f}  "
           f"{REF['voting']:7.2f}  {'162/148':>8}")
+
+    print_paths(med, chosen, args.models.split(","), devices)
 
     print("\nstage ratios vs the reference code (x > 1: ours faster):")
     for k in variants:
@@ -252,7 +283,7 @@ def main(argv=None) -> dict:
             print(f"goal {model} int8 (ONNX Runtime) network >= 1.5x PyTorch fp32: x{r:.2f} (whole call x{rc:.2f}) -> "
                   f"{'MET' if r >= 1.5 else 'MISSED'}" + ("" if not bf16_hw else " (this CPU has bf16 units)"))
     result = {"threads": torch.get_num_threads(), "rounds": args.rounds, "cpu_bf16_units": bf16_hw,
-              "median_ms": med, "p90_ms": p90, "reference_ms": REF, "goals": goals}
+              "median_ms": med, "p90_ms": p90, "reference_ms": REF, "goals": goals, "execution": chosen}
     if not args.no_batched:
         result["batched"] = _batched_section(args, scans, phi)
     if args.json:
@@ -263,8 +294,11 @@ def main(argv=None) -> dict:
 def _batched_section(args, scans: np.ndarray, phi: np.ndarray) -> list[dict]:
     """Measure and print the batched-streams section; its rows also go to ``--json``."""
     sizes = [int(b) for b in args.batch_sizes.split(",")]
-    rows = measure_batched(args.batch_models.split(","), sizes, args.batch_rounds, 1, scans, phi)
-    print_batched(rows, args.batch_rounds)
+    models = args.batch_models.split(",")
+    rows = measure_batched(models, sizes, args.batch_rounds, 1, scans, phi, args.batch_executions.split(","))
+    defaults = {m: _golden_detector(m, phi) for m in models}
+    print_batched(rows, args.batch_rounds, {m: f"{d.execution} -> Detector.batched {d.batched}"
+                                            for m, d in defaults.items()})
     if args.json and args.batched_only:
         Path(args.json).write_text(json.dumps({"batched": rows}, indent=2) + "\n")
     return rows

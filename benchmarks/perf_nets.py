@@ -10,7 +10,9 @@ Prints medians (and p10-p90) in ms of
   (``inference=True``), each for a baseline and for ours, interleaved call by call in this process:
   the baseline is the module path (``nn.Conv1d`` / ``nn.BatchNorm1d`` calls, the published
   layout) and, for DR-SPAAM, the dense ``(N, N)`` masked softmax attention as published; ours is the
-  fast inference path with band attention;
+  fast inference path with band attention. On some CPUs the fast path is the slower one (the AVX-512 AMD
+  EPYC: DROW3 0.58x); ``detector.Detector`` measures which to run (:mod:`detector.runtime.execution`;
+  ``benchmarks/perf_detector.py`` times both and the choice);
 * the same under ``torch.autocast("cpu", dtype=torch.bfloat16)``, and how far the bf16 outputs are
   from float32 (max |d sigmoid(cls)|, max |d reg|).
 

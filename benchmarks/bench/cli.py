@@ -81,8 +81,8 @@ from typing import Sequence
 from tqdm import tqdm
 
 from benchmarks.bench.methods import (BACKENDS, CALIBRATION_SCANS, PRECISIONS, Method, checkpoint_row_name,
-                                      default_methods, drow_context, list_detectors, method_from_checkpoint,
-                                      methods_from_options, onnx_method, run_method, scans_fed)
+                                      default_methods, drow_context, execution_of, list_detectors,
+                                      method_from_checkpoint, methods_from_options, onnx_method, run_method, scans_fed)
 from benchmarks.bench.outputs import (breakdown_plot_path, format_differences, format_table, format_times, header,
                                       plot_path, plot_pr, record_rerun, result_row, results_info, row_label,
                                       side_by_side, write_detections, write_results)
@@ -440,7 +440,7 @@ def _results(args, datasets: Sequence[Dataset]) -> tuple[list[Result], dict[str,
                         if m.name not in failed and (i == 0 or not is_stateless(detectors[m.name])):
                             context = 0 if data.simulated else drow_context(m, detectors[m.name])
                             runner.submit((data.name, stride, m.name), built[m.name], args.precision, args.device,
-                                          data.seqs, stride, context)
+                                          data.seqs, stride, context, execution_of(detectors[m.name]))
         results = [r for data in datasets for r in _data_results(args, data, detectors, failed, runner)]
     finally:
         if runner is not None:
@@ -492,6 +492,10 @@ def _detectors(args) -> tuple[dict[str, CheckedDetector], dict[str, str], dict[s
         except DetectorError as e:
             failed[m.name] = str(e)
             note(str(e))
+    paths = [f"{name}: {getattr(d.det, 'execution')}" for name, d in detectors.items()
+             if getattr(getattr(d, "det", None), "execution", None) is not None]
+    if paths:                                  # what ran: each network's path, measured here (or ONNX Runtime)
+        print("networks: " + "; ".join(paths), flush=True)
     return detectors, failed, built
 
 

@@ -4,7 +4,8 @@ sharded into (data set, method, stride, a few recordings) tasks and merged back 
 Why the merged ``results.json`` equals a local run's: every stream of a recording starts with ``reset()``, so a
 recording's detections do not depend on which other recordings run beside it, and each task pins torch to the
 driver's thread count (float sums are grouped by the thread count, so equal counts give equal bits on the same
-kind of CPU). The shipped networks then run one stream a call on the CPU, as locally; a GPU task (``--device
+kind of CPU), and on the execution path the driver measured for the network (a task never measures its own:
+:func:`benchmarks.bench.methods.execution_of`). The shipped networks then run as locally; a GPU task (``--device
 cuda``, one GPU each through Ray's resources) batches its own recordings' streams, whose detections are those
 of the streams run alone to float32 rounding (:meth:`detector.Detector.detect_streams`). Timings (FPS, walls)
 are the tasks' own and differ between runs anyway.
@@ -39,8 +40,9 @@ class ShardOut:
 
 
 def detect_shard(method: Method, precision: str, device: str, seqs: Sequence[BenchSequence], stride: int,
-                 context: int, threads: int) -> ShardOut:
-    """A Ray task's work: build ``method``'s detector for the DROW scanner and stream ``seqs`` at ``stride``."""
+                 context: int, threads: int, execution: str | None = None) -> ShardOut:
+    """A Ray task's work: build ``method``'s detector for the DROW scanner (on the driver's ``execution`` path) and
+    stream ``seqs`` at ``stride``."""
     import torch
 
     from crowdsim.sensor.scanner import get_scanner
@@ -50,7 +52,7 @@ def detect_shard(method: Method, precision: str, device: str, seqs: Sequence[Ben
     scanner = get_scanner("drow")
     t0 = time.perf_counter()
     try:
-        det = method.build(precision, device, scanner.beam_angles(), scanner.scan_period)
+        det = method.build(precision, device, scanner.beam_angles(), scanner.scan_period, execution)
         dets = run_method(det, seqs, stride, context, lambda n: None)
     except DetectorError as e:
         return ShardOut(None, time.perf_counter() - t0, str(e))
@@ -100,9 +102,9 @@ class RayRunner:
         self.pending: dict[tuple, list] = {}
 
     def submit(self, key: tuple, method: Method, precision: str, device: str, seqs: Sequence[BenchSequence],
-               stride: int, context: int) -> None:
+               stride: int, context: int, execution: str | None = None) -> None:
         self.pending[key] = [self.task.remote(method, precision, device, list(seqs[a:b]), stride, context,
-                                              self.threads) for a, b in shards(seqs)]
+                                              self.threads, execution) for a, b in shards(seqs)]
 
     def get(self, key: tuple) -> ShardOut:
         refs = self.pending.pop(key)

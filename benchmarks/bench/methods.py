@@ -44,9 +44,14 @@ class Method:
             return t
         return t if path == t else f"{t} ({path})"
 
-    def build(self, precision: str, device: str, beam_angles: np.ndarray, scan_period: float) -> CheckedDetector:
+    def build(self, precision: str, device: str, beam_angles: np.ndarray, scan_period: float,
+              execution: str | None = None) -> CheckedDetector:
+        """The row's detector; a network row runs in ``precision`` on ``device`` and, when given, on the torch
+        ``execution`` path (``"module:1"``, ...: :mod:`detector.runtime.execution`; default: measured here)."""
         onnx = self.spec.target.endswith(".onnx")          # ONNX Runtime: the file's own precision, on the CPU
         extra = {"precision": precision, "device": device} if self.model is not None and not onnx else {}
+        if extra and execution is not None:
+            extra["execution"] = execution
         return self.spec.build(beam_angles, scan_period, **extra)
 
 
@@ -248,3 +253,11 @@ def run_method(det, seqs: Sequence[BenchSequence], stride: int, context: int,
         for xy, cls in dets:
             out.add(xy, cls)
     return out
+
+
+def execution_of(det) -> str | None:
+    """A built network row's torch execution path as :class:`detector.Detector`'s ``execution`` argument takes it
+    (``"module:1"``), so that another process (a ``--ray`` task) runs the very same path; None for other rows."""
+    choice = getattr(getattr(det, "det", det), "execution", None)
+    path, streams = getattr(choice, "path", None), getattr(choice, "streams_per_pass", None)
+    return f"{path}:{streams}" if path in ("fast", "module") and streams else None

@@ -18,9 +18,15 @@ Two execution paths compute the same function:
   training and whenever autograd is recording;
 * a fast inference path (``model.eval()`` and no autograd, e.g. under ``torch.inference_mode()``):
   channels-last activations with zero pad rows, each conv unit three accumulated GEMMs with the
-  BatchNorm folded into the weights. It is about 1.8x faster on CPU (benchmarks/perf_nets.py) and
-  agrees with the module path to float32 rounding (about 1e-6). Set ``model.use_fast_path = False``
-  to disable it.
+  BatchNorm folded into the weights. It agrees with the module path to float32 rounding (about 1e-6).
+  Set ``model.use_fast_path = False`` to disable it (the default is True).
+
+Which path is faster depends on the CPU (oneDNN's convolutions against MKL's GEMMs; 2 threads,
+``benchmarks/perf_detector.py``): the fast path was about 1.8x faster on an AVX2 AMD EPYC, but is
+slower on an AMD EPYC with AVX-512 (avx512_bf16, VNNI): DROW3 0.58x, DR-SPAAM 0.66x. So
+:class:`detector.Detector` does not rely on the default: it measures both paths once per process
+and sets ``use_fast_path`` (and ``gate.use_fast_path``) to the faster one
+(:mod:`detector.runtime.execution`).
 """
 from __future__ import annotations
 

@@ -24,6 +24,13 @@ independent streams by one scan each, each slot with its own DROW scan buffer or
 (:class:`detector.runtime.protocol.StreamBatcher`, :mod:`detector.runtime.streams`); the detections are those of each stream
 run alone (:meth:`Detector.detect_streams` says to what rounding).
 
+Execution path: the torch networks have a module path and a fast path (:mod:`detector.nets.models`) that agree to
+float32 rounding, and which is faster depends on the CPU. With ``execution="auto"`` (the default) the Detector
+measures it on its first network run, once per process and configuration, together with whether batched passes
+of several streams pay (:attr:`Detector.batched`), and :attr:`Detector.execution` says what runs;
+``execution="fast"`` / ``"module"`` or ``CROWDSIM_EXECUTION=fast`` / ``module`` force it
+(:mod:`detector.runtime.execution`). ONNX Runtime is unaffected.
+
 Beam angles: pass ``beam_angles`` ((N,) radians, increasing, beam 0 rightmost) or the field of view
 from first to last beam as ``fov`` (radians) or ``fov_deg`` (degrees; the published detector's
 ``set_laser_fov(224.5)`` is ``fov_deg=224.5``); with neither, the DROW SICK S300 preset (450 beams,
@@ -63,6 +70,8 @@ import numpy as np
 import torch
 
 from detector.runtime.checkpoint import CheckpointError, load_checkpoint, load_model_state
+from detector.runtime.execution import (MAX_PASS_STREAMS, ExecutionChoice, ExecutionKey, choose_execution,
+                                        forced_choice, parse_execution, resolve_execution)
 from detector.runtime.modelfile import build_model, canonical_model_name
 from detector.nets.models import cpu_has_bf16
 from detector.nets.cutout import CutoutConfig, scans_to_cutout
@@ -77,9 +86,6 @@ DROW_NUM_BEAMS = 450
 DROW_FOV_DEG = 224.5           # first to last beam of the 450 DROW keeps (0.5 deg steps)
 MAX_RANGE = 29.99              # larger ranges are clipped to the cutout padding value
 DEFAULT_NUM_SCANS = {"DR-SPAAM": 1, "DROW3": 1, "DROW": 5}
-#: streams per network pass of ``detect_streams``: bounds the activations (DR-SPAAM holds about 60 MB per
-#: 450-beam stream at its peak), while passes of 16 streams already fill a GPU (``benchmarks/perf_detector.py``)
-MAX_PASS_STREAMS = 16
 
 
 class ScanError(ValueError):
@@ -155,6 +161,12 @@ class Detector:
         precision: ``"float32"`` or ``"bfloat16"`` (autocast for the network).
         postprocess: a :class:`~detector.nets.postprocess.PostprocessConfig` (default: distance NMS 0.5 m).
         panoramic_scan: DR-SPAAM: the scan closes a full circle (attention wraps around).
+        execution: the network's execution path (torch only): ``"auto"`` (default) measures once per process
+            which of the fast and the module path is faster here, and whether passes of several streams pay
+            (:mod:`detector.runtime.execution`); ``"fast"``, ``"module"``, ``"fast:B"`` or ``"module:B"`` force
+            it (``B`` streams per pass). The environment variable ``CROWDSIM_EXECUTION`` takes the same values
+            and replaces ``"auto"``. :attr:`execution` says what runs. The detections do not depend on it beyond
+            float32 rounding. With ``backend="onnxruntime"`` only ``"auto"`` (the exported graph runs).
     """
 
     def __init__(self, ckpt_path: str | Path, model: str | None = None, *, num_scans: int | None = None,
@@ -162,7 +174,7 @@ class Detector:
                  beam_angles: np.ndarray | None = None, fov: float | None = None, fov_deg: float | None = None,
                  num_beams: int | None = None, precision: str = "float32",
                  postprocess: PostprocessConfig | None = None, panoramic_scan: bool = False,
-                 backend: str | None = None) -> None:
+                 backend: str | None = None, execution: str = "auto") -> None:
         self.backend = _parse_backend(backend, ckpt_path)
         onnx_net = None
         if self.backend == "onnxruntime":
@@ -171,6 +183,7 @@ class Detector:
             onnx_net = OnnxNetwork(ckpt_path)
         self.model_name = None if model is None else canonical_model_name(model)
         self._configure_run(device, precision, stride, postprocess, onnx=onnx_net is not None)
+        asked = self._parse_execution(execution)
         self.beam_angles = self._resolve_angles(beam_angles, fov, fov_deg, num_beams)
         self.num_beams = int(self.beam_angles.shape[0])
         ckpt = self._read_model_file(ckpt_path, onnx_net)
@@ -183,8 +196,30 @@ class Detector:
             self.net = net.to(self.device).eval()
             self.checkpoint_info = {k: v for k, v in ckpt.items()
                                     if k not in ("model_state", "optimizer_state", "rng_state")}
+        self._execution = asked
+        if asked is not None and self.backend == "torch":
+            self._apply_execution()
 
     # --- set-up helpers -------------------------------------------------------------------
+    def _parse_execution(self, execution) -> ExecutionChoice | None:
+        """The forced execution (``execution``, else ``CROWDSIM_EXECUTION``), or None: measure on first use
+        (:attr:`execution`). ONNX Runtime: its own, fixed."""
+        if self.backend == "onnxruntime":
+            if parse_execution(execution, "Detector: field execution")[0] is not None:
+                raise ValueError(f"Detector: field execution = {execution!r}: backend='onnxruntime' runs the exported "
+                                 "graph; the torch execution paths do not apply (use 'auto')")
+            return ExecutionChoice("onnxruntime", 1, "backend")
+        path, streams, source = resolve_execution(execution)
+        return None if path is None else forced_choice(path, streams, source, self.device.type)
+
+    def _apply_execution(self) -> None:
+        """Set the network's (and DR-SPAAM's gate's) ``use_fast_path`` to :attr:`execution`'s path."""
+        fast = self._execution.fast_path
+        self.net.use_fast_path = fast
+        gate = getattr(self.net, "gate", None)
+        if gate is not None:
+            gate.use_fast_path = fast
+
     def _configure_run(self, device, precision: str, stride, postprocess, *, onnx: bool) -> None:
         """Device, precision, spatial stride and post-processing, checked (ONNX Runtime: float32 on the CPU)."""
         self.device = _parse_device(device)
@@ -354,6 +389,8 @@ class Detector:
 
         DR-SPAAM reads and leaves its template in the gate's memory ``(B, N', C, L)``.
         """
+        if self._execution is None:
+            self._choose_execution()
         x = torch.from_numpy(cutouts).to(self.device)
         with torch.inference_mode(), self._autocast():
             if self.model_name == "DR-SPAAM":
@@ -417,22 +454,55 @@ class Detector:
         cls, reg = self.run_network(self.make_cutout(s))
         return self.postprocess_predictions(s, cls, reg)
 
+    # --- the execution path (detector.runtime.execution) ----------------------------------------
+    @property
+    def execution(self) -> ExecutionChoice:
+        """How the network runs: the path (``"fast"``, ``"module"``; ``"onnxruntime"``), the streams per pass when
+        batched, and why (measured, with the figures, or forced); ``str()`` of it is one line for printouts. With
+        ``execution="auto"`` reading it measures, once per process and :class:`~detector.runtime.execution.ExecutionKey`
+        (about a second on two cores), as the first network run would; the choice then stays with this Detector."""
+        if self._execution is None:
+            self._choose_execution()
+        return self._execution
+
+    def _choose_execution(self) -> None:
+        """Measure (or take from the process's cache) the fastest execution for this network, and apply it."""
+        spaam = self.model_name == "DR-SPAAM"
+        key = ExecutionKey("DR-SPAAM" if spaam else "DROW", self.num_scans, self.window_size if spaam else None,
+                           str(self.device), str(self.dtype).removeprefix("torch."), torch.get_num_threads())
+        self._execution = choose_execution(key)
+        self._apply_execution()
+
     # --- batched streams (detector.runtime.protocol.StreamBatcher; the per-slot state: detector.runtime.streams) ------
     @property
     def batched(self) -> bool:
-        """Whether runners should feed this detector several streams per call (:meth:`detect_streams`, passes of up
-        to :data:`MAX_PASS_STREAMS` streams): True with torch on CUDA.
+        """Whether runners should feed this detector several streams per call (:meth:`detect_streams`): whether
+        :attr:`execution` chose passes of several streams.
 
-        False on the CPU, measured: a 450-beam scan already makes matrix products large enough for two cores,
-        and a batch only adds memory traffic (``benchmarks/perf_detector.py --batched-only``: batched / per-call
-        scans per second 0.71-0.96 for B = 1-16 on the 2-core AMD EPYC), so runners keep the one-stream calls
-        there; :meth:`detect_streams` itself works on every device and gives the same detections.
+        On CUDA, True (passes of :data:`MAX_PASS_STREAMS` streams fill the GPU; not measured). On the CPU, measured
+        (``execution="auto"``): passes of 2, 4, ... streams against one stream a call, a batch only when at least
+        :data:`~detector.runtime.execution.BATCH_MARGIN` faster per scan; forced ``"fast"`` / ``"module"``: False,
+        ``"fast:B"`` / ``"module:B"``: ``B > 1``. On the 2-core AMD EPYC with AVX-512 a 450-beam scan already makes
+        matrix products large enough for both cores, and a batch only adds memory traffic (``benchmarks/perf_detector.py
+        --batched-only``, module path: batched / per-call scans per second 0.59-0.73 at B = 4, 0.41-0.56 at B = 16),
+        so runners keep the one-stream calls there;
+        :meth:`detect_streams` itself works on every device and gives the same detections.
 
         False with ONNX Runtime: the exported graph takes one stream (DR-SPAAM's template is an input of shape
         ``(N', 256, 14)``), so there :meth:`detect_streams` runs its rows one by one (the same detections, no
         faster), and runners use the one-stream calls instead (:func:`detector.eval.streaming.detect_recordings`).
         """
-        return self.backend == "torch" and self.device.type == "cuda"
+        if self.backend != "torch":
+            return False
+        if self._execution is None and self.device.type == "cuda":
+            return True                       # measured on CUDA, the path only: batching is kept there
+        return self.execution.batched
+
+    def _pass_streams(self) -> int:
+        """Streams per network pass of :meth:`detect_streams`: the measured (or forced) batch when batched, else
+        :data:`MAX_PASS_STREAMS` (a caller that batches anyway)."""
+        choice = self.execution
+        return min(choice.streams_per_pass, MAX_PASS_STREAMS) if choice.batched else MAX_PASS_STREAMS
 
     def detect_streams(self, ranges: Any, slots: Any, new: Any, scored: Any) -> list:
         """Advance several independent streams by one scan each (:class:`detector.runtime.protocol.StreamBatcher`).
@@ -503,14 +573,14 @@ class Detector:
 
     def _run_rows(self, cuts: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray]]:
         """Stateless networks on several streams' cutouts ``(N', T, M)``: torch passes of up to
-        :data:`MAX_PASS_STREAMS` streams, or ONNX Runtime row by row."""
+        :meth:`_pass_streams` streams, or ONNX Runtime row by row."""
         if not cuts:
             return []
         if self.backend == "onnxruntime":
             return [self.net.run(c) for c in cuts]
-        out = []
-        for i in range(0, len(cuts), MAX_PASS_STREAMS):
-            cls, reg = self._run_torch(np.stack(cuts[i:i + MAX_PASS_STREAMS]))
+        out, step = [], self._pass_streams()
+        for i in range(0, len(cuts), step):
+            cls, reg = self._run_torch(np.stack(cuts[i:i + step]))
             out.extend(zip(cls, reg))
         return out
 
@@ -519,13 +589,13 @@ class Detector:
 
         The gate takes one memory for a whole pass (or none: then each row's features become its template), so rows
         whose slot holds a template and rows that start one run in separate passes (a call usually has one kind
-        only), each of up to :data:`MAX_PASS_STREAMS` streams.
+        only), each of up to :meth:`_pass_streams` streams.
         """
         cuts = [self._cutout_after(s, None) for s in scans]
         out: list = [None] * len(scans)
         warm = [b for b, s in enumerate(slots) if s in self._slot_templates]
         cold = [b for b, s in enumerate(slots) if s not in self._slot_templates]
-        step = MAX_PASS_STREAMS
+        step = self._pass_streams()
         passes = [rows[i:i + step] for rows in (cold, warm) for i in range(0, len(rows), step)]
         for rows in passes:
             preds, templates = self._spaam_pass([cuts[b] for b in rows],

@@ -101,7 +101,9 @@ def test_drow3_is_stateless(golden_io):
 def test_drow_ring_buffer(golden_io):
     """DROW T: the newest T scans, cut with the newest scan's windows; the first scan fills the gaps."""
     phi = golden_io["detector_scan_phi"]
-    det = Detector(STATE["DROW3"], model="DROW", num_scans=3, beam_angles=phi)
+    # the reference below runs the bare net on its default (fast) path: the same path, so equal to 1e-6 (the
+    # paths differ by float32 rounding, up to about 1e-6: tests/detector/runtime/test_execution.py)
+    det = Detector(STATE["DROW3"], model="DROW", num_scans=3, beam_angles=phi, execution="fast")
     assert det.num_scans == 3 and det.cutout_config.fixed is False
     assert Detector(STATE["DROW3"], model="DROW", beam_angles=phi).num_scans == 5      # the default
     net = build_model("DROW").eval()
