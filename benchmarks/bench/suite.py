@@ -136,7 +136,7 @@ class BuiltinSuite:
 #: ``crowdsim-bench --stride 3 --suite NAME`` from an empty cache, the four shipped detectors, float32, on
 #: the project's 2-core AMD EPYC with other jobs beside it (README).
 SUITES: dict[str, BuiltinSuite] = {s.name: s for s in (
-    BuiltinSuite("default", "drow-like", 16, 40, 20270401,
+    BuiltinSuite("default", "drow-like", 16, 32, 20270401,
                  "the default, sized to the 5-minute budget of --stride 3 on 2 CPU cores (README): DROW-like in "
                  "every sensor statistic, about three times DROW's persons a scan for power",
                  density=(2.5, 3.5), moving_fraction=0.5),
