@@ -633,7 +633,8 @@ def plot_breakdown(path: Path, rows: list[dict], attribute: str, data: str) -> N
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    sel = [r for r in rows if r["data"] == data and r["attribute"] == attribute]
+    sel = [r for r in rows if r["data"] == data and r["attribute"] == attribute
+           and r["persons"] >= SUMMARY_MIN_PERSONS]        # a bin of a few persons only adds noise to the lines
     if not sel:
         return
     names = BY_KEY[attribute].bin_names()
@@ -654,7 +655,8 @@ def plot_breakdown(path: Path, rows: list[dict], attribute: str, data: str) -> N
     ax.set_ylim(0, 1.02)
     ax.set_xlabel(BY_KEY[attribute].title)
     ax.set_ylabel("recall at the peak-F1 threshold (0.5 m)")
-    ax.set_title(f"{data}: recall by {BY_KEY[attribute].title} (95 % intervals)", fontsize=9)
+    ax.set_title(f"{data}: recall by bin of the exact truth (bins of >= {SUMMARY_MIN_PERSONS} persons, 95 % "
+                 "intervals)", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()

@@ -704,7 +704,7 @@ class _StopRequest:
         if self.requested:                    # a second Ctrl-C: give up at once (last checkpoint stays)
             raise KeyboardInterrupt
         self.requested = True
-        print(f"\n{PROG}: stopping after this step (again to abort)", file=sys.stderr)
+        print(f"{PROG}: stopping after this step (again to abort)", file=sys.stderr)
 
     def install(self) -> None:
         if hasattr(signal, "SIGTERM") and _in_main_thread():
