@@ -40,7 +40,7 @@ import numpy as np
 
 from detector.data.labels import AgentClass, Part, ReturnCause
 from detector.eval.evaluation import PRCurve, ap_f1_eer, curve_from_outcomes, evaluate, stack_frames
-from detector.eval.intervals import bootstrap_ap, percentile_interval
+from detector.eval.intervals import bootstrap_scores, percentile_interval
 
 #: the association radius of the breakdowns (m): the paper's main one
 RADIUS = 0.5
@@ -371,7 +371,7 @@ def _bin_score(attr: str, name: str, curve: PRCurve, threshold: float, det_group
             rs = (counts @ tp) / (counts @ counted)
         iv = percentile_interval(recall, rs)
         r_lo, r_hi = iv.lo, iv.hi
-        iv = percentile_interval(ap, bootstrap_ap(curve, det_group, counted, counts))
+        iv = percentile_interval(ap, bootstrap_scores(curve, det_group, counted, counts)[:, 0])
         a_lo, a_hi = iv.lo, iv.hi
     return BinScore(attr, name, int(curve.num_gt), recall, r_lo, r_hi, ap, a_lo, a_hi)
 

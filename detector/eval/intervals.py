@@ -27,8 +27,8 @@ import numpy as np
 
 from detector.eval.evaluation import PRCurve, ap_f1_eer, curve_from_outcomes
 
-__all__ = ["Interval", "resample_counts", "bootstrap_scores", "bootstrap_ap", "percentile_interval",
-           "paired_interval", "METRICS"]
+__all__ = ["Interval", "resample_counts", "bootstrap_scores", "percentile_interval", "paired_interval",
+           "METRICS"]
 
 #: the columns of :func:`bootstrap_scores`
 METRICS = ("ap", "peak_f1", "eer")
@@ -91,44 +91,6 @@ def bootstrap_scores(curve: PRCurve, det_group: np.ndarray, counted_per_group: n
         rep = w[group]
         idx = np.repeat(np.arange(group.shape[0]), rep)
         out[b] = ap_f1_eer(curve_from_outcomes(curve.is_tp[idx], thresholds[idx], int(w @ counted)))
-    return out
-
-
-def bootstrap_ap(curve: PRCurve, det_group: np.ndarray, counted_per_group: np.ndarray, counts: np.ndarray,
-                 chunk: int = 256) -> np.ndarray:
-    """``(B,)`` float64: the AP of the curve on each resample, all resamples at once (no Python loop over them).
-
-    The same quantity as :func:`bootstrap_scores`' first column, in float64 instead of the protocol's float32
-    (they agree to float32 rounding, about 1e-6; tested): a resample's curve repeats each entry as often as its
-    recording was drawn, and its trapezoidal area only grows where recall does, at the copies of true positives.
-    Copy ``k`` of a true positive whose entry starts after ``N0`` accepted copies (``T0`` of them true) adds
-    ``(p_k + p_(k-1)) / 2 / G`` with ``p_j = (T0 + j) / (N0 + j)`` and ``G`` the resample's counted persons; the very
-    first copy of a resample has no predecessor and adds nothing (the protocol's AP adds no (0, 1) point). The
-    breakdowns' bins use it: dozens of curves, 1,000 resamples each.
-    """
-    counts = np.asarray(counts, dtype=np.int64)
-    counted = np.asarray(counted_per_group, dtype=np.float64)
-    if counts.ndim != 2 or counts.shape[1] != counted.shape[0]:
-        raise ValueError(f"bootstrap_ap: counts {counts.shape} do not match {counted.shape[0]} recordings")
-    group = np.asarray(det_group, dtype=np.int64)[curve.det_indices]
-    tp = curve.is_tp.astype(np.float64)
-    cols = np.flatnonzero(curve.is_tp)
-    out = np.empty(counts.shape[0])
-    for s in range(0, counts.shape[0], chunk):
-        part = counts[s:s + chunk]
-        gt = part @ counted
-        w = part[:, group].astype(np.float64)                     # (b, M) copies of every entry
-        n_before = np.cumsum(w, axis=1) - w
-        t_before = np.cumsum(w * tp, axis=1) - w * tp
-        c, n0, t0 = w[:, cols], n_before[:, cols], t_before[:, cols]
-        area = np.zeros_like(c)
-        for k in range(1, int(c.max()) + 1 if c.size else 1):
-            has_prev = (c >= k) & (n0 + k - 1 > 0)
-            p_k = (t0 + k) / (n0 + k)
-            p_prev = (t0 + k - 1) / np.maximum(n0 + k - 1, 1.0)
-            area += np.where(has_prev, (p_k + p_prev) / 2.0, 0.0)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            out[s:s + chunk] = np.where(gt > 0, area.sum(axis=1) / gt, np.nan)
     return out
 
 

@@ -87,26 +87,3 @@ def test_resamples_are_reproducible_and_intervals_percentiles():
     assert math.isnan(nan.lo) and nan.to_dict()["lo"] is None
     with pytest.raises(ValueError, match="recording"):
         resample_counts(0, 10, 0)
-
-
-def test_bootstrap_ap_equals_the_looped_protocol_on_every_resample():
-    """The breakdowns' vectorised AP against bootstrap_scores' per-resample protocol AP (float32): random curves,
-    random recordings, resamples that draw a recording up to 6 times."""
-    from detector.eval.evaluation import curve_from_outcomes
-    from detector.eval.intervals import bootstrap_ap, bootstrap_scores, resample_counts
-
-    rng = np.random.default_rng(5)
-    for trial in range(6):
-        m, g = int(rng.integers(1, 400)), int(rng.integers(1, 12))
-        is_tp = rng.random(m) < rng.uniform(0.1, 0.9)
-        thresholds = np.sort(rng.random(m).astype(np.float32))[::-1]
-        counted = rng.integers(0, 30, g)
-        counted[0] += int(is_tp.sum())                         # enough persons for every true positive
-        curve = curve_from_outcomes(is_tp, thresholds, int(counted.sum()), det_indices=np.arange(m))
-        group = rng.integers(0, g, m)
-        counts = resample_counts(g, 300, trial)
-        fast = bootstrap_ap(curve, group, counted, counts, chunk=64)
-        slow = bootstrap_scores(curve, group, counted, counts)[:, 0]
-        assert fast.shape == slow.shape == (300,)
-        np.testing.assert_allclose(fast, slow, atol=2e-6, equal_nan=True)
-        assert np.isfinite(slow).any()
