@@ -60,7 +60,7 @@ from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
-from crowdsim.sensor.ground_truth import NO_OBJECT, Part
+from detector.data.labels import NO_OBJECT, Part
 from crowdsim.sensor.raycast import polygon_edges
 from crowdsim.sensor.scanner import ScannerSpec
 from crowdsim.sensor.measurement import SweepGeometry, measure, sweep_rays

@@ -8,7 +8,8 @@ __version__ = "0.2.0"
 
 import gymnasium as _gym
 
-from crowdsim.sensor.ground_truth import AgentClass, GroundTruth, Part
+from crowdsim.sensor.ground_truth import GroundTruth
+from detector.data.labels import AgentClass, Part
 from crowdsim.sensor.scanner import PRESETS as SCANNER_PRESETS, ScannerSpec, get_scanner
 
 if "crowdsim/Crowd-v0" not in _gym.registry:

@@ -154,7 +154,7 @@ def _run(argv: Sequence[str] | None) -> int:
 
     from tqdm import tqdm
 
-    from crowdsim.sensor.ground_truth import NO_OBJECT, AgentClass
+    from detector.data.labels import NO_OBJECT, AgentClass
     from crowdsim.sensor.scanner import get_scanner
     from detector.cli import Outputs
 

@@ -38,8 +38,8 @@ The sidecar ``<name>.bag.labels.npz`` (S scans, N beams, M candidate agents)::
 
     seqs (S,) int64, times (S,) float64          as in the .csv
     beam_object (S, N) int64                     id of the agent each beam hit, -1 for walls / no return
-    beam_part (S, N) int8                        crowdsim.sensor.ground_truth.Part of each beam
-    beam_return (S, N) int8                      crowdsim.sensor.ground_truth.ReturnCause: returned, or why not
+    beam_part (S, N) int8                        detector.data.labels.Part of each beam
+    beam_return (S, N) int8                      detector.data.labels.ReturnCause: returned, or why not
                                                  (nothing in range, too dark or far, glass, random dropout)
     num_agents () int64                          agents in the world (pedestrians, walker and wheelchair users)
     scenario_seed () int64                       the scenario seed the layout was built from
@@ -84,7 +84,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from crowdsim.sim.gait import leg_radius_at
-from crowdsim.sensor.ground_truth import DROW_SUFFIX, AgentClass
+from detector.data.labels import DROW_SUFFIX, AgentClass
 from crowdsim.sensor.occlusion import occluded_share
 from crowdsim.sim.robot import OdometryNoise
 from crowdsim.sensor.scanner import ScannerSpec, get_scanner

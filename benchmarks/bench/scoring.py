@@ -21,6 +21,7 @@ import numpy as np
 from benchmarks.bench.methods import Detections, Method
 from benchmarks.bench.suite import BenchSequence
 from detector.eval.evaluation import EvalResult, evaluate_frames
+from detector.eval.scored import dont_care
 from detector.eval.intervals import (METRICS, Interval, bootstrap_scores, paired_interval, percentile_interval,
                                      resample_counts)
 
@@ -86,8 +87,7 @@ def scored_truth(seqs: Sequence[BenchSequence], min_beams: int) -> ScoredTruth:
         for i in range(len(s.annotated_rows)):
             p = np.asarray(s.persons[i], np.float64).reshape(-1, 2)
             persons.append(p)
-            ignore.append(np.asarray(s.beams[i]) < min_beams if s.beams is not None and min_beams > 0
-                          else np.zeros(len(p), bool))
+            ignore.append(dont_care(None if s.beams is None else s.beams[i], len(p), min_beams))
         recording.append(np.full(len(s.annotated_rows), k, np.int64))
     rec = np.concatenate(recording) if recording else np.zeros(0, np.int64)
     return ScoredTruth(tuple(persons), tuple(ignore), rec, len(seqs))

@@ -22,10 +22,11 @@ from typing import Any, Callable, Collection
 
 import numpy as np
 
-from crowdsim.sensor.ground_truth import AgentClass
+from detector.data.labels import AgentClass
 from crowdsim.sensor.scanner import ScannerSpec, get_scanner
 from detector.cli import UsageError, check_int
 from detector.data import drow, sidecar
+from detector.eval.scored import scored_rows
 from detector.data.manifest import (MANIFEST_FILE, PLAN_FILE, DatasetError, check_dataset, dataset_problems,
                                     read_metadata)
 
@@ -397,7 +398,7 @@ def load_sequences(split_dir: Path, with_beams: bool, max_scans: int | None = No
         rows = rec.annotation_index()
         persons = [rec.persons[i] for i in range(rec.num_annotated)]
         end = rec.num_scans if max_scans is None else max_scans
-        keep = (rows >= burn_in) & (rows < end)
+        keep = scored_rows(rows, burn_in, end)
         beams = truth = None
         if with_beams:
             side = sidecar.read_labels(csv_path)

@@ -20,7 +20,7 @@ entity                 archetype             content
 ``world/robot/heading`` Arrows2D             robot heading
 ``world/goal``         Points2D              the robot's goal (when it has one)
 ``world/scan``         Points2D              returned beams in the world frame, coloured by beam part
-                                             (``class_ids`` = :class:`~crowdsim.sensor.ground_truth.Part`)
+                                             (``class_ids`` = :class:`~detector.data.labels.Part`)
 ``world/people``       Points2D (labels)     ground-truth centres, label ``"<id> <class>"``, class colours
 ``detections/<name>``  Points2D (labels)     one method's detections, label = score (:meth:`log_detections`)
 ``metrics/*``          Scalars               beams on agents, agents hit, agents in view per scan
@@ -34,7 +34,8 @@ from typing import Any
 import numpy as np
 import rerun as rr
 
-from crowdsim.sensor.ground_truth import AgentClass, GroundTruth, NO_OBJECT, Part
+from crowdsim.sensor.ground_truth import GroundTruth
+from detector.data.labels import AgentClass, NO_OBJECT, Part
 from crowdsim.io.render import CLASS_COLORS, PART_COLORS, class_colors, part_colors, scene_arrays
 
 _SAFE = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_-.")

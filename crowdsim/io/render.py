@@ -9,9 +9,9 @@ so the world's y axis points up in the image. Images are ``uint8`` arrays of sha
 
 Colours (RGB), shared with :mod:`crowdsim.io.recording`:
 
-- scan points by the :class:`~crowdsim.sensor.ground_truth.Part` their beam hit: wall amber, left leg red,
+- scan points by the :class:`~detector.data.labels.Part` their beam hit: wall amber, left leg red,
   right leg blue, aid magenta (no-return beams are not drawn);
-- agents by :class:`~crowdsim.sensor.ground_truth.AgentClass` (torsos, faintly): person blue, walker green,
+- agents by :class:`~detector.data.labels.AgentClass` (torsos, faintly): person blue, walker green,
   wheelchair orange;
 - walls and pillars near-black, legs dark grey, aids purple, robot light grey with a red heading,
   goal green.
@@ -24,7 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from crowdsim.sensor.ground_truth import AgentClass, GroundTruth, Part
+from crowdsim.sensor.ground_truth import GroundTruth
+from detector.data.labels import AgentClass, Part
 
 PART_COLORS: dict[int, tuple[int, int, int]] = {
     int(Part.NOTHING): (160, 160, 160),

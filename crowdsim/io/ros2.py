@@ -69,7 +69,8 @@ from typing import Any, BinaryIO, Mapping
 
 import numpy as np
 
-from crowdsim.sensor.ground_truth import AgentClass, GroundTruth, ReturnCause
+from crowdsim.sensor.ground_truth import GroundTruth
+from detector.data.labels import AgentClass, ReturnCause
 from crowdsim.io.render import class_colors
 from crowdsim.sensor.measurement import Scan
 from crowdsim.sensor.scanner import ScannerSpec

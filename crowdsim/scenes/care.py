@@ -58,7 +58,7 @@ from typing import Callable
 
 import numpy as np
 
-from crowdsim.sensor.ground_truth import AgentClass
+from detector.data.labels import AgentClass
 from crowdsim.sim.maps import box
 from crowdsim.sim.scenario import DEFAULT_RADIUS, MapSpec, PedestrianSpec, Region, RobotSpec
 from crowdsim.sim.spawn import Spawner, walking_speed

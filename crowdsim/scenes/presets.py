@@ -15,7 +15,7 @@ import numpy as np
 
 from crowdsim.errors import ScenarioError
 from crowdsim.scenes.care import CARE_PRESETS
-from crowdsim.sensor.ground_truth import AgentClass
+from detector.data.labels import AgentClass
 from crowdsim.sim.scenario import DEFAULT_RADIUS, MapSpec, PedestrianSpec, Region, RobotSpec, Scenario, load_scenario
 from crowdsim.sim.maps import rectangle
 from crowdsim.sim.spawn import Spawner, walking_speed

@@ -1,13 +1,12 @@
 """Exact ground truth of one scan. The label codes it uses (what an agent is, what each beam hit, why it brought
-nothing back) belong to the data format, :mod:`detector.data.labels`, and are re-exported here."""
+nothing back) belong to the data format: :mod:`detector.data.labels`."""
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
 import numpy as np
 
-from detector.data.labels import (DROW_SUFFIX, NO_OBJECT, PHYSICAL_NO_RETURN, AgentClass, Part,  # noqa: F401
-                                  ReturnCause)
+from detector.data.labels import AgentClass
 
 
 def fields_equal(a, b) -> bool:

@@ -16,7 +16,8 @@ from typing import Any
 import numpy as np
 
 from crowdsim.sensor import echoes
-from crowdsim.sensor.ground_truth import NO_OBJECT, Part, ReturnCause, fields_equal
+from crowdsim.sensor.ground_truth import fields_equal
+from detector.data.labels import NO_OBJECT, Part, ReturnCause
 from crowdsim.sensor.materials import DEFAULT_WALL, MATERIALS
 from crowdsim.sensor.raycast import cast_rays, prepare_subrays, raycast_prepared
 from crowdsim.sensor.scanner import ScannerSpec
@@ -314,7 +315,7 @@ def measure(spec: ScannerSpec, geometry: SweepGeometry, time: float,
     3. ``+ range_bias``, ``+ N(0, noise_sigma)``, rounding to the nearest multiple of ``range_resolution``;
        anything ``> max_range``, ``< min_range`` or not positive, and a random dropout (``dropout_prob``),
        becomes no return. No return is exactly ``spec.no_return``, and ``beam_return`` says why
-       (:class:`~crowdsim.sensor.ground_truth.ReturnCause`).
+       (:class:`~detector.data.labels.ReturnCause`).
 
     With ``spec.ideal()`` the reported ranges equal ``exact_ranges``, the centre ray's exact range (to
     1e-9 m), wherever a surface is in range and not nearer than ``min_range``. Randomness only from ``rng``,

@@ -71,7 +71,7 @@ import numpy as np
 
 from crowdsim.sim.crowd import SocialForceParams
 from crowdsim.errors import ScenarioError
-from crowdsim.sensor.ground_truth import AgentClass
+from detector.data.labels import AgentClass
 from crowdsim.sim.maps import Map
 from crowdsim.sim.spawn import Point, Spawner, walking_speed
 from crowdsim.sensor.materials import DEFAULT_WALL, MATERIALS, ROBOT_BODY, Material, material_from_dict

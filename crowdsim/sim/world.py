@@ -54,7 +54,8 @@ import pymunk.batch as pmb
 
 from crowdsim.sim.crowd import Navigator, driving_accelerations, interaction_accelerations
 from crowdsim.sim.gait import Gait, GaitParams, leg_radius_at
-from crowdsim.sensor.ground_truth import NO_OBJECT, AgentClass, GroundTruth, Part
+from crowdsim.sensor.ground_truth import GroundTruth
+from detector.data.labels import NO_OBJECT, AgentClass, Part
 from crowdsim.sim.maps import CAT_ROBOT, CAT_TORSO, CAT_WALL, Map
 from crowdsim.sensor.materials import CLOTHING, WALKER_TUBES as WALKER_TUBE_MATERIAL, WHEELCHAIR_FRAME, WHEELCHAIR_TYRES, get_material
 from crowdsim.sim.robot import ROBOT_COLLISION_TYPE, OdometryNoise, Robot

@@ -36,7 +36,8 @@ from typing import Any, Iterator, Sequence
 
 import numpy as np
 
-from crowdsim.sensor.ground_truth import AgentClass, GroundTruth, NO_OBJECT
+from crowdsim.sensor.ground_truth import GroundTruth
+from detector.data.labels import AgentClass, NO_OBJECT
 from crowdsim.sensor.scanner import ScannerSpec, get_scanner
 
 __all__ = [

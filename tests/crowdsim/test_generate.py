@@ -231,7 +231,7 @@ def test_ray_backend_gives_identical_bytes(dataset, tmp_path):
 def test_the_default_scenes_have_physical_no_returns(tmp_path):
     """Issue 9: at least 90 % of no-return beams have a physical cause in the sidecar (random dropout
     under 10 %), on the generator's default care scenes."""
-    from crowdsim.sensor.ground_truth import PHYSICAL_NO_RETURN, ReturnCause
+    from detector.data.labels import PHYSICAL_NO_RETURN, ReturnCause
     out = tmp_path / "ds"
     assert main([str(out), "--recordings", "3", "--scans", "60", "--split", "1,0,0", "--seed", "2024",
                  "--no-progress", "--workers", "1"]) == 0

@@ -8,7 +8,8 @@ import textwrap
 import numpy as np
 import pytest
 
-from crowdsim.sensor.ground_truth import NO_OBJECT, AgentClass, GroundTruth, Part
+from crowdsim.sensor.ground_truth import GroundTruth
+from detector.data.labels import NO_OBJECT, AgentClass, Part
 from crowdsim.testing import (DetectionScore, ScenarioStream, assert_detects_all, assert_min_ap,
                               assert_no_false_positives, oracle_detector, scenario_stream, score_detections)
 

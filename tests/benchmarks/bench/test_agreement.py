@@ -10,6 +10,7 @@ import pytest
 from benchmarks.bench import cli as bench
 from detector.eval import cli as evalcli
 from detector.runtime.legs import LegDetector
+from sim_folders import simulated_folder
 
 CALLS = {"observe": 0, "call": 0}
 
@@ -63,13 +64,7 @@ def make_stateless(beam_angles, scan_period, **kw):
 
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory):
-    from crowdsim.generate import GenerateConfig, Randomisation, generate
-
-    root = tmp_path_factory.mktemp("agree") / "data"
-    generate(root, GenerateConfig(recordings=3, scans=30, split=(0.0, 0.0, 1.0), annotate="all", seed=8,
-                                  randomisation=Randomisation(density=(2.0, 2.5))),
-             workers=1, progress=False, say=lambda m: None)
-    return root
+    return simulated_folder(tmp_path_factory.mktemp("agree") / "data", 3, 30, seed=8, density=(2.0, 2.5))
 
 
 @pytest.mark.parametrize("min_beams", [3, 0])

@@ -9,17 +9,12 @@ import pytest
 from benchmarks.bench import cli as bench
 from benchmarks.bench import suite as suites
 from detector.data.manifest import read_metadata
+from sim_folders import simulated_folder
 
 
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory):
-    from crowdsim.generate import GenerateConfig, Randomisation, generate
-
-    root = tmp_path_factory.mktemp("onnx") / "data"
-    generate(root, GenerateConfig(recordings=2, scans=14, split=(0.0, 0.0, 1.0), annotate="all", seed=3,
-                                  randomisation=Randomisation(density=(2.0, 2.5))),
-             workers=1, progress=False, say=lambda m: None)
-    return root
+    return simulated_folder(tmp_path_factory.mktemp("onnx") / "data", 2, 14, seed=3, density=(2.0, 2.5))
 
 
 def _rows(out):

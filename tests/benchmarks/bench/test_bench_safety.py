@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from benchmarks.bench import cli as bench
+from sim_folders import simulated_folder
 
 
 class Quits:
@@ -27,12 +28,7 @@ def make_quitter(beam_angles, scan_period, **kw):
 
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory):
-    from crowdsim.generate import GenerateConfig, generate
-
-    root = tmp_path_factory.mktemp("safe") / "data"
-    generate(root, GenerateConfig(recordings=1, scans=8, split=(0.0, 0.0, 1.0), annotate="all", seed=2),
-             workers=1, progress=False, say=lambda m: None)
-    return root
+    return simulated_folder(tmp_path_factory.mktemp("safe") / "data", 1, 8, seed=2)
 
 
 def _run(folder, out, *extra):

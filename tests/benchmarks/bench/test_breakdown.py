@@ -14,6 +14,7 @@ from scipy.optimize import linear_sum_assignment
 
 from detector.eval import breakdown as bd
 from benchmarks.bench import cli as bench
+from sim_folders import simulated_folder
 
 STRIDES = (1, 3)
 BURN_IN = 4 * max(STRIDES)
@@ -23,12 +24,8 @@ MIN_BEAMS = 3
 @pytest.fixture(scope="module")
 def bench_run(tmp_path_factory):
     """A dense 3-recording folder scored by the leg detector (no network: fast), with --detections."""
-    from crowdsim.generate import GenerateConfig, Randomisation, generate
-
-    root = tmp_path_factory.mktemp("bd") / "data"
-    cfg = GenerateConfig(recordings=3, scans=30, split=(0.0, 0.0, 1.0), annotate="all", seed=41, moving_fraction=0.5,
-                         randomisation=Randomisation(density=(2.5, 3.0)))
-    generate(root, cfg, workers=1, progress=False, say=lambda m: None)
+    root = simulated_folder(tmp_path_factory.mktemp("bd") / "data", 3, 30, seed=41, density=(2.5, 3.0),
+                            moving_fraction=0.5)
     out = root.parent / "out"
     code = bench.main(["--strides", ",".join(map(str, STRIDES)), "--suite", str(root), "--methods", "legs",
                        "--bootstrap", "40", "--out", str(out), "--detections", str(out.parent / "d.parquet"),

@@ -9,6 +9,7 @@ import pytest
 from benchmarks.bench import cli as bench
 from benchmarks.bench import cluster
 from testpaths import GOLDEN
+from sim_folders import simulated_folder
 
 TIMINGS = {"fps", "wall_s", "ray"}
 
@@ -24,13 +25,7 @@ def _strip(obj):
 
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory):
-    from crowdsim.generate import GenerateConfig, Randomisation, generate
-
-    root = tmp_path_factory.mktemp("ray") / "data"
-    generate(root, GenerateConfig(recordings=5, scans=20, split=(0.0, 0.0, 1.0), annotate="all", seed=12,
-                                  randomisation=Randomisation(density=(2.0, 2.5))),
-             workers=1, progress=False, say=lambda m: None)
-    return root
+    return simulated_folder(tmp_path_factory.mktemp("ray") / "data", 5, 20, seed=12, density=(2.0, 2.5))
 
 
 def test_a_local_ray_cluster_gives_the_local_results(folder, tmp_path):

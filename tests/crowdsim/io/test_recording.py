@@ -8,7 +8,7 @@ import pytest
 from rerun.chunk import RrdReader
 
 from crowdsim.env import make_world
-from crowdsim.sensor.ground_truth import Part
+from detector.data.labels import Part
 from crowdsim.io.recording import SimRecorder
 from closed_forms import beam_points_world
 

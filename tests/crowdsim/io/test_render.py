@@ -7,7 +7,7 @@ import pytest
 from PIL import Image
 
 from crowdsim.env import CrowdEnv, make_world
-from crowdsim.sensor.ground_truth import Part
+from detector.data.labels import Part
 from crowdsim.io.render import (GOAL_COLOR, PART_COLORS, ROBOT_COLOR, WALL_COLOR, TopDownRenderer, laser_to_world,
                              part_colors, render_scene, save_png, scene_arrays)
 from crowdsim.sensor.measurement import SweepGeometry

@@ -18,7 +18,7 @@ from rosbags.typesys import Stores, get_typestore
 from crowdsim.io import ros2
 from crowdsim.cli import main as sim_main
 from crowdsim.env import make_world
-from crowdsim.sensor.ground_truth import AgentClass
+from detector.data.labels import AgentClass
 from crowdsim.sim.robot import OdometryNoise, compose, relative
 from crowdsim.sensor.scanner import get_scanner
 from crowdsim.sim.world import World
@@ -345,7 +345,7 @@ def _bag(world, steps) -> bytes:
 
 def test_rep117_readings_nearer_than_min_range_are_minus_inf():
     """REP 117: a detection nearer than ``range_min`` is -inf, no detection within range +inf (both were +inf)."""
-    from crowdsim.sensor.ground_truth import ReturnCause
+    from detector.data.labels import ReturnCause
 
     world = make_world("corridor", get_scanner("drow").replace(min_range=1.5), seed=0)
     steps = [world.step() for _ in range(5)]

@@ -19,7 +19,7 @@ CARE = ("care_aisle", "care_dayroom", "care_junction")
 def test_care_presets_look_like_drow():
     """DROW's scenes: under one pedestrian and about one wheelchair or walker user per scan, a robot that
     mostly stands; corridors that run beyond the scanner's 30 m and glass."""
-    from crowdsim.sensor.ground_truth import AgentClass
+    from detector.data.labels import AgentClass
     for name in CARE:
         classes, parked, glass, far = [], 0, 0, 0
         for seed in range(12):

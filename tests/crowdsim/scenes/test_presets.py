@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from crowdsim.scenes.presets import SCENARIO_PRESETS, make_scenario
-from crowdsim.sensor.ground_truth import AgentClass
+from detector.data.labels import AgentClass
 
 
 def test_presets_are_the_six_crowds_and_the_care_family():

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from closed_forms import ray_circle, ray_segment
 
-from crowdsim.sensor.ground_truth import NO_OBJECT, Part
+from detector.data.labels import NO_OBJECT, Part
 from crowdsim.sensor.raycast import polygon_edges
 from crowdsim.sensor.scanner import PRESETS, ScannerSpec
 from crowdsim.sensor.measurement import Scan, SweepGeometry, measure, sweep_offsets, sweep_rays
@@ -335,7 +335,7 @@ def test_echoes_off_is_the_centre_ray():
 
 # --- reflectivity and returns ---------------------------------------------------------------------------
 def test_a_dark_wall_beyond_its_range_returns_nothing_and_nearer_it_does():
-    from crowdsim.sensor.ground_truth import ReturnCause
+    from detector.data.labels import ReturnCause
     spec = DROW.replace(time_skew=False)
     rho = 0.05
     reach = spec.detection_range(rho)                          # 30 m sqrt(0.05 / 0.9) = 7.07 m
@@ -379,7 +379,7 @@ def test_a_corridor_wall_goes_dark_at_a_glancing_angle_where_a_door_jamb_still_r
     lateral distance d), so it goes dark beyond ``t = (rho d / threshold)^(1/3)``, 9.3 m for a painted wall
     1.35 m away; the jamb of a door recess 15 m down the wall faces the scanner and returns. Oracle: the
     closed-form ray cast of every beam and that power against the threshold (fixed: no fluctuation)."""
-    from crowdsim.sensor.ground_truth import ReturnCause
+    from detector.data.labels import ReturnCause
     # (echoes off: the centre ray stands for the spot, also at the jamb's edges, where a spot straddles two
     # surfaces a few cm apart)
     spec = DROW.replace(time_skew=False, detection_sigma=0.0, noise_sigma=0.0, range_resolution=0.0, echoes=False)
@@ -415,7 +415,7 @@ def test_a_corridor_wall_goes_dark_at_a_glancing_angle_where_a_door_jamb_still_r
 
 
 def test_glass_passes_the_beam_and_is_named_when_nothing_returns():
-    from crowdsim.sensor.ground_truth import ReturnCause
+    from detector.data.labels import ReturnCause
     spec = DROW.replace(time_skew=False)
     # a glass pane at x = 2; a wall behind it for y > 0 only, nothing behind it for y < 0
     g = SweepGeometry.build(seg_a=[[4.0, 0.0]], seg_b=[[4.0, 20.0]], glass_a=[[2.0, -20.0]], glass_b=[[2.0, 20.0]])

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pymunk
 
-from crowdsim.sensor.ground_truth import NO_OBJECT
+from detector.data.labels import NO_OBJECT
 from crowdsim.sensor.occlusion import leg_entry_ranges, occluded_share
 
 ANGLES = np.deg2rad(np.linspace(-30.0, 30.0, 121))
@@ -65,6 +65,4 @@ def test_a_nearer_echo_blocks_and_a_missing_echo_does_not():
     bo[would[3]] = 5
     exact[would[3]] = entry[would[3]]                                # the leg's own echo
     assert occluded_share([5], legs, radii, ANGLES, bo, exact, 29.95)[0] == 3 / would.size
-    assert occluded_share([5], legs, radii, ANGLES, bo, exact, 2.0)[0] != occluded_share(
-        [5], legs, radii, ANGLES, bo, exact, 29.95)[0]               # beyond max_range: no beam would hit
-    assert math.isnan(occluded_share([5], legs, radii, ANGLES, bo, exact, 2.0)[0])
+    assert math.isnan(occluded_share([5], legs, radii, ANGLES, bo, exact, 2.0)[0])   # beyond max_range: none would

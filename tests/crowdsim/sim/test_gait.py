@@ -300,7 +300,7 @@ def test_the_scanner_sees_the_shank_within_the_target_radius_of_the_annotated_ce
     at least 95 % lie within 0.35 m (the training target radius) of the annotated centre (it was 71.5 % with
     circles on the foot path). Presets hall, corridor and crossing, seeds 3-5, scans 20-120."""
     from crowdsim.env import make_world
-    from crowdsim.sensor.ground_truth import AgentClass, Part
+    from detector.data.labels import AgentClass, Part
     from crowdsim.sensor.scanner import ScannerSpec
 
     spec = ScannerSpec().ideal()                        # the centre ray's labels and exact ranges

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from crowdsim.sensor.ground_truth import AgentClass
+from detector.data.labels import AgentClass
 from crowdsim.scenes.presets import make_scenario
 from crowdsim.sim.scenario import (MapSpec, PedestrianSpec, RobotSpec, Scenario, load_scenario, save_scenario, scenario_from_dict, to_toml)
 from testpaths import REPO

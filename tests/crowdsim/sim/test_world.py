@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from crowdsim.sensor.ground_truth import NO_OBJECT, AgentClass, Part
+from detector.data.labels import NO_OBJECT, AgentClass, Part
 from crowdsim.sensor.scanner import PRESETS
 from crowdsim.scenes.presets import SCENARIO_PRESETS, make_scenario
 from crowdsim.sim.scenario import MapSpec, PedestrianSpec, RobotSpec, Scenario
