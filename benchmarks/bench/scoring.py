@@ -20,6 +20,7 @@ import numpy as np
 
 from benchmarks.bench.methods import Detections, Method
 from benchmarks.bench.suite import BenchSequence
+from detector.eval.breakdown import num  # noqa: F401 - the one NaN-to-None rule of the JSON outputs
 from detector.eval.evaluation import EvalResult, evaluate_frames
 from detector.eval.scored import dont_care
 from detector.eval.intervals import (METRICS, Interval, bootstrap_scores, paired_interval, percentile_interval,
@@ -229,8 +230,3 @@ def _difference(what: str, a: Result, b: Result, samples: dict[Key, dict[float, 
     return {"data": a.data, "stride": a.stride, "difference": what, "metric": "ap_0.5", "estimate": num(iv.estimate),
             "lo": num(iv.lo), "hi": num(iv.hi), "identical": same,
             "resolved": None if math.isnan(iv.lo) or same else not iv.spans_zero}
-
-
-def num(v: float) -> float | None:
-    """A score for results.json: NaN (nothing measured) becomes None."""
-    return None if v is None or (isinstance(v, float) and math.isnan(v)) else float(v)
