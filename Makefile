@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.installed-stamp
 TORCH_INDEX ?= https://download.pytorch.org/whl/cpu
 TORCH_SPEC  ?= torch==2.13.0
 
-.PHONY: bench demo test models clean
+.PHONY: bench demo test models ablations clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -29,50 +29,59 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -n 2 --dist loadgroup -q
 
-# Retrain the shipped models: the README's exact recipe. Data: 100 DROW-like recordings (crowdsim-generate's
-# defaults) with every scan annotated, 80 to train on, 20 to validate on. Five runs with the same data,
-# warm start, seed, steps and snapshot rule: DR-SPAAM, its two ablations (DR-AM; the gate frozen at its
-# initialisation), DROW3 and DROW (T=5), each from DROW3's weights of crowdsim 0.2 (drow3_warm_start.pt,
-# 700 steps on the crowd presets), blocks 1-2 frozen, sequence training for the single-scan networks. The
-# snapshot with the best validation AP0.5 (every annotated person counted, as the shipped runs were
-# selected; --val-min-beams 3 would apply the bench's don't-care rule) is exported (half precision) into
-# detector/weights/. All five run at once (the results depend on the thread count, and across CPUs on
-# their float kernels): one thread each, and two for DROW (T=5), whose steps see five scans' cutouts and
-# cost about four times the others'; the two cores are shared by all, where two lanes of three and two
-# runs would leave one core idle. DR-SPAAM and its two ablations alone, at once, took 68 min; all five at
-# once about 2.35 h with the venv and the data (timed in pieces, docs/models.md). Each run appends to
-# $(RUNS)/NAME.log (a resumed run keeps its earlier lines) and resumes: an interrupted `make models`
-# continues where it stopped. On a GPU, benchmarks/train_published.py runs the published recipe instead.
+# Retrain the shipped models (issue 24's recipe; docs/models.md keeps the record of every run). Data: 100 DROW-like
+# recordings (crowdsim-generate's defaults) with every scan annotated, 80 to train on, 20 to validate on. Each run
+# starts from DROW3's weights of crowdsim 0.2 (drow3_warm_start.pt; DROW (T=5) through the function-preserving
+# warm start of detector.train.warmstart, which crowdsim-train applies by itself), blocks 1-2 frozen, and takes
+# STEPS steps of 24 supervised scans (600: 14,400, ten times the 1,440 of the models before) made cheap by
+# sampled cutouts: per scan every positive, every negative within 5 beams of one and 32 other negatives, the loss
+# reweighted to the whole scan's expectation (detector.train.sampling):
+#   * DR-SPAAM (window 11): chunks of 8 consecutive scans streamed as at inference (the template carried, the
+#     loss on the last 6), crops of 224 cutouts, blocks 3-4 and the heads on the kept cutouts only;
+#   * DROW3 and DROW (T=5): whole scans, the kept cutouts only through the network.
+# Validation every 200 steps (and at step 0) on scans 10-29 of the 20 validation recordings, streamed as the
+# bench streams them, at strides 1 and 3; persons hit by fewer than 3 beams don't-care (the bench's rule); the
+# best stride-1 AP0.5 is exported (half precision) into detector/weights/. No run trains at a stride. The runs
+# go at once, one thread each (results depend on the thread count, and across CPUs on their float kernels).
+# Each appends to $(RUNS)/NAME.log and resumes: an interrupted `make models` continues where it stopped.
+# `make ablations`: DR-SPAAM's two ablations (DR-AM; the gate frozen at its initialisation), the same recipe.
+# On a GPU, benchmarks/train_published.py runs the published recipe instead.
 DATA        ?= data/train
 RUNS        ?= runs
 DEVICE      ?= cpu
-STEPS       ?= 60
+STEPS       ?= 600
+VAL_EVERY   ?= 200
 GEN_ARGS    ?= --recordings 100 --scans 100 --split 0.8,0.2,0 --annotate all --seed 11 --workers 1
-TRAIN_ARGS  := $(VENV)/bin/crowdsim-train $(DATA) --device $(DEVICE) \
-               --init-from detector/weights/drow3_warm_start.pt --crop-points 224 --freeze-blocks 2 \
-               --steps $(STEPS) --lr-start 3e-4 --lr-end 1e-5 --lr-hold 0.5 --val-every 30 --val-scans 30 \
-               --val-burn-in 10 --val-min-beams 0 --checkpoint-every 10 --resume --seed 0 --no-progress
-TRAIN       := OMP_NUM_THREADS=1 $(TRAIN_ARGS)
-SEQ         := --sequence 8 --burn-in 2 --batch-size 4
-SPAAM       := $(SEQ) --model DR-SPAAM --window-size 11 --gate-lr-scale 5
+TRAIN       := OMP_NUM_THREADS=1 $(VENV)/bin/crowdsim-train $(DATA) --device $(DEVICE) \
+               --init-from detector/weights/drow3_warm_start.pt --freeze-blocks 2 --batch-size 24 \
+               --sample-negatives 32 --steps $(STEPS) --lr-start 3e-4 --lr-end 1e-5 --lr-hold 0.5 \
+               --val-every $(VAL_EVERY) --val-scans 30 --val-burn-in 10 --val-min-beams 3 --val-strides 1,3 \
+               --checkpoint-every 50 --resume --seed 0 --no-progress
+SPAAM       := --sequence 8 --burn-in 2 --batch-size 4 --crop-points 224 --gate-lr-scale 5
 EXPORT      := $(PY) -m detector.runtime.export
+FAILED      := (tail -n 3 $(RUNS)/*.log; echo "make: a run failed (its log above)"; exit 1)
 
-models: $(STAMP)
+$(DATA)/manifest.json: | $(STAMP)
 	$(VENV)/bin/crowdsim-generate $(DATA) $(GEN_ARGS)
+
+models: $(STAMP) $(DATA)/manifest.json
 	mkdir -p $(RUNS)
-	@echo "make models: five runs at once; follow them with: tail -f $(RUNS)/*.log"
-	$(TRAIN) $(SPAAM) --out $(RUNS)/dr_spaam.pt >> $(RUNS)/dr_spaam.log 2>&1 & p1=$$!; \
-	$(TRAIN) $(SPAAM) --freeze-gate --out $(RUNS)/frozen_gate.pt >> $(RUNS)/frozen_gate.log 2>&1 & p2=$$!; \
-	$(TRAIN) $(SEQ) --model DR-AM --gate-lr-scale 5 --out $(RUNS)/dr_am.pt >> $(RUNS)/dr_am.log 2>&1 & p3=$$!; \
-	$(TRAIN) $(SEQ) --model DROW3 --out $(RUNS)/drow3.pt >> $(RUNS)/drow3.log 2>&1 & p4=$$!; \
-	OMP_NUM_THREADS=2 $(TRAIN_ARGS) --model DROW --num-scans 5 --batch-size 24 --out $(RUNS)/drow5.pt >> $(RUNS)/drow5.log 2>&1 & p5=$$!; \
-	rc=0; for p in $$p1 $$p2 $$p3 $$p4 $$p5; do wait $$p || rc=1; done; \
-	if [ $$rc != 0 ]; then tail -n 3 $(RUNS)/*.log; echo "make models: a run failed (its log above)"; exit 1; fi
+	@echo "make models: three runs at once; follow them with: tail -f $(RUNS)/*.log"
+	$(TRAIN) $(SPAAM) --model DR-SPAAM --window-size 11 --out $(RUNS)/dr_spaam.pt >> $(RUNS)/dr_spaam.log 2>&1 & p1=$$!; \
+	$(TRAIN) --model DROW3 --crop-points 0 --out $(RUNS)/drow3.pt >> $(RUNS)/drow3.log 2>&1 & p2=$$!; \
+	$(TRAIN) --model DROW --num-scans 5 --crop-points 0 --out $(RUNS)/drow5.pt >> $(RUNS)/drow5.log 2>&1 & p3=$$!; \
+	rc=0; for p in $$p1 $$p2 $$p3; do wait $$p || rc=1; done; [ $$rc = 0 ] || $(FAILED)
 	$(EXPORT) $(RUNS)/dr_spaam.best.pt detector/weights/dr_spaam_crowdsim.pt
-	$(EXPORT) $(RUNS)/dr_am.best.pt detector/weights/dr_am_crowdsim.pt
-	$(EXPORT) $(RUNS)/frozen_gate.best.pt detector/weights/dr_spaam_frozen_gate_crowdsim.pt
 	$(EXPORT) $(RUNS)/drow3.best.pt detector/weights/drow3_crowdsim.pt
 	$(EXPORT) $(RUNS)/drow5.best.pt detector/weights/drow5_crowdsim.pt
+
+ablations: $(STAMP) $(DATA)/manifest.json
+	mkdir -p $(RUNS)
+	$(TRAIN) $(SPAAM) --model DR-SPAAM --window-size 11 --freeze-gate --out $(RUNS)/frozen_gate.pt >> $(RUNS)/frozen_gate.log 2>&1 & p1=$$!; \
+	$(TRAIN) $(SPAAM) --model DR-AM --out $(RUNS)/dr_am.pt >> $(RUNS)/dr_am.log 2>&1 & p2=$$!; \
+	rc=0; for p in $$p1 $$p2; do wait $$p || rc=1; done; [ $$rc = 0 ] || $(FAILED)
+	$(EXPORT) $(RUNS)/frozen_gate.best.pt detector/weights/dr_spaam_frozen_gate_crowdsim.pt
+	$(EXPORT) $(RUNS)/dr_am.best.pt detector/weights/dr_am_crowdsim.pt
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -14,7 +14,10 @@ same network, the Makefile's ``make models`` (blocks 1-``--freeze-blocks`` froze
     nothing frozen;
   * **shipped** (today): ``--chunks`` chunks of ``--sequence`` consecutive scans streamed with the template
     carried (:meth:`detector.nets.models.DrSpaam.forward_frames`), the loss on every scan after ``--burn-in``:
-    ``chunks * (sequence - burn_in)`` supervised scans.
+    ``chunks * (sequence - burn_in)`` supervised scans;
+  * **sampled**: the same chunks of whole scans (``--scan-points``), blocks 1-2 and the memory on every cutout,
+    blocks 3-4 and the heads on the loss scans' kept cutouts only (``crowdsim-train --sequence
+    --sample-negatives``).
 
 * DROW3:
 
@@ -52,7 +55,8 @@ import torch
 
 from detector.nets.loss import detection_loss
 from detector.runtime.modelfile import build_model
-from detector.train.sampling import NEAR_BEAMS, near_positive_mask, sampled_forward_loss
+from detector.train.sampling import (NEAR_BEAMS, near_positive_mask, sample_cutouts, sampled_detection_loss,
+                                     sampled_forward_loss)
 
 NETWORKS = ("DR-SPAAM", "DROW3", "DROW")
 TODAY = "shipped"           # today's recipe of every network (the Makefile's make models)
@@ -91,6 +95,22 @@ def shipped_step(net, opt, x, cls, reg, burn_in: int) -> int:
     target = torch.where(keep[None, :, None], cls, torch.full_like(cls, -1))
     loss = detection_loss(logits.reshape(B * L, N, 1), off.reshape(B * L, N, 2), target.reshape(B * L, N),
                           reg.reshape(B * L, N, 2))[0]
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    opt.step()
+    return B * int(keep.sum())
+
+
+def sampled_chunk_step(net, opt, x, cls, reg, burn_in: int, num_negatives: int, near_beams: int,
+                       rng: np.random.Generator) -> int:
+    """DR-SPAAM's sampled recipe: chunks streamed whole through blocks 1-2 and the memory, blocks 3-4 and the heads
+    on the kept cutouts of the loss scans only (``crowdsim-train --sequence --sample-negatives``)."""
+    B, N, L, _ = x.shape
+    keep = torch.arange(L) >= burn_in
+    target = torch.where(keep[None, :, None], cls, torch.full_like(cls, -1)).reshape(B * L, N)
+    sample = sample_cutouts(target, num_negatives, rng, near_beams)
+    logits, off, _ = net.forward_frames(x, select=sample.batch * N + sample.point)
+    loss = sampled_detection_loss(logits, off, target, reg.reshape(B * L, N, 2), sample)[0]
     opt.zero_grad(set_to_none=True)
     loss.backward()
     opt.step()
@@ -164,6 +184,19 @@ def build_recipes(a: argparse.Namespace) -> list[Recipe]:
                                                       f"blocks 1-{F} frozen",
                               lambda: shipped_step(net_s, opt_s, *seq, a.burn_in),
                               N * a.sequence / (a.sequence - a.burn_in)))
+        net_w, opt_w = _net("DR-SPAAM", F)
+        P, L = a.scan_points, a.sequence
+        xw, _, _ = _batch(gen, a.chunks, P, L, M)
+        cls_w = person_labels(np.random.default_rng(3), a.chunks * L, P, a.persons, a.person_beams).view(a.chunks, L, P)
+        reg_w = torch.randn(a.chunks, L, P, 2, generator=gen) * 0.2
+        rng_w = np.random.default_rng(4)
+        recipes.append(Recipe("DR-SPAAM", "sampled", f"{a.chunks} chunks x {L} whole scans of {P}, burn-in "
+                                                      f"{a.burn_in}, blocks 3-4 on the kept cutouts (N="
+                                                      f"{a.sample_negatives}, near {a.near_beams}), blocks 1-{F} "
+                                                      "frozen",
+                              lambda: sampled_chunk_step(net_w, opt_w, xw, cls_w, reg_w, a.burn_in,
+                                                         a.sample_negatives, a.near_beams, rng_w),
+                              P * L / (L - a.burn_in)))
     if "DROW3" in a.networks:
         net_c, opt_c = _net("DROW3", F)
         seq3 = chunk_inputs()

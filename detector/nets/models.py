@@ -605,7 +605,7 @@ class DrSpaam(_Backbone):
             sim = self.gate.dense_similarity(_as_float(band))
         return _as_float(cls).view(B, N, 1), _as_float(reg).view(B, N, 2), sim
 
-    def forward_frames(self, x: Tensor) -> tuple[Tensor, Tensor, list]:
+    def forward_frames(self, x: Tensor, select: Optional[Tensor] = None) -> tuple[Tensor, Tensor, list]:
         """A fresh sequence with an output for every frame (sequence training): ``x (B, N, T, M)`` ->
         ``(cls (B, T, N, 1), reg (B, T, N, 2), bands)``, ``bands[t - 1]`` the ``(B, N, w)`` attention weights
         of frame ``t >= 1``.
@@ -614,6 +614,12 @@ class DrSpaam(_Backbone):
         mode blocks 1-2 and 3-4 run on all ``T`` frames in one call each (their batch statistics pool the
         frames), and the template is not detached between frames, so the loss of a late frame reaches the
         gate through every earlier update (backpropagation through the chunk).
+
+        ``select``: ``(K,)`` int64 indices into the ``B x T x N`` cutouts in row-major order (``(b T + t) N +
+        n``); blocks 1-2 and the memory still run on every cutout (the templates need all of them), blocks
+        3-4 and the heads on the selected ones only, and the outputs are ``(cls (1, K, 1), reg (1, K, 2))``:
+        the sampled loss of :mod:`detector.train.sampling` for DR-SPAAM, where blocks 3-4 are two thirds of a
+        cutout's multiply-adds and nearly all of its backward pass once blocks 1-2 are frozen.
         """
         self._check_input(x, "DrSpaam", self.num_pts)
         B, N, T, M = x.shape
@@ -627,6 +633,9 @@ class DrSpaam(_Backbone):
             if band is not None:
                 bands.append(band)
         self.gate.reset()                     # no graph kept alive in the module between calls
-        out = torch.stack(outs, dim=1)
-        cls, reg = self._back(out.reshape(B * T * N, *out.shape[3:]))
+        out = torch.stack(outs, dim=1).reshape(B * T * N, *outs[0].shape[2:])
+        if select is not None:
+            cls, reg = self._back(out[select.to(out.device)])
+            return _as_float(cls).view(1, -1, 1), _as_float(reg).view(1, -1, 2), bands
+        cls, reg = self._back(out)
         return _as_float(cls).view(B, T, N, 1), _as_float(reg).view(B, T, N, 2), bands

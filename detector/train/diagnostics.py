@@ -144,6 +144,7 @@ class _Streaming:
     num_scans: int
     scan_stride: int
     cutout: CutoutConfig
+    stride: int = 1
 
 
 class _ShareSums:
@@ -162,7 +163,7 @@ class _ShareSums:
 def stream_validate(net: torch.nn.Module, recordings: Sequence[Recording], device: torch.device,
                     precision: str = "fp32", *, burn_in: int = 10, max_scans: int | None = None,
                     batch: int = 16, min_beams: int = 0, num_scans: int = 1, scan_stride: int = 1,
-                    cutout: CutoutConfig | None = None) -> dict[str, Any]:
+                    cutout: CutoutConfig | None = None, stride: int = 1) -> dict[str, Any]:
     """AP0.3 / AP0.5 of a network streamed over whole recordings as the bench runs it at stride 1: DR-SPAAM
     carrying its template, DROW3 scan by scan, DROW (T = ``num_scans``) on each scored scan with the
     ``T - 1`` scans before it (every ``scan_stride``-th, as it was trained; a recording's first scan fills
@@ -181,6 +182,11 @@ def stream_validate(net: torch.nn.Module, recordings: Sequence[Recording], devic
         num_scans, scan_stride: DROW's T and the spacing of its scans (1 for DR-SPAAM and DROW3).
         cutout: the cutout the network was trained with (default: the fixed cutout of DROW3 and
             DR-SPAAM; DROW's is ``CutoutConfig(fixed=False)``, as :class:`detector.Detector` cuts for it).
+        stride: stream every ``stride``-th scan of each recording (scans ``0, stride, 2 stride, ...`` of the
+            first ``max_scans``), as the bench's ``--stride``: a slower scanner. ``burn_in`` still counts
+            the recording's scans (a scan is scored when its index is at least ``burn_in``), DROW's
+            ``T - 1`` earlier scans are the stream's (``scan_stride`` stream scans apart), and the attention
+            share compares each scan with the stream's previous one.
 
     Returns:
         ``{"0.3": {...}, "0.5": {...}}`` (:meth:`detector.eval.evaluation.EvalResult.to_dict`), plus
@@ -191,8 +197,10 @@ def stream_validate(net: torch.nn.Module, recordings: Sequence[Recording], devic
     check_beam_counts(recordings, min_beams)
     was_training = net.training
     net.eval()
+    if not isinstance(stride, int) or stride < 1:
+        raise ValueError(f"stream_validate: stride = {stride!r} must be an integer >= 1")
     how = _Streaming(device, burn_in, min_beams, num_scans, scan_stride,
-                     CutoutConfig(fixed=True) if cutout is None else cutout)
+                     CutoutConfig(fixed=True) if cutout is None else cutout, stride)
     frames: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     share = _ShareSums()
     # lockstep batches need recordings of one length
@@ -231,16 +239,17 @@ def _stream_batch(net: torch.nn.Module, recs: Sequence[Recording], S: int, how: 
     hits = [_person_beams(r) if how.min_beams > 0 else None for r in recs]
     if spaam:
         net.reset()
-    scans = torch.from_numpy(np.stack([r.scans[:S] for r in recs]))       # (B, S, N)
-    for t in range(S):
+    fed = np.arange(0, S, how.stride)                                      # the stream's scans
+    scans = torch.from_numpy(np.stack([r.scans[fed] for r in recs]))       # (B, S', N)
+    for j, t in enumerate(fed):
         if t < how.burn_in and not spaam:
             continue                       # only the template needs the unscored scans
-        rows = [max(0, t - k * how.scan_stride) for k in range(how.num_scans - 1, -1, -1)]  # oldest first
+        rows = [max(0, j - k * how.scan_stride) for k in range(how.num_scans - 1, -1, -1)]  # oldest first
         x = scans_to_cutout_torch(scans[:, rows], phi, how.cutout).to(how.device)  # (B, N, T, M)
         out = net(x, inference=True) if spaam else net(x)
         if spaam and have_objects and t >= how.burn_in and out[2] is not None:
             now = np.stack([o[t] for o in objects])
-            before = np.stack([o[t - 1] for o in objects])
+            before = np.stack([o[fed[j - 1]] for o in objects])
             share.add(*attention_share(out[2].float().cpu().numpy(), now, before, net.gate.window_size))
         if t < how.burn_in:
             continue

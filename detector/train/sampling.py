@@ -33,8 +33,13 @@ against 2.8 % of a whole scan): the per-channel batch variances at blocks 3-4's 
 the whole batch's (medians per layer) and the means move by at most 0.07 standard deviations; validation (whole
 scans, eval mode) measures what is left of it.
 
-Not for DR-SPAAM: its attention mixes every cutout with its neighbours' templates, so a cutout's outputs need
-all of its window (``crowdsim-train`` refuses ``--sample-negatives`` there).
+DR-SPAAM (and DR-AM): its attention mixes every cutout with its neighbours' templates, so blocks 1-2 and the
+memory must run on every cutout of every scan of a chunk; what follows the memory (blocks 3-4 and the heads) is
+per cutout again, and there the draw applies: :meth:`detector.nets.models.DrSpaam.forward_frames` with
+``select`` runs them on the kept cutouts only (``crowdsim-train --sequence L --sample-negatives N``). A kept
+cutout's outputs are then exactly the full chunk's (in eval mode; tested), so the loss stays unbiased, and the
+gradient reaches the gate through every template update of the chunk as before. Blocks 3-4 are about two
+thirds of a cutout's multiply-adds and, with blocks 1-2 frozen, nearly all of the backward pass.
 """
 from __future__ import annotations
 

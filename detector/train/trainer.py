@@ -188,14 +188,19 @@ class TrainArgs:
     val_scans: int | None = _opt(None, "streamed validation: at most this many scans of each recording (default: "
                                        "all)", type=int)
     val_burn_in: int = _opt(10, "streamed validation: scans of each recording fed before the first scored one")
+    val_strides: str = _opt("1", "streamed validation at these strides (comma-separated, 1 first): stride 1 "
+                                 "selects the snapshot, the others are logged beside it (s<k>_val_ap_0_5, ...), "
+                                 "as the bench's --stride streams them")
     val_min_beams: int = _opt(0, "streamed validation: persons hit by fewer beams (per the sidecar) are don't-care, "
                                  "as in crowdsim-bench --min-beams (0: everyone counts, the plain DROW rule)")
     gate_bn_batches: int = _opt(0, "DR-SPAAM: before every validation snapshot, re-estimate the attention gate's "
                                    "BatchNorm statistics with dropout off on N fixed training batches (0: off, the "
                                    "published running averages)")
-    sample_negatives: int = _opt(0, "DROW3 / DROW: per scan only the positive and near-positive cutouts and N of the "
-                                    "other negatives run, reweighted so that the loss's expectation is the full "
-                                    "scan's (detector.train.sampling; 0: every cutout)", metavar="N")
+    sample_negatives: int = _opt(0, "per scan only the positive and near-positive cutouts and N of the other "
+                                    "negatives run (DROW3 / DROW: the whole network; DR-SPAAM / DR-AM with "
+                                    "--sequence: blocks 3-4 and the heads, after the memory has seen every "
+                                    "cutout), reweighted so that the loss's expectation is the full scan's "
+                                    "(detector.train.sampling; 0: every cutout)", metavar="N")
     near_beams: int = _opt(NEAR_BEAMS, "with --sample-negatives: the negatives within this many beams of a positive "
                                        "are always kept", metavar="K")
 
@@ -277,12 +282,19 @@ def check_args(a: TrainArgs) -> None:
             raise UsageError(f"--burn-in = {a.burn_in}: must be smaller than --sequence = {a.sequence}")
         if a.scan_stride != 1:
             raise UsageError(f"--scan-stride = {a.scan_stride}: sequence training streams consecutive scans (stride 1)")
+    try:
+        strides = [int(v) for v in str(a.val_strides).split(",")]
+    except ValueError:
+        strides = []
+    if not strides or strides[0] != 1 or any(not 1 <= v <= 100 for v in strides) or len(set(strides)) < len(strides):
+        raise UsageError(f"--val-strides = {a.val_strides}: distinct integers in 1-100, comma-separated, 1 first "
+                         "(stride 1 selects the snapshot)")
     check_int("--sample-negatives", a.sample_negatives, lo=0, hi=LIMITS["--sample-negatives"])
     check_int("--near-beams", a.near_beams, lo=0, hi=LIMITS["--near-beams"])
-    if a.sample_negatives and a.model not in ("DROW3", "DROW"):
-        raise UsageError(f"--sample-negatives = {a.sample_negatives}: {a.model}'s attention mixes every cutout with "
-                         "its neighbours, so it needs all of them; cutouts are sampled for DROW3 and DROW only")
-    if a.sample_negatives and a.sequence:
+    if a.sample_negatives and spaam and not a.sequence:
+        raise UsageError(f"--sample-negatives = {a.sample_negatives}: {a.model}'s attention needs every cutout of "
+                         "every scan of a sample; sample its cutouts with --sequence (blocks 3-4 on the kept ones)")
+    if a.sample_negatives and a.sequence and not spaam:
         raise UsageError(f"--sample-negatives = {a.sample_negatives} with --sequence = {a.sequence}: a stateless "
                          "network gains nothing from chunks; drop --sequence (every annotated scan is a sample)")
     if a.model == "DROW3" and a.num_scans != 1:
@@ -525,18 +537,27 @@ def _build_data(args: TrainArgs, root: Path, cutout: CutoutConfig) -> _Data:
     return data
 
 
+def val_strides(args: TrainArgs) -> tuple[int, ...]:
+    """``--val-strides`` as integers (checked by :func:`check_args`)."""
+    return tuple(int(v) for v in args.val_strides.split(","))
+
+
 def _run_validation(net, data: _Data, args: TrainArgs, device, gate_init) -> tuple[dict[str, Any], float]:
     """One validation snapshot: AP0.3 / AP0.5, and for DR-SPAAM the gate's distance and attention share."""
     from detector.train.diagnostics import gate_distance, stream_validate
 
     t0 = time.perf_counter()
-    res = stream_validate(net, data.val, device, args.precision, burn_in=args.val_burn_in, max_scans=args.val_scans,
-                          min_beams=args.val_min_beams, num_scans=args.num_scans if args.model == "DROW" else 1,
-                          scan_stride=args.scan_stride, cutout=data.cutout)
-    rec = {"val_ap_0_3": res["0.3"]["ap"], "val_ap_0_5": res["0.5"]["ap"]}
-    for k in ("scored", "dont_care", "attention_share", "uniform_share"):
-        if k in res:
-            rec[k] = res[k]
+    rec: dict[str, Any] = {}
+    for stride in val_strides(args):
+        res = stream_validate(net, data.val, device, args.precision, burn_in=args.val_burn_in,
+                              max_scans=args.val_scans, min_beams=args.val_min_beams,
+                              num_scans=args.num_scans if args.model == "DROW" else 1, scan_stride=args.scan_stride,
+                              cutout=data.cutout, stride=stride)
+        pre = "" if stride == 1 else f"s{stride}_"
+        rec.update({f"{pre}val_ap_0_3": res["0.3"]["ap"], f"{pre}val_ap_0_5": res["0.5"]["ap"]})
+        for k in ("scored", "dont_care", "attention_share", "uniform_share"):
+            if k in res:
+                rec[pre + k] = res[k]
     dist = gate_distance(net, gate_init) if gate_init else None
     if dist is not None:
         rec["gate_distance"], rec["gate_cosine"] = dist["relative"], dist["cosine"]
@@ -633,14 +654,20 @@ def _step_loss(net, batch: dict, args: TrainArgs, device, step: int = 0
     target_cls = batch["target_cls"].to(device, non_blocking=True)
     target_reg = batch["target_reg"].to(device, non_blocking=True)
     sample = None
-    if args.sample_negatives and not args.sequence:
+    if args.sequence:
+        B, L, N = target_cls.shape
+        target_cls, target_reg = target_cls.reshape(B * L, N), target_reg.reshape(B * L, N, 2)
+    if args.sample_negatives:
+        # chunks: the draw over the B x L scans (burn-in scans carry -1 labels, so none of theirs is kept)
         sample = sample_cutouts(target_cls, args.sample_negatives, step_rng(args.seed, step), args.near_beams)
     with autocast(device, args.precision):
-        if args.sequence:
+        if args.sequence and sample is not None:
+            select = sample.batch * N + sample.point                      # rows b L + t of (B L, N)
+            logits, reg, _ = net.forward_frames(x, select=select)         # (1, K, 1), (1, K, 2)
+            supervised = int(batch["supervised"].sum())
+        elif args.sequence:
             logits, reg, _ = net.forward_frames(x)                       # (B, L, N, 1), (B, L, N, 2)
-            B, L, N = target_cls.shape
             logits, reg = logits.reshape(B * L, N, 1), reg.reshape(B * L, N, 2)
-            target_cls, target_reg = target_cls.reshape(B * L, N), target_reg.reshape(B * L, N, 2)
             supervised = int(batch["supervised"].sum())
         else:
             logits, reg = forward(net, x if sample is None else sample.take(x))
@@ -861,6 +888,10 @@ def _snapshot(run: _Run, st: _Progress, record: dict[str, Any], bar) -> None:
         _save(run, st, run.best_path, model_only=True, half=args.half)
     extra = "".join(f", {k.replace('_', ' ')} {record[k]:.3f}" for k in
                     ("gate_distance", "attention_share", "uniform_share") if record.get(k) is not None)
+    for stride in val_strides(args)[1:]:
+        v, sh = record.get(f"s{stride}_val_ap_0_5"), record.get(f"s{stride}_attention_share")
+        extra += f"; stride {stride}: AP0.5 {v if v is not None else float('nan'):.4f}" + (
+            f", attention share {sh:.3f}" if sh is not None else "")
     bar.write(f"step {record['global_step']}: val AP0.5 {ap if ap is not None else float('nan'):.4f} (best "
               f"{st.best_ap if st.best_ap is not None else float('nan'):.4f}{extra}; {seconds:.0f} s)")
 

@@ -194,6 +194,7 @@ def test_cli_refuses_sample_negatives_where_it_does_not_apply(data):
     from detector.train import trainer as T
 
     for extra, match in ((["--model", "DR-SPAAM"], "DR-SPAAM's attention"), (["--model", "DR-AM"], "DR-AM's"),
+                         (["--model", "DROW", "--sequence", "4"], "--sequence"),
                          (["--model", "DROW3", "--sequence", "4"], "drop --sequence"),
                          (["--model", "DROW3", "--sample-negatives", "-1"], "--sample-negatives")):
         args = [str(data), *extra] + ([] if "-1" in extra else ["--sample-negatives", "8"])
@@ -202,6 +203,42 @@ def test_cli_refuses_sample_negatives_where_it_does_not_apply(data):
     a = T.parse_args([str(data), "--model", "DROW", "--sample-negatives", "8", "--near-beams", "0"])
     assert (a.sample_negatives, a.near_beams) == (8, 0)
     assert T.parse_args([str(data)]).sample_negatives == 0 and T.parse_args([str(data)]).near_beams == NEAR_BEAMS
+    a = T.parse_args([str(data), "--model", "DR-SPAAM", "--sequence", "4", "--sample-negatives", "8"])
+    assert (a.sequence, a.sample_negatives) == (4, 8)
+
+
+def test_dr_spaam_selected_outputs_are_the_full_chunks():
+    """Blocks 3-4 on the selected cutouts only: in eval mode their outputs are the full chunk's at those
+    indices, to float32 rounding (the convolutions run on another batch size: 3.6e-7 measured); the attention
+    weights are bit for bit the same (the memory saw every cutout)."""
+    from detector.runtime.modelfile import build_model
+
+    torch.manual_seed(0)
+    net = build_model("DR-SPAAM", window_size=5).eval()
+    x = torch.rand(2, 40, 4, 56) * 2 - 1
+    with torch.no_grad():
+        cls, reg, bands = net.forward_frames(x)
+        select = torch.tensor([0, 7, 39, 40 + 3, 3 * 40 + 11, 4 * 40 + 0, 8 * 40 - 1])
+        cls_s, reg_s, bands_s = net.forward_frames(x, select=select)
+    assert cls_s.shape == (1, 7, 1) and reg_s.shape == (1, 7, 2)
+    torch.testing.assert_close(cls_s[0], cls.reshape(-1, 1)[select], rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(reg_s[0], reg.reshape(-1, 2)[select], rtol=1e-5, atol=1e-5)
+    assert not torch.allclose(cls_s[0], cls.reshape(-1, 1)[select.flip(0)], atol=1e-3)   # the order matters
+    assert all(torch.equal(a, b) for a, b in zip(bands, bands_s))
+
+
+def test_cli_dr_spaam_sampled_chunks_train_reproducibly(data, tmp_path):
+    """--sequence with --sample-negatives: only the loss scans' kept cutouts reach blocks 3-4, reproducibly; the
+    supervised scans are the chunks' annotated loss scans, as without sampling, and room for every negative gives another
+    loss than 4 negatives do (a draw)."""
+    common = ("--model", "DR-SPAAM", "--window-size", "5", "--sequence", "4", "--burn-in", "1", "--max-steps", "2",
+              "--batch-size", "2", "--freeze-blocks", "2")
+    a = _train(data, tmp_path / "a.pt", *common, "--sample-negatives", "4")
+    b = _train(data, tmp_path / "b.pt", *common, "--sample-negatives", "4")
+    every = _train(data, tmp_path / "e.pt", *common, "--sample-negatives", "450")
+    assert a["losses"] == b["losses"] and all(np.isfinite(a["losses"]))
+    assert a["supervised_scans"] == every["supervised_scans"] > 0
+    assert a["losses"][0] != every["losses"][0]
 
 
 def test_cli_sampled_runs_are_reproducible(data, tmp_path):

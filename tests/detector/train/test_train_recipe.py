@@ -463,3 +463,60 @@ def test_streamed_validation_scores_drow_as_the_detector_streams_it(tmp_path, mo
     for r in ("0.3", "0.5"):
         assert res[r]["num_gt"] == ref[r]["num_gt"] > 0
         assert res[r]["ap"] == ref[r]["ap"]
+
+
+@pytest.mark.parametrize("model, num_scans", [("DR-SPAAM", 1), ("DROW", 3)])
+def test_streamed_validation_at_a_stride_is_the_subsampled_recordings_stream(tmp_path, model, num_scans):
+    """--val-strides: stride 3 streams scans 0, 3, 6, ... of each recording, scoring those at index >= burn-in;
+    the same as streaming, at stride 1, recordings that hold only those scans, with the burn-in counted in them."""
+    from crowdsim.generate import GenerateConfig, generate
+    from detector.data.drow import Recording
+    from detector.train.diagnostics import read_validation, stream_validate
+
+    root = tmp_path / "gen"
+    generate(root, GenerateConfig(recordings=2, scans=20, scenarios=("hall",), split=(0, 1, 0), annotate="all",
+                                  seed=7), progress=False)
+    recs = read_validation(root, "val")
+    torch.manual_seed(2)
+    net = build_model(model).eval()
+    cut = CutoutConfig(fixed=model != "DROW")
+    s3 = stream_validate(net, recs, torch.device("cpu"), burn_in=5, max_scans=19, num_scans=num_scans, cutout=cut,
+                         batch=1, stride=3)
+    fed = np.arange(0, 19, 3)                                          # 0, 3, ..., 18: 7 scans, 5 scored
+    sub = []
+    for r in recs:
+        keep = np.isin(r.annotated_seqs, r.seqs[fed])
+        sub.append(Recording(r.name, r.seqs[fed], r.times[fed], r.scans[fed], r.annotated_seqs[keep],
+                             [r.persons[a] for a in np.flatnonzero(keep)],
+                             [r.walkers[a] for a in np.flatnonzero(keep)],
+                             [r.wheelchairs[a] for a in np.flatnonzero(keep)]))
+    ref = stream_validate(net, sub, torch.device("cpu"), burn_in=2, num_scans=num_scans, cutout=cut, batch=1)
+    one = stream_validate(net, recs, torch.device("cpu"), burn_in=5, max_scans=19, num_scans=num_scans, cutout=cut,
+                          batch=1)
+    assert s3["scored"] == ref["scored"] == 2 * 5 and one["scored"] == 2 * 14
+    for r in ("0.3", "0.5"):
+        assert s3[r]["num_gt"] == ref[r]["num_gt"] > 0 and s3[r]["ap"] == ref[r]["ap"]
+    assert s3["0.5"]["ap"] != one["0.5"]["ap"]
+    with pytest.raises(ValueError, match="stride"):
+        stream_validate(net, recs, torch.device("cpu"), stride=0)
+
+
+def test_val_strides_log_stride_3_beside_the_selecting_stride_1(data, tmp_path):
+    """--val-strides 1,3: every snapshot logs stride 3's AP and attention share beside stride 1's, stride 1
+    alone selects (the same snapshots and selection as without it); bad lists are refused."""
+    from detector.cli import UsageError
+
+    plain = run(data, tmp_path / "p.pt", *SEQ_RUN)
+    both = run(data, tmp_path / "b.pt", *SEQ_RUN, "--val-strides", "1,3")
+    ck = torch.load(tmp_path / "b.pt", weights_only=False)
+    hist, ref = ck["history"], torch.load(tmp_path / "p.pt", weights_only=False)["history"]
+    assert [h["global_step"] for h in hist] == [0, 2, 4]
+    assert ck["selected_step"] == torch.load(tmp_path / "p.pt", weights_only=False)["selected_step"]
+    for h, r in zip(hist, ref):
+        assert h["val_ap_0_5"] == r["val_ap_0_5"] and h["s3_val_ap_0_5"] is not None
+        assert 0 < h["s3_scored"] < h["scored"]
+        assert "s3_attention_share" in h
+    assert both["losses"] == plain["losses"]
+    for bad in ("3", "1,0", "1,3,3", "1,x", ""):
+        with pytest.raises(UsageError, match="--val-strides"):
+            T.parse_args([str(data), "--val-strides", bad])
