@@ -11,6 +11,7 @@
     crowdsim-bench --stride 3 --detections dets.parquet      # every detection and person with its exact attributes
     crowdsim-bench --stride 3 --precision int8               # ONNX Runtime's int8 networks (about 3x faster)
     crowdsim-bench --strides 1,3 --suite large --recordings 200 --ray   # a prefix of the large suite, on Ray
+    crowdsim-bench --stride 3 --track --tracks tracks/      # tracking: HOTA, AssA, IDF1, velocity error (suite track)
 
 What it measures (the paper's Table V, on simulated data): a scanner running at 1/s of its rate
 delivers every s-th scan. For each stride s the detectors see exactly that stream:
@@ -56,6 +57,15 @@ Outputs in ``--out``: ``results.json``, ``results.csv``, ``breakdown.csv``, ``pr
 (one line per method and stride, with intervals), and with ``--rerun FILE.rrd`` a recording of the scans,
 the ground truth and every method's detections.
 
+Tracking (``--track``, :mod:`benchmarks.bench.tracking`): every method's detections are tracked by the
+tracking-by-detection baseline (:mod:`detector.track.kalman`: a constant-velocity Kalman filter per person,
+Hungarian assignment, ``dt`` the stream's real time between scans) on every stream and scored against the
+simulator's exact identities and velocities by ``trackeval`` (HOTA, DetA, AssA, LocA, MOTA, IDF1, ID switches)
+and the velocity error, with intervals over recordings and paired differences from stride 1; ``tracking_hota.png``
+plots HOTA against stride. Tracks need streams of many scans: without ``--suite`` it runs on the built-in
+``track`` suite (12 recordings of 48 scans: 12 scored scans in each stream at stride 3, where the default
+suite's streams hold 6 or 7). ``--tracks DIR`` writes every stream's tracks and ground truth as CSV.
+
 ``--backend onnxruntime`` runs the network rows with ONNX Runtime (float32), ``--precision int8`` its int8
 models (calibrated on a small data set of their own), rows marked ``[onnx]`` / ``[int8]``. ``--ray
 [ADDRESS]`` shards the detectors' work over a Ray cluster (:mod:`benchmarks.bench.cluster`); the merged
@@ -97,6 +107,14 @@ from detector.cli import (ArgumentParser, UsageError, check_int, check_new_outpu
 from detector.data.manifest import check_dataset
 from detector.eval.evaluation import DEFAULT_MIN_BEAMS
 from detector.runtime.protocol import ENTRY_POINT_GROUP, CheckedDetector, DetectorError, is_stateless
+from detector.track.kalman import TrackerConfig
+from benchmarks.bench.tracking import (can_track, format_tracking, plot_hota, track_result, tracking_differences,
+                                       tracking_rows, write_tracks)
+
+#: the built-in suite of ``--track`` without ``--suite``
+TRACK_SUITE = "track"
+#: the marker file of a ``--tracks`` folder (what ``--force`` may replace)
+TRACKS_MARKER = ".crowdsim-bench-tracks"
 
 
 # ----------------------------------------------------------------------------------------------
@@ -186,6 +204,15 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true",
                    help="replace an earlier crowdsim-bench run's outputs (--out's files, --detections, --rerun); "
                         "files crowdsim-bench did not write are never replaced")
+    p.add_argument("--track", action="store_true",
+                   help="also track every method's detections (Kalman filter + Hungarian assignment, "
+                        "detector.track) and score the tracks against the exact identities and velocities: HOTA, "
+                        "DetA, AssA, IDF1, ID switches, velocity error, per stride with intervals. Tracks need long "
+                        "streams: without --suite this runs on the built-in 'track' suite (12 recordings x 48 "
+                        "scans, 12 scored scans a stream at stride 3; the default suite's streams hold 6-7)")
+    p.add_argument("--tracks", type=Path, default=None, metavar="DIR",
+                   help="with --track: write every stream's tracks and its ground truth as CSV files "
+                        "(frame,id,x,y,vx,vy,score; DIR/<method>/s<stride>/ and DIR/truth/s<stride>/)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
 
@@ -225,8 +252,13 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         raise UsageError(f"--drow-dir = {str(args.drow_dir)!r}: no folder {args.drow_split!r} in it (--drow-split)")
     if args.no_sim and args.suite_text is not None:
         raise UsageError(f"--suite = {args.suite_text!r} with --no-sim: --no-sim skips the suite")
+    if args.tracks is not None and not args.track:
+        raise UsageError(f"--tracks = {str(args.tracks)!r} needs --track")
+    if args.track and args.no_sim:
+        raise UsageError("--track with --no-sim: only the simulated suite has identities to score tracks against")
+    default_suite = TRACK_SUITE if args.track else DEFAULT_SUITE
     args.suite = None if args.no_sim else first_recordings(
-        open_suite(DEFAULT_SUITE if args.suite_text is None else args.suite_text), args.recordings)
+        open_suite(default_suite if args.suite_text is None else args.suite_text), args.recordings)
     try:
         parse_device(args.device)
     except ValueError as e:
@@ -256,11 +288,25 @@ def _check_outputs(args) -> None:
                              "results.json beside it): it is never replaced; choose another folder")
     if args.cache is not None:
         check_output_dir("--cache", args.cache)
+    if args.tracks is not None:
+        tracks = check_output_dir("--tracks", args.tracks)
+        check_not_input("--tracks", tracks, inputs, folders=folders)
+        if tracks.exists() and any(tracks.iterdir()) and not (args.force and _tracks_are_ours(tracks)):
+            raise UsageError(f"--tracks = {str(args.tracks)!r}: not empty" + (
+                "" if args.force else "; --force replaces an earlier crowdsim-bench --tracks folder") +
+                (" and it holds files crowdsim-bench --tracks did not write" if args.force else ""))
     for opt, path, suffix, probe in (("--rerun", args.rerun, ".rrd", written_by_crowdsim),
                                      ("--detections", args.detections, ".parquet", _parquet_is_ours)):
         if path is not None:
             check_new_output_file(opt, path, suffix=suffix, inputs=inputs, folders=folders, force=args.force,
                                   ours=probe, prog=PROG)
+
+
+def _tracks_are_ours(folder: Path) -> bool:
+    """An earlier ``--tracks`` folder: its marker file and, besides it, only folders of CSV files."""
+    if not (folder / TRACKS_MARKER).is_file():
+        return False
+    return all(p.is_dir() or p.suffix == ".csv" or p.name == TRACKS_MARKER for p in folder.rglob("*"))
 
 
 def _parquet_is_ours(path: Path) -> bool:
@@ -371,13 +417,21 @@ def _run(args) -> int:
     differences = paired_differences(scored, datasets, args.strides, samples) if args.bootstrap else []
     rows = _rows(args, suite, datasets, results, samples)
     breakdown, det_columns = _breakdowns(args, datasets, scored)
+    t_track = time.perf_counter()
+    tracking = _tracking(args, datasets, scored) if args.track else None
+    t_track = time.perf_counter() - t_track
     args.out.mkdir(parents=True, exist_ok=True)
     _print_tables(args, suite, datasets, rows, differences)
     if breakdown:
         print("\n" + format_breakdown(breakdown))
+    if tracking is not None:
+        print("\n" + format_tracking(tracking["rows"], tracking["differences"], TrackerConfig()))
     wall_s = {"data": t_data, "methods": _walls(args, results), "total": time.perf_counter() - t_start}
+    if tracking is not None:
+        wall_s["tracking"] = t_track
     print("\n" + format_times(wall_s))
-    _write(args, suite, datasets, results, scored, rows, differences, failed, wall_s, breakdown, det_columns)
+    _write(args, suite, datasets, results, scored, rows, differences, failed, wall_s, breakdown, det_columns,
+           tracking)
     if failed:
         note(f"{len(failed)} detector(s) failed: {', '.join(failed)} (rows marked failed)")
         return 1
@@ -556,6 +610,30 @@ def _breakdowns(args, datasets: Sequence[Dataset], scored: Sequence[Result]) -> 
     return rows, columns
 
 
+def _tracking(args, datasets: Sequence[Dataset], scored: Sequence[Result]) -> dict:
+    """``--track``: every scored result of the simulated suite tracked and scored (:mod:`benchmarks.bench.tracking`),
+    as results.json's ``tracking``; the runs themselves under ``"runs"`` (for ``--tracks``, not written to JSON)."""
+    from detector.eval.intervals import resample_counts
+
+    config = TrackerConfig()
+    period = get_scanner("drow").scan_period
+    runs = []
+    for data in datasets:
+        why = can_track(data)
+        if why is not None:
+            if data.simulated:
+                note(f"--track: {why}")
+            continue
+        counts = resample_counts(len(data.seqs), args.bootstrap, args.seed) if args.bootstrap else None
+        mine = [track_result(r, data, config, period) for r in scored if r.data == data.name]
+        runs.append((mine, counts))
+    rows = [row for mine, counts in runs for row in tracking_rows(mine, counts)]
+    diffs = [d for mine, counts in runs for d in tracking_differences(mine, counts)]
+    return {"tracker": {"name": "Kalman (constant velocity) + Hungarian", **dataclasses.asdict(config)},
+            "scan_period_s": period, "rows": rows, "differences": diffs,
+            "runs": [r for mine, _ in runs for r in mine]}
+
+
 def _rows(args, suite: Suite | None, datasets: Sequence[Dataset], results: Sequence[Result],
           samples: dict) -> list[dict]:
     """The table's rows, one per result, with the intervals of those that were resampled."""
@@ -581,12 +659,23 @@ def _print_tables(args, suite: Suite | None, datasets: Sequence[Dataset], rows: 
 
 def _write(args, suite: Suite | None, datasets: Sequence[Dataset], results: Sequence[Result],
            scored: Sequence[Result], rows: list[dict], differences: list[dict], failed: dict[str, str],
-           wall_s: dict, breakdown: list[dict], det_columns: list[dict]) -> None:
+           wall_s: dict, breakdown: list[dict], det_columns: list[dict], tracking: dict | None = None) -> None:
     """The files in ``--out`` (results.json with the breakdowns, results.csv, breakdown.csv, one precision-recall
     plot per data set and stride, recall against distance and against the motion between scans per data set),
     ``--detections`` and the ``--rerun`` recording (the first data set's, the detectors that never failed)."""
     info = {"format": FORMAT, **results_info(args, suite, datasets, failed, rows, differences, wall_s)}
     info["breakdown"] = breakdown
+    if tracking is not None:
+        info["tracking"] = {k: v for k, v in tracking.items() if k != "runs"}
+        for data in datasets:
+            if any(r["data"] == data.name for r in tracking["rows"]):
+                plot_hota(args.out / ("tracking_hota.png" if data.name == "sim" else
+                                      f"tracking_hota_{data.name.replace(' ', '_')}.png"), tracking["rows"], data.name)
+        if args.tracks is not None:
+            args.tracks.mkdir(parents=True, exist_ok=True)
+            (args.tracks / TRACKS_MARKER).write_text(f"{PROG} --tracks\n")
+            files = write_tracks(args.tracks, tracking["runs"])
+            print(f"wrote {files} track and ground-truth files to {args.tracks}/")
     write_results(args.out, info, rows)
     write_breakdown_csv(args.out / "breakdown.csv", breakdown)
     for data in datasets:

@@ -143,8 +143,10 @@ def format_times(wall_s: dict[str, Any]) -> str:
     """The closing time line of ``{"data": s, "methods": {name: s}, "total": s}``: the suite, every method's
     streaming, and the rest."""
     t_data, walls, t_total = wall_s["data"], wall_s["methods"], wall_s["total"]
-    rest = t_total - t_data - sum(walls.values())
+    t_track = wall_s.get("tracking")
+    rest = t_total - t_data - sum(walls.values()) - (t_track or 0.0)
     return (f"time (wall): data {t_data:.1f} s; " + ", ".join(f"{n} {w:.1f} s" for n, w in walls.items())
+            + ("" if t_track is None else f"; tracking {t_track:.1f} s ({100 * t_track / t_total:.1f} %)")
             + f"; the rest (loading the detectors, scoring, intervals) {rest:.1f} s; {t_total:.1f} s in all")
 
 

@@ -146,6 +146,10 @@ SUITES: dict[str, BuiltinSuite] = {s.name: s for s in (
                  "recordings); --strides 1,2,3,4,5 takes about 70 h on 2 CPU cores: a GPU's work"),
     BuiltinSuite("crowd", "crowd", 15, 50, 20261213,
                  "the crowd presets, 3 recordings each (the first 6 are suite v2's)"),
+    BuiltinSuite("track", "drow-like", 12, 48, 20270501,
+                 "--track's default: the default's scenes in longer recordings (36 scored scans each at stride "
+                 "1, 12 in each of the three streams at stride 3), so that tracks can form and break",
+                 density=(2.5, 3.5), moving_fraction=0.5),
 )}
 DEFAULT_SUITE = "default"
 #: ``--precision int8``'s calibration data (:func:`benchmarks.bench.methods.onnx_method`): DROW-like scenes of their
@@ -372,9 +376,22 @@ class BenchSequence:
     persons: list                # A arrays (k, 2) of (r, phi)
     beams: list | None           # A arrays (k,) beams hitting each person, or None (real data)
     truth: sidecar.SceneTruth | None = None   # the simulator's exact truth (simulated suites), else None
+    odometry: np.ndarray | None = None        # (S, 3) each scan's odometry pose (x, y, theta), else None
 
     def annotation_index(self) -> np.ndarray:
         return self.annotated_rows
+
+
+def _odometry(rec: drow.Recording, end: int) -> np.ndarray | None:
+    """``(S, 3)`` the odometry pose ``(x, y, theta)`` of each of the first ``end`` scans from the recording's
+    ``.odom2`` (matched by seq), or None where it has none for some scan."""
+    odo, seqs = rec.odometry, rec.seqs[:end]
+    if odo is None or not len(odo):
+        return None
+    at = np.searchsorted(odo[:, 0], seqs)
+    if np.any(at >= len(odo)) or not np.array_equal(odo[np.minimum(at, len(odo) - 1), 0], seqs):
+        return None
+    return np.ascontiguousarray(odo[at][:, 2:5], np.float64)
 
 
 def load_sequences(split_dir: Path, with_beams: bool, max_scans: int | None = None,
@@ -411,7 +428,8 @@ def load_sequences(split_dir: Path, with_beams: bool, max_scans: int | None = No
             truth = sidecar.scene_truth(side, list(rec.annotated_seqs), keep, min(end, rec.num_scans))
         rows, persons = rows[keep], [p for p, k in zip(persons, keep) if k]
         beams = None if beams is None else [b for b, k in zip(beams, keep) if k]
-        seqs.append(BenchSequence(rec.name, rec.scans[:end], rec.seqs[:end], rows, persons, beams, truth))
+        seqs.append(BenchSequence(rec.name, rec.scans[:end], rec.seqs[:end], rows, persons, beams, truth,
+                                  _odometry(rec, end)))
     if not seqs:
         raise ValueError(f"{split_dir}: no DROW recordings (*.bag.csv) found")
     return seqs
