@@ -485,7 +485,7 @@ def _results(args, datasets: Sequence[Dataset]) -> tuple[list[Result], dict[str,
     if args.ray is not None:
         from benchmarks.bench.cluster import RayRunner
 
-        runner = RayRunner(args.ray or None, args.threads, args.device)
+        runner = RayRunner(args.ray or None, args.threads, args.device, associations=args.track)
     try:
         if runner is not None:                  # every shard at once: the cluster's workers stay busy
             for data in datasets:
@@ -541,7 +541,8 @@ def _detectors(args) -> tuple[dict[str, CheckedDetector], dict[str, str], dict[s
             if args.backend == "onnxruntime" and m.model is not None:
                 calibration = calibration or _calibration(args)
                 m = onnx_method(m, args.precision, args.cache or default_cache_dir(), calibration)
-            detectors[m.name] = m.build(args.precision, args.device, beam_angles, scanner.scan_period)
+            detectors[m.name] = m.build(args.precision, args.device, beam_angles, scanner.scan_period,
+                                        associations=args.track)
             built[m.name] = m
         except DetectorError as e:
             failed[m.name] = str(e)
@@ -616,6 +617,7 @@ def _tracking(args, datasets: Sequence[Dataset], scored: Sequence[Result]) -> di
     from detector.eval.intervals import resample_counts
 
     config = TrackerConfig()
+    tracklet_config = dataclasses.replace(config, association="tracklets")
     period = get_scanner("drow").scan_period
     runs = []
     for data in datasets:
@@ -625,7 +627,11 @@ def _tracking(args, datasets: Sequence[Dataset], scored: Sequence[Result]) -> di
                 note(f"--track: {why}")
             continue
         counts = resample_counts(len(data.seqs), args.bootstrap, args.seed) if args.bootstrap else None
-        mine = [track_result(r, data, config, period) for r in scored if r.data == data.name]
+        mine = []
+        for r in (r for r in scored if r.data == data.name):
+            mine.append(track_result(r, data, config, period))
+            if r.detections.links is not None:           # DR-SPAAM's own tracklets, from the same detections
+                mine.append(track_result(r, data, tracklet_config, period, name=f"{r.method.name} tracklets"))
         runs.append((mine, counts))
     rows = [row for mine, counts in runs for row in tracking_rows(mine, counts)]
     diffs = [d for mine, counts in runs for d in tracking_differences(mine, counts)]

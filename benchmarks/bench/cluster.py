@@ -40,7 +40,7 @@ class ShardOut:
 
 
 def detect_shard(method: Method, precision: str, device: str, seqs: Sequence[BenchSequence], stride: int,
-                 context: int, threads: int, execution: str | None = None) -> ShardOut:
+                 context: int, threads: int, execution: str | None = None, associations: bool = False) -> ShardOut:
     """A Ray task's work: build ``method``'s detector for the DROW scanner (on the driver's ``execution`` path) and
     stream ``seqs`` at ``stride``."""
     import torch
@@ -52,7 +52,7 @@ def detect_shard(method: Method, precision: str, device: str, seqs: Sequence[Ben
     scanner = get_scanner("drow")
     t0 = time.perf_counter()
     try:
-        det = method.build(precision, device, scanner.beam_angles(), scanner.scan_period, execution)
+        det = method.build(precision, device, scanner.beam_angles(), scanner.scan_period, execution, associations)
         dets = run_method(det, seqs, stride, context, lambda n: None)
     except DetectorError as e:
         return ShardOut(None, time.perf_counter() - t0, str(e))
@@ -74,6 +74,8 @@ def merge(outs: Sequence[ShardOut]) -> ShardOut:
     for o in outs:
         out.xy += o.detections.xy
         out.cls += o.detections.cls
+        if o.detections.links is not None:
+            out.links = (out.links or []) + o.detections.links
         out.calls += o.detections.calls
         out.seconds += o.detections.seconds
     return ShardOut(out, wall)
@@ -82,12 +84,12 @@ def merge(outs: Sequence[ShardOut]) -> ShardOut:
 class RayRunner:
     """Submits every shard at once (:meth:`submit`), then collects each (data set, method, stride) (:meth:`get`)."""
 
-    def __init__(self, address: str | None, threads: int, device: str) -> None:
+    def __init__(self, address: str | None, threads: int, device: str, associations: bool = False) -> None:
         try:
             import ray
         except ImportError:
             raise ValueError("--ray needs Ray: pip install 'crowdsim[ray]'") from None
-        self.ray, self.threads = ray, threads
+        self.ray, self.threads, self.associations = ray, threads, associations
         self.started = False
         if not ray.is_initialized():
             kwargs = {"include_dashboard": False, "log_to_driver": False}
@@ -104,7 +106,8 @@ class RayRunner:
     def submit(self, key: tuple, method: Method, precision: str, device: str, seqs: Sequence[BenchSequence],
                stride: int, context: int, execution: str | None = None) -> None:
         self.pending[key] = [self.task.remote(method, precision, device, list(seqs[a:b]), stride, context,
-                                              self.threads, execution) for a, b in shards(seqs)]
+                                              self.threads, execution, self.associations)
+                             for a, b in shards(seqs)]
 
     def get(self, key: tuple) -> ShardOut:
         refs = self.pending.pop(key)

@@ -45,13 +45,16 @@ class Method:
         return t if path == t else f"{t} ({path})"
 
     def build(self, precision: str, device: str, beam_angles: np.ndarray, scan_period: float,
-              execution: str | None = None) -> CheckedDetector:
+              execution: str | None = None, associations: bool = False) -> CheckedDetector:
         """The row's detector; a network row runs in ``precision`` on ``device`` and, when given, on the torch
-        ``execution`` path (``"module:1"``, ...: :mod:`detector.runtime.execution`; default: measured here)."""
+        ``execution`` path (``"module:1"``, ...: :mod:`detector.runtime.execution`; default: measured here).
+        ``associations``: a DR-SPAAM row (torch) also gives its tracklet links (``crowdsim-bench --track``)."""
         onnx = self.spec.target.endswith(".onnx")          # ONNX Runtime: the file's own precision, on the CPU
         extra = {"precision": precision, "device": device} if self.model is not None and not onnx else {}
         if extra and execution is not None:
             extra["execution"] = execution
+        if extra and associations and self.model == "DR-SPAAM":
+            extra["associations"] = True
         return self.spec.build(beam_angles, scan_period, **extra)
 
 
@@ -203,10 +206,15 @@ class Detections:
     cls: list = field(default_factory=list)      # per scored scan (K,)
     calls: int = 0                               # scored detector calls
     seconds: float = 0.0                         # time in those calls (the whole call: cutout, network, grouping)
+    links: list | None = None                    # per scored scan (K,) tracklet links, for detectors that give them
 
-    def add(self, xy, cls):
+    def add(self, xy, cls, links=None):
         self.xy.append(np.asarray(xy, np.float64).reshape(-1, 2))
         self.cls.append(np.asarray(cls, np.float64).reshape(-1))
+        if links is not None:
+            if self.links is None:
+                self.links = []
+            self.links.append(np.asarray(links, np.int64).reshape(-1))
 
     @property
     def fps(self) -> float:
@@ -250,8 +258,8 @@ def run_method(det, seqs: Sequence[BenchSequence], stride: int, context: int,
     per_seq = detect_recordings(det, seqs, stride=stride, context=context, timing=timing, tick=tick)
     out = Detections(calls=timing.calls, seconds=timing.seconds)
     for dets in per_seq:
-        for xy, cls in dets:
-            out.add(xy, cls)
+        for d in dets:
+            out.add(*d)
     return out
 
 

@@ -84,8 +84,13 @@ def can_track(data: Dataset) -> str | None:
     return None
 
 
-def track_result(result: Result, data: Dataset, config: TrackerConfig, scan_period: float) -> TrackRun:
-    """Track ``result``'s detections on every stream of ``data`` at ``result.stride`` and score them."""
+def track_result(result: Result, data: Dataset, config: TrackerConfig, scan_period: float,
+                 name: str | None = None) -> TrackRun:
+    """Track ``result``'s detections on every stream of ``data`` at ``result.stride`` and score them; the row is
+    named ``name`` (default: the method's). ``config.association`` other than ``"hungarian"`` follows the
+    detections' tracklet links (DR-SPAAM's, :mod:`detector.track.tracklets`)."""
+    if config.association != "hungarian" and result.detections.links is None:
+        raise ValueError(f"track_result: {result.method.name} gives no tracklet links")
     dets, gt = result.detections, data.gt
     dt = result.stride * scan_period
     warmup = config.birth_hits - 1
@@ -103,7 +108,8 @@ def track_result(result: Result, data: Dataset, config: TrackerConfig, scan_peri
                     continue
                 f = int(base[k] + a)
                 pose = None if seq.odometry is None else seq.odometry[row]
-                st = tracker.step(dets.xy[f], dets.cls[f], dt, pose)
+                links = None if config.association == "hungarian" else dets.links[f]
+                st = tracker.step(dets.xy[f], dets.cls[f], dt, pose, links)
                 j += 1
                 if j <= warmup:
                     continue
@@ -118,7 +124,7 @@ def track_result(result: Result, data: Dataset, config: TrackerConfig, scan_peri
                 sequences.append(TrackSequence(k, seq.name, int(stream[0][0]) % result.stride, tuple(rows),
                                                tuple(frames), tuple(states)))
     scores = score_sequences([s.frames for s in sequences])
-    return TrackRun(result.data, result.stride, result.method.name, tuple(sequences), tuple(scores))
+    return TrackRun(result.data, result.stride, name or result.method.name, tuple(sequences), tuple(scores))
 
 
 # ----------------------------------------------------------------------------------------------

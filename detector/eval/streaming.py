@@ -22,7 +22,7 @@ from detector.runtime.protocol import is_stateless
 
 __all__ = ["ScanPrediction", "RecordingPredictions", "context_rows", "AnnotatedRecording", "PredictingDetector",
            "stream_plan", "predict_recording", "StreamTiming", "detect_recordings", "scans_fed", "predict_split",
-           "predict_recordings"]
+           "predict_recordings", "associating"]
 
 
 @dataclass(frozen=True)
@@ -136,7 +136,8 @@ def detect_recordings(detector, recs: Sequence[AnnotatedRecording], stride: int 
                       timing: StreamTiming | None = None, tick: Callable[[int], None] | None = None,
                       max_slots: int = 64) -> list[list[tuple[np.ndarray, np.ndarray]]]:
     """Detections ``(xy (K, 2), scores (K,))`` of any :class:`detector.runtime.protocol.PersonDetector` on the annotated
-    scans of each recording, fed as :func:`stream_plan`'s streams.
+    scans of each recording, fed as :func:`stream_plan`'s streams; ``(xy, scores, links)`` for a detector that
+    gives tracklet links (:func:`associating`).
 
     A stateless detector (``stateless = True``, :func:`is_stateless`) is fed only the scored scans. Otherwise one
     stream at a time (``reset``, ``observe``, ``__call__``), or, when the detector has the batched
@@ -146,6 +147,7 @@ def detect_recordings(detector, recs: Sequence[AnnotatedRecording], stride: int 
     """
     timing = StreamTiming() if timing is None else timing
     tick = tick or (lambda n: None)
+    links = associating(detector)
     if is_stateless(detector):
         # its detections depend on the scored scan alone: it is fed those only, in one stream a recording, at
         # any stride or context (crowdsim-eval and crowdsim-bench alike)
@@ -155,7 +157,7 @@ def detect_recordings(detector, recs: Sequence[AnnotatedRecording], stride: int 
     out: list[list] = [[None] * len(rec.annotation_index()) for rec in recs]
     clock = time.perf_counter
     if callable(getattr(detector, "detect_streams", None)) and getattr(detector, "batched", True):
-        _detect_batched(detector, recs, plans, out, timing, tick, max(1, int(max_slots)))
+        _detect_batched(detector, recs, plans, out, timing, tick, max(1, int(max_slots)), links)
     else:
         for i, stream in plans:
             detector.reset()
@@ -168,12 +170,20 @@ def detect_recordings(detector, recs: Sequence[AnnotatedRecording], stride: int 
                     res = detector(scans[row])
                     timing.seconds += clock() - t0
                     timing.calls += 1
-                    out[i][a] = (res[0], res[1])
+                    out[i][a] = (res[0], res[1], links.last_links) if links else (res[0], res[1])
                 tick(1)
     return out
 
 
-def _detect_batched(detector, recs, plans, out, timing: StreamTiming, tick, max_slots: int) -> None:
+def associating(detector):
+    """The detector (inside a :class:`~detector.runtime.protocol.CheckedDetector`, if wrapped) that gives tracklet
+    links (``associations = True``: ``last_links`` after a call, ``last_stream_links`` after ``detect_streams``), or
+    None."""
+    inner = getattr(detector, "det", detector)
+    return inner if getattr(inner, "associations", False) is True else None
+
+
+def _detect_batched(detector, recs, plans, out, timing: StreamTiming, tick, max_slots: int, links=None) -> None:
     """Lockstep streams: each slot runs one stream; a finished stream's slot takes the next one (``new``)."""
     detector.reset()
     queue = list(reversed(plans))
@@ -194,10 +204,11 @@ def _detect_batched(detector, recs, plans, out, timing: StreamTiming, tick, max_
             timing.seconds += time.perf_counter() - t0
             timing.calls += int((ann >= 0).sum())
         fresh.clear()
-        for s, a, r in zip(slots.tolist(), ann.tolist(), res):
+        row_links = links.last_stream_links if links else None
+        for b, (s, a, r) in enumerate(zip(slots.tolist(), ann.tolist(), res)):
             i, stream, pos = active[s]
             if a >= 0:
-                out[i][a] = (r[0], r[1])
+                out[i][a] = (r[0], r[1], row_links[b]) if links else (r[0], r[1])
             if pos + 1 < len(stream):
                 active[s] = (i, stream, pos + 1)
             elif queue:

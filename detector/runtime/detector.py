@@ -161,6 +161,11 @@ class Detector:
         precision: ``"float32"`` or ``"bfloat16"`` (autocast for the network).
         postprocess: a :class:`~detector.nets.postprocess.PostprocessConfig` (default: distance NMS 0.5 m).
         panoramic_scan: DR-SPAAM: the scan closes a full circle (attention wraps around).
+        associations: DR-SPAAM on torch only: after every detection (``__call__``, ``detect_streams``), link each
+            detection to the previous scan's of its stream through the attention (:mod:`detector.track.tracklets`,
+            the paper's tracklets): :attr:`last_links` ``(K,)`` int64 after ``__call__``, :attr:`last_stream_links`
+            (one array per scored row, None for an observed one) after ``detect_streams``; -1: no link. A scan that
+            was only observed gives the next one no links.
         execution: the network's execution path (torch only): ``"auto"`` (default) measures once per process
             which of the fast and the module path is faster here, and whether passes of several streams pay
             (:mod:`detector.runtime.execution`); ``"fast"``, ``"module"``, ``"fast:B"`` or ``"module:B"`` force
@@ -174,7 +179,7 @@ class Detector:
                  beam_angles: np.ndarray | None = None, fov: float | None = None, fov_deg: float | None = None,
                  num_beams: int | None = None, precision: str = "float32",
                  postprocess: PostprocessConfig | None = None, panoramic_scan: bool = False,
-                 backend: str | None = None, execution: str = "auto") -> None:
+                 backend: str | None = None, execution: str = "auto", associations: bool = False) -> None:
         self.backend = _parse_backend(backend, ckpt_path)
         onnx_net = None
         if self.backend == "onnxruntime":
@@ -199,8 +204,29 @@ class Detector:
         self._execution = asked
         if asked is not None and self.backend == "torch":
             self._apply_execution()
+        self._configure_associations(associations)
 
     # --- set-up helpers -------------------------------------------------------------------
+    def _configure_associations(self, associations) -> None:
+        """``associations``: DR-SPAAM's tracklet links (:mod:`detector.track.tracklets`) after every detection."""
+        if not isinstance(associations, bool):
+            raise ValueError(f"Detector: field associations = {associations!r} must be True or False")
+        if associations and (self.model_name != "DR-SPAAM" or self.backend != "torch"):
+            raise ValueError(f"Detector: field associations = True needs DR-SPAAM on the torch backend (its attention "
+                             f"weights), got {self.model_name} on {self.backend}")
+        self.associations = associations
+        self.last_links: np.ndarray | None = None
+        self.last_stream_links: list | None = None
+        self._last_band: np.ndarray | None = None
+        self._assoc_prev: tuple | None = None
+        self._slot_assoc: dict[int, tuple | None] = {}
+
+    def _links(self, band, dets: tuple, prev: tuple | None) -> np.ndarray:
+        from detector.track.tracklets import associate
+
+        return associate(band, dets[2], None if prev is None else prev[0], dets[0],
+                         None if prev is None else prev[1])
+
     def _parse_execution(self, execution) -> ExecutionChoice | None:
         """The forced execution (``execution``, else ``CROWDSIM_EXECUTION``), or None: measure on first use
         (:attr:`execution`). ONNX Runtime: its own, fixed."""
@@ -394,7 +420,9 @@ class Detector:
         x = torch.from_numpy(cutouts).to(self.device)
         with torch.inference_mode(), self._autocast():
             if self.model_name == "DR-SPAAM":
-                logits, reg, _ = self.net(x, inference=True)
+                logits, reg, band = self.net(x, inference=True)
+                if self.associations:          # (B, N', w) attention weights; None on a stream's first scan
+                    self._last_band = None if band is None else band.float().cpu().numpy()
             else:
                 logits, reg = self.net(x)
         cls = torch.sigmoid(logits[:, :, 0].float())
@@ -437,6 +465,7 @@ class Detector:
         s = self.check_scan(scan)
         if self.model_name == "DR-SPAAM":
             self.run_network(self.make_cutout(s))
+            self._assoc_prev = None            # not post-processed: the next scan's detections get no links
         elif self.num_scans > 1:
             self._push(s)
 
@@ -449,10 +478,18 @@ class Detector:
         Returns:
             ``dets_xy (K, 2)`` detection centres (x forward, y left, metres), ``dets_cls (K,)`` scores,
             ``instance_mask (N',)`` the detection each point voted for (see :mod:`detector.nets.postprocess`).
+
+        With ``associations=True`` (DR-SPAAM), :attr:`last_links` then holds each detection's link to the
+        previous scan's detections (:func:`detector.track.tracklets.associate`; -1: none).
         """
         s = self.check_scan(scan)
         cls, reg = self.run_network(self.make_cutout(s))
-        return self.postprocess_predictions(s, cls, reg)
+        dets = self.postprocess_predictions(s, cls, reg)
+        if self.associations:
+            band = None if self._last_band is None else self._last_band[0]
+            self.last_links = self._links(band, dets, self._assoc_prev)
+            self._assoc_prev = (dets[2], dets[0])
+        return dets
 
     # --- the execution path (detector.runtime.execution) ----------------------------------------
     @property
@@ -538,11 +575,19 @@ class Detector:
         for s in batch.slots[batch.new].tolist():
             self._forget_slot(s)
         slot_ids = batch.slots.tolist()
+        bands: list = [None] * len(scans)
         if self.model_name == "DR-SPAAM":
-            preds = self._spaam_streams(scans, slot_ids)
+            preds = self._spaam_streams(scans, slot_ids, bands)
         else:
             preds = self._drow_streams(scans, slot_ids, batch.scored.tolist())
-        return [self.postprocess_predictions(s, *p) if sc else None for s, p, sc in zip(scans, preds, batch.scored)]
+        out = [self.postprocess_predictions(s, *p) if sc else None for s, p, sc in zip(scans, preds, batch.scored)]
+        if self.associations:                  # each scored row's links to its stream's previous detections
+            self.last_stream_links = []
+            for slot, dets, band in zip(slot_ids, out, bands):
+                prev = self._slot_assoc.get(slot)
+                self.last_stream_links.append(None if dets is None else self._links(band, dets, prev))
+                self._slot_assoc[slot] = None if dets is None else (dets[2], dets[0])
+        return out
 
     def _check_row(self, batch, b: int) -> np.ndarray:
         """Row ``b``'s scan as :meth:`check_scan` returns it; a bad one names the row and its slot."""
@@ -555,6 +600,7 @@ class Detector:
     def _forget_slot(self, slot: int) -> None:
         self._slot_buffers.pop(slot, None)
         self._slot_templates.pop(slot, None)
+        self._slot_assoc.pop(slot, None)
 
     def _drow_streams(self, scans: list[np.ndarray], slots: list[int], scored: list[bool]) -> list:
         """DROW3 / DROW: each row's scan joins its slot's buffer (T > 1); only the scored rows run the network,
@@ -584,7 +630,7 @@ class Detector:
             out.extend(zip(cls, reg))
         return out
 
-    def _spaam_streams(self, scans: list[np.ndarray], slots: list[int]) -> list:
+    def _spaam_streams(self, scans: list[np.ndarray], slots: list[int], bands: list | None = None) -> list:
         """DR-SPAAM: every row runs the network, scored or not, since its template must advance.
 
         The gate takes one memory for a whole pass (or none: then each row's features become its template), so rows
@@ -600,9 +646,11 @@ class Detector:
         for rows in passes:
             preds, templates = self._spaam_pass([cuts[b] for b in rows],
                                                 [self._slot_templates.get(slots[b]) for b in rows])
-            for b, pred, template in zip(rows, preds, templates):
+            for i, (b, pred, template) in enumerate(zip(rows, preds, templates)):
                 out[b] = pred
                 self._slot_templates[slots[b]] = template
+                if bands is not None and self.associations and self._last_band is not None:
+                    bands[b] = self._last_band[i]
         return out
 
     def _spaam_pass(self, cuts: list[np.ndarray], templates: list) -> tuple[list, list]:
@@ -643,6 +691,9 @@ class Detector:
         self._buffer.clear()
         self._slot_buffers.clear()
         self._slot_templates.clear()
+        self._slot_assoc.clear()
+        self._assoc_prev = None
+        self._last_band = None
         if hasattr(self.net, "reset"):
             self.net.reset()
 

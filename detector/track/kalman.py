@@ -31,7 +31,10 @@ from typing import Iterable, Iterator, Optional, Sequence
 
 import numpy as np
 
-__all__ = ["TrackerConfig", "TrackState", "Tracker", "track_stream", "EMPTY", "replace"]
+#: how detections join tracks (:class:`TrackerConfig`'s ``association``)
+ASSOCIATIONS = ("hungarian", "tracklets", "tracklets+hungarian")
+
+__all__ = ["ASSOCIATIONS", "TrackerConfig", "TrackState", "Tracker", "track_stream", "EMPTY", "replace"]
 
 
 @dataclass(frozen=True)
@@ -49,6 +52,10 @@ class TrackerConfig:
             shipped models lie about 0.1 m from the person's centre.
         init_speed_std: the prior standard deviation of a new track's velocity per axis (m/s; DROW's
             pedestrians walk at up to about 1.5 m/s).
+        association: ``"hungarian"`` (the baseline), ``"tracklets"`` (DR-SPAAM's own: a detection continues
+            the track of the previous scan's detection it is linked to, :mod:`detector.track.tracklets`; an
+            unlinked one starts a new track; the filters only estimate the velocities), or
+            ``"tracklets+hungarian"`` (the links first, then the Hungarian step for the rest).
     """
 
     min_score: float = 0.5
@@ -58,8 +65,12 @@ class TrackerConfig:
     accel_std: float = 2.0
     meas_std: float = 0.1
     init_speed_std: float = 1.0
+    association: str = "hungarian"
 
     def __post_init__(self) -> None:
+        if self.association not in ASSOCIATIONS:
+            raise ValueError(f"TrackerConfig: association = {self.association!r} must be one of "
+                             f"{', '.join(ASSOCIATIONS)}")
         for f in ("min_score", "gate_chi2", "accel_std", "meas_std", "init_speed_std"):
             v = getattr(self, f)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
@@ -149,23 +160,43 @@ class Tracker:
         self._tracks: list[_Track] = []
         self._next_id = 0
         self._started = False
+        self._track_of_det: dict[int, _Track] = {}     # the previous scan's detection (its row) -> its track
 
-    def step(self, xy, scores, dt: float, pose: Optional[Sequence[float]] = None) -> TrackState:
+    def step(self, xy, scores, dt: float, pose: Optional[Sequence[float]] = None, links=None) -> TrackState:
+        """One scan; ``links`` ``(K,)`` (the ``tracklets`` associations): each detection's row in the previous
+        scan's detections (-1: none), as :func:`detector.track.tracklets.associate` gives them."""
         cfg = self.config
+        if cfg.association != "hungarian" and links is None:
+            raise ValueError(f"Tracker.step: association = {cfg.association!r} needs the detections' links")
         xy = np.asarray(xy, np.float64).reshape(-1, 2)
         scores = np.asarray(scores, np.float64).reshape(-1)
         if xy.shape[0] != scores.shape[0]:
             raise ValueError(f"Tracker.step: {xy.shape[0]} positions but {scores.shape[0]} scores")
         if self._started and not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"Tracker.step: dt = {dt!r} must be a positive time (s)")
-        R, t = (np.eye(2), np.zeros(2)) if pose is None else (_rot(float(pose[2])), np.asarray(pose[:2], float))
+        R, origin = (np.eye(2), np.zeros(2)) if pose is None else (_rot(float(pose[2])), np.asarray(pose[:2], float))
         keep = np.flatnonzero(scores >= cfg.min_score)
-        z = xy[keep] @ R.T + t                                             # odometry frame
+        z = xy[keep] @ R.T + origin                                        # odometry frame
         if self._started:
             for tr in self._tracks:
                 tr.predict(float(dt), cfg)
         self._started = True
-        assigned = self._assign(z)
+        assigned = []
+        if cfg.association != "hungarian":
+            links = np.asarray(links, np.int64).reshape(-1)
+            if links.shape[0] != xy.shape[0]:
+                raise ValueError(f"Tracker.step: {links.shape[0]} links for {xy.shape[0]} detections")
+            index = {id(tr): t for t, tr in enumerate(self._tracks)}
+            for di, k in enumerate(keep):
+                tr = self._track_of_det.get(int(links[k]))
+                if tr is not None and id(tr) in index:
+                    assigned.append((index.pop(id(tr)), di))
+        if cfg.association != "tracklets":
+            used_t, used_d = {t for t, _ in assigned}, {d for _, d in assigned}
+            rest_t = [t for t in range(len(self._tracks)) if t not in used_t]
+            rest_d = np.array([d for d in range(len(keep)) if d not in used_d], np.int64)
+            for t, d in self._assign(z[rest_d], [self._tracks[t] for t in rest_t]):
+                assigned.append((rest_t[t], int(rest_d[d])))
         hit_track, hit_det = [], []
         taken = np.zeros(len(keep), bool)
         for ti, di in assigned:
@@ -186,6 +217,7 @@ class Tracker:
             self._tracks.append(tr)
             hit_track.append(tr)
             hit_det.append(int(di))
+        self._track_of_det = {int(keep[di]): tr for tr, di in zip(hit_track, hit_det)}
         out = [(tr, di) for tr, di in zip(hit_track, hit_det) if tr.hits >= cfg.birth_hits]
         if not out:
             return EMPTY
@@ -193,15 +225,16 @@ class Tracker:
         pos = np.array([tr.kf.x[:2] for tr, _ in out])
         vel = np.array([tr.kf.x[2:] for tr, _ in out])
         det = keep[np.array([di for _, di in out], np.int64)]
-        return TrackState(np.array([tr.id for tr, _ in out], np.int64), (pos - t) @ R, vel @ R,
+        return TrackState(np.array([tr.id for tr, _ in out], np.int64), (pos - origin) @ R, vel @ R,
                           scores[det], det)
 
-    def _assign(self, z: np.ndarray) -> list[tuple[int, int]]:
+    def _assign(self, z: np.ndarray, tracks: list) -> list[tuple[int, int]]:
+        """Hungarian assignment of ``tracks`` to detections ``z``: ``(track, detection)`` positions in them."""
         from scipy.optimize import linear_sum_assignment
 
-        if not self._tracks or z.shape[0] == 0:
+        if not tracks or z.shape[0] == 0:
             return []
-        cost = np.stack([tr.mahalanobis2(z) for tr in self._tracks])      # (tracks, detections)
+        cost = np.stack([tr.mahalanobis2(z) for tr in tracks])            # (tracks, detections)
         # pairs beyond the gate priced out of the assignment (never chosen over an admissible pair), then dropped
         rows, cols = linear_sum_assignment(np.where(cost <= self.config.gate_chi2, cost, 1e12))
         return [(int(r), int(c)) for r, c in zip(rows, cols) if cost[r, c] <= self.config.gate_chi2]
@@ -209,12 +242,14 @@ class Tracker:
 
 def track_stream(frames: Iterable[tuple], dt: float, config: TrackerConfig | None = None,
                  poses: Optional[Iterable[Sequence[float]]] = None) -> Iterator[TrackState]:
-    """A new :class:`Tracker` run over one stream: ``frames`` yields ``(xy, scores)`` per scan, ``dt`` the time
-    between two of its scans, ``poses`` (optional) each scan's odometry pose; yields each scan's tracks."""
+    """A new :class:`Tracker` run over one stream: ``frames`` yields ``(xy, scores)`` (or ``(xy, scores, links)``)
+    per scan, ``dt`` the time between two of its scans, ``poses`` (optional) each scan's odometry pose; yields
+    each scan's tracks."""
     tracker = Tracker(config)
     poses = iter(poses) if poses is not None else None
-    for xy, scores in frames:
-        yield tracker.step(xy, scores, dt, None if poses is None else next(poses))
+    for frame in frames:
+        yield tracker.step(frame[0], frame[1], dt, None if poses is None else next(poses),
+                           frame[2] if len(frame) > 2 else None)
 
 
 def replace(config: TrackerConfig, **changes) -> TrackerConfig:
