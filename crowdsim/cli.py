@@ -4,6 +4,13 @@ Example::
 
     crowdsim-sim --scenario hall --seconds 30 --rerun run.rrd --png scene.png
     crowdsim-sim --scenario hall --seconds 30 --mcap run.mcap      # a ROS 2 bag (crowdsim.io.ros2)
+    crowdsim-sim --scenario hall --seconds 30 --track --mcap run.mcap --rerun run.rrd   # DR-SPAAM + tracker
+
+``--track [DETECTOR]`` runs a detector (default DR-SPAAM; any name ``crowdsim-bench --detector`` takes) on every
+scan and the tracking-by-detection baseline (:mod:`detector.track.kalman`, with the robot's odometry) on its
+detections; the tracks go into the bag (``/tracks/markers``: ids and velocity arrows) and the rerun recording
+(``tracks/<detector>``), and their HOTA, AssA, IDF1, ID switches and velocity error against the run's exact
+identities are printed (persons hit by fewer than 3 beams don't-care, as in crowdsim-bench).
 
 Bad input (unknown scenario or scanner, unreadable file, bad numbers, a run too long to hold) prints one line
 naming the problem and exits with status 2, without a traceback, before the world is built or anything is
@@ -46,6 +53,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--png", type=Path, default=None, metavar="SCENE.png", help="save a top-down image of the last scan")
     p.add_argument("--mcap", type=Path, default=None, metavar="RUN.mcap",
                    help="write a ROS 2 bag (LaserScan, odometry, TF, ground truth; see crowdsim.io.ros2) here")
+    p.add_argument("--track", nargs="?", const="DR-SPAAM", default=None, metavar="DETECTOR",
+                   help="run DETECTOR (default DR-SPAAM; legs, DROW3, DROW, a plug-in or package.module:factory) and "
+                        "the Kalman tracker on every scan; tracks into --mcap / --rerun, scores printed")
     p.add_argument("--force", action="store_true", help="replace earlier outputs of crowdsim-sim")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return p
@@ -132,6 +142,56 @@ def _world(args: argparse.Namespace, scanner):
     return World(scenario, scanner=scanner, seed=args.seed)
 
 
+class _Tracking:
+    """``--track``: the detector, the tracker and the frames scored against the run's exact identities."""
+
+    MIN_BEAMS = 3              # persons hit by fewer beams are don't-care, as crowdsim-bench's --min-beams default
+
+    def __init__(self, target: str, scanner) -> None:
+        from crowdsim.testing import load_detector
+        from detector.cli import UsageError
+        from detector.runtime.protocol import DetectorError
+        from detector.track.kalman import Tracker
+
+        try:
+            self.det = load_detector(target, scanner=scanner, name=target)
+        except (DetectorError, ValueError) as e:
+            raise UsageError(f"--track = {target!r}: {e}") from None
+        self.name, self.dt = target, float(scanner.scan_period)
+        self.entity = "".join(ch if ch.isalnum() or ch in "_-." else "_" for ch in target) or "tracks"
+        self.tracker = Tracker()
+        self.frames: list = []
+
+    def step(self, scan, gt):
+        from detector.data.labels import AgentClass
+        from detector.track.scoring import TrackFrame
+
+        xy, scores = self.det(scan.ranges)
+        tracks = self.tracker.step(xy, scores, self.dt, gt.odom_pose)
+        person = gt.classes == int(AgentClass.PERSON)
+        self.frames.append(TrackFrame.of(gt.ids[person], gt.centers[person], gt.velocities[person],
+                                         gt.beam_hits[person] < self.MIN_BEAMS, tracks.ids, tracks.xy,
+                                         tracks.velocity))
+        return tracks
+
+    @staticmethod
+    def to_world(tracks, gt) -> tuple[np.ndarray, np.ndarray]:
+        """Laser-frame tracks in the world frame (the true scanner pose: what the recording draws)."""
+        x, y, th = gt.scanner_pose
+        R = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+        return tracks.xy @ R.T + [x, y], tracks.velocity @ R.T
+
+    def report(self) -> str:
+        from detector.track.scoring import combine, score_sequence, summary
+
+        s = summary(combine([score_sequence(self.frames)]))
+        return (f"tracks of {self.name} (Kalman + Hungarian, defaults of detector.track.kalman), against the exact "
+                f"identities (persons hit by fewer than {self.MIN_BEAMS} beams don't-care): HOTA {s['HOTA']:.1f}, "
+                f"DetA {s['DetA']:.1f}, AssA {s['AssA']:.1f}, IDF1 {s['IDF1']:.1f}, {int(s['IDSW'])} ID switches, "
+                f"velocity error RMSE {s['vel_rmse']:.2f} m/s (median {s['vel_median']:.2f}, "
+                f"{int(s['vel_pairs'])} matches)")
+
+
 def _summary_table(rows: list[tuple[str, np.ndarray]]) -> str:
     """A small aligned table: quantity, mean, min, max over scans."""
     head = ("per scan", "mean", "min", "max")
@@ -162,6 +222,7 @@ def _run(argv: Sequence[str] | None) -> int:
     steps = _num_scans(args, scanner)
     world = _world(args, scanner)
     scenario = world.scenario
+    tracking = None if args.track is None else _Tracking(args.track, scanner)
     with Outputs() as made:
         for option, dest, _, _ in OUTPUTS:
             if getattr(args, dest) is not None:
@@ -178,7 +239,7 @@ def _run(argv: Sequence[str] | None) -> int:
             from crowdsim.io.ros2 import McapBagFile
 
             bag = McapBagFile(made.add(args.mcap), world, {"scenario": str(args.scenario), "seed": str(args.seed),
-                                                           "command": PROG})
+                                                           "command": PROG}, tracks=tracking is not None)
         print(f"{PROG}: {getattr(scenario, 'name', args.scenario)} (seed {args.seed}, {len(scenario.pedestrians)} "
               f"pedestrians), scanner {scanner.name}, {steps} scans ({steps * scanner.scan_period:.2f} s)", flush=True)
         in_view = np.zeros(steps, dtype=np.int64)
@@ -201,10 +262,13 @@ def _run(argv: Sequence[str] | None) -> int:
                 hit[k] = np.count_nonzero(gt.beam_hits > 0)
                 beams_on[k] = np.count_nonzero((gt.beam_object != NO_OBJECT) & (gt.beam_return == 0))
                 collisions += bool(world.robot_collided)
+                tracks = None if tracking is None else tracking.step(scan, gt)
                 if recorder is not None:
                     recorder.log_world(world, scan, gt)
+                    if tracks is not None:
+                        recorder.log_tracks(tracking.entity, tracks.ids, *tracking.to_world(tracks, gt))
                 if bag is not None:
-                    bag.write_world(world, scan, gt)
+                    bag.write_world(world, scan, gt, tracks)
             if bag is not None:
                 bag.close()        # complete: moved into place
         except KeyboardInterrupt:
@@ -237,6 +301,8 @@ def _run(argv: Sequence[str] | None) -> int:
         ("beams on people", beams_on),
     ]))
     print(f"robot collisions: {collisions} scan(s) with contact")
+    if tracking is not None:
+        print(tracking.report())
     if recorder is not None:
         print(f"rerun recording: {args.rerun}")
     if bag is not None:

@@ -23,6 +23,8 @@ entity                 archetype             content
                                              (``class_ids`` = :class:`~detector.data.labels.Part`)
 ``world/people``       Points2D (labels)     ground-truth centres, label ``"<id> <class>"``, class colours
 ``detections/<name>``  Points2D (labels)     one method's detections, label = score (:meth:`log_detections`)
+``tracks/<name>``      Points2D (labels)     one tracker's tracks, label = the track id, a colour per id
+``tracks/<name>/velocity`` Arrows2D          each track's velocity (the way it goes in 1 s) (:meth:`log_tracks`)
 ``metrics/*``          Scalars               beams on agents, agents hit, agents in view per scan
 ====================== ===================== =============================================================
 """
@@ -177,6 +179,25 @@ class SimRecorder:
         colors = np.stack([255 * s, 40 * np.ones_like(s), 255 * (1 - s)], axis=1).astype(np.uint8)
         self.rec.log(f"detections/{name}", rr.Points2D(xy, radii=0.1, colors=colors,
                                                        labels=[f"{v:.2f}" for v in scores]))
+
+
+    def log_tracks(self, name: str, ids: np.ndarray, xy_world: np.ndarray, velocity_world: np.ndarray) -> None:
+        """Log one tracker's tracks at the current frame under ``tracks/<name>``: ``ids`` (T,), world-frame
+        positions ``xy_world`` (T, 2) and velocities ``velocity_world`` (T, 2) m/s, drawn as arrows."""
+        self._check_open()
+        if not name or not set(name) <= _SAFE:
+            raise ValueError(f"log_tracks: name {name!r} must be non-empty and use only letters, digits, '_-.'")
+        ids = np.asarray(ids, np.int64).reshape(-1)
+        xy = np.asarray(xy_world, np.float64).reshape(-1, 2)
+        v = np.asarray(velocity_world, np.float64).reshape(-1, 2)
+        if not (len(ids) == len(xy) == len(v)):
+            raise ValueError(f"log_tracks({name!r}): {len(ids)} ids, {len(xy)} positions, {len(v)} velocities")
+        # a fixed colour per identity (golden-angle hues): a switch shows as a change of colour
+        hue = (ids * 0.618033988749895) % 1.0
+        colors = (255 * np.stack([0.5 + 0.5 * np.cos(2 * np.pi * (hue + o)) for o in (0.0, 1 / 3, 2 / 3)],
+                                 axis=1)).astype(np.uint8)
+        self.rec.log(f"tracks/{name}", rr.Points2D(xy, radii=0.14, colors=colors, labels=[str(i) for i in ids]))
+        self.rec.log(f"tracks/{name}/velocity", rr.Arrows2D(origins=xy, vectors=v, colors=colors))
 
 
 __all__ = ["SimRecorder", "CLASS_COLORS", "PART_COLORS"]

@@ -33,6 +33,9 @@ Topics (stamps and log times are simulation time, seconds since the episode star
   run: for trackers), coloured by class.
 - ``/walls`` (``visualization_msgs/msg/MarkerArray``, frame ``map``, transient-local): the map, once: walls as
   one line list at the scan plane's height, pillars as cylinders.
+- ``/tracks/markers`` (``visualization_msgs/msg/MarkerArray``, frame ``laser``; only in bags written with
+  tracks, ``crowdsim-sim --track``): every scan, a DELETEALL and then each track as an arrow from its position
+  along its velocity (where it is in 1 s; ns ``tracks``, id = the track's) and its id as text (ns ``track_ids``).
 
 Frames follow REP 105: ``map`` is the world frame, ``odom`` starts at the robot's true start pose (so it is
 ``map`` while odometry is exact), ``base_link`` is the robot base on the floor, ``laser`` the scanner
@@ -102,7 +105,10 @@ AGENT_DISPLAY = {AgentClass.PERSON: (0.45, 1.75), AgentClass.WALKER: (0.75, 1.65
 _DISPLAY_SIZE = np.array([AGENT_DISPLAY[AgentClass(k)] for k in range(len(AgentClass))])          # by class
 _DISPLAY_RGBA = np.concatenate([class_colors(np.arange(len(AgentClass))) / 255.0,
                                 np.full((len(AgentClass), 1), 0.6)], axis=1)                    # by class
-MARKER_CYLINDER, MARKER_LINE_LIST, MARKER_SPHERE_LIST = 3, 5, 7
+MARKER_ARROW, MARKER_CYLINDER, MARKER_LINE_LIST, MARKER_SPHERE_LIST, MARKER_TEXT = 0, 3, 5, 7, 9
+MARKER_ADD, MARKER_DELETEALL = 0, 3
+#: ``/tracks/markers``, written by a writer made with ``tracks=True`` (``crowdsim-sim --track``)
+TRACKS_TOPIC = "/tracks/markers"
 _TYPESTORE = "ros2_humble"
 
 
@@ -268,8 +274,9 @@ class _Cdr:
 
 
 def _marker(c: _Cdr, stamp_ns: int, frame: str, ns: str, mid: int, mtype: int, pose: Any, scale: Any,
-            color: Any, points: np.ndarray | None = None) -> dict[str, int]:
-    """Encode one ``visualization_msgs/Marker`` (Humble layout; action ADD, lifetime 0 = forever) into ``c``.
+            color: Any, points: np.ndarray | None = None, text: str = "", action: int = MARKER_ADD) -> dict[str, int]:
+    """Encode one ``visualization_msgs/Marker`` (Humble layout; action ADD unless ``action``, lifetime 0 = forever)
+    into ``c``.
 
     Returns the offsets in ``c.buf`` of its stamp (``stamp``), ``pose``, ``scale`` and first point
     (``points``; only when there are points).
@@ -279,7 +286,7 @@ def _marker(c: _Cdr, stamp_ns: int, frame: str, ns: str, mid: int, mtype: int, p
     c.string(ns)
     c.i32(mid)
     c.i32(mtype)
-    c.i32(0)                                    # action ADD
+    c.i32(action)                               # ADD (0), DELETEALL (3)
     off["pose"] = c.at(8)
     c.f64s(pose)                                # Pose: position (3), orientation (4)
     off["scale"] = c.at(8)
@@ -297,7 +304,7 @@ def _marker(c: _Cdr, stamp_ns: int, frame: str, ns: str, mid: int, mtype: int, p
     c.string("")
     c.u32(0)
     c.u32(0)                                    # uv_coordinates
-    c.string("")                                # text
+    c.string(text)                              # text
     c.string("")                                # mesh_resource
     c.string("")                                # mesh_file: filename, data
     c.u32(0)
@@ -322,6 +329,22 @@ def _ground_truth_markers(c: _Cdr, stamp_ns: int, ids: np.ndarray, cylinders: np
                     colors[i])
         off[f"stamp{i + 1}"], off[f"pose{i + 1}"] = o["stamp"], o["pose"]
     return off
+
+
+def _track_markers(c: _Cdr, stamp_ns: int, ids: np.ndarray, xy: np.ndarray, velocity: np.ndarray) -> None:
+    """``/tracks/markers`` (a MarkerArray, frame ``laser``): DELETEALL (the last scan's tracks go), then per track
+    an arrow from its position along its velocity (the point it reaches in 1 s; ns ``tracks``, id = the track's)
+    and its id as text above it (ns ``track_ids``)."""
+    c.u32(1 + 2 * len(ids))
+    _marker(c, stamp_ns, LASER_FRAME, "tracks", 0, MARKER_ARROW, _planar((0.0, 0.0, 0.0)), (0.0, 0.0, 0.0),
+            (0.0, 0.0, 0.0, 0.0), action=MARKER_DELETEALL)
+    for i, (x, y) in enumerate(np.asarray(xy, np.float64).reshape(-1, 2).tolist()):
+        vx, vy = (float(v) for v in velocity[i])
+        pts = np.array([[x, y, 0.0], [x + vx, y + vy, 0.0]])
+        _marker(c, stamp_ns, LASER_FRAME, "tracks", int(ids[i]), MARKER_ARROW, _planar((0.0, 0.0, 0.0)),
+                (0.05, 0.12, 0.12), (1.0, 0.55, 0.0, 1.0), points=pts)
+        _marker(c, stamp_ns, LASER_FRAME, "track_ids", int(ids[i]), MARKER_TEXT, _planar((x, y, 0.0), 0.3),
+                (0.0, 0.0, 0.25), (1.0, 1.0, 1.0, 1.0), text=str(int(ids[i])))
 
 
 def _laser_scan(c: _Cdr, stamp_ns: int, spec: ScannerSpec, angles: np.ndarray, ranges32: np.ndarray
@@ -466,6 +489,8 @@ class McapBagWriter:
         pillars: (K, 3) float64 pillars ``(x, y, r)`` in the world frame (``Map.circles``), or None.
         metadata: str -> str pairs stored in the MCAP metadata record ``crowdsim`` (with the scanner spec).
         compression: chunk compression, ``"zstd"`` (default), ``"lz4"`` or ``"none"``.
+        tracks: also a ``/tracks/markers`` topic (``visualization_msgs/msg/MarkerArray``, frame ``laser``): the
+            tracks given to :meth:`write` (``crowdsim-sim --track``), ids as text and velocities as arrows.
 
     The bytes depend only on the arguments and the messages written (no wall-clock times): the same
     simulation gives the same file.
@@ -473,7 +498,7 @@ class McapBagWriter:
 
     def __init__(self, stream: BinaryIO, scanner: ScannerSpec, *, scanner_offset: Any = (0.0, 0.0, 0.0),
                  walls: np.ndarray | None = None, pillars: np.ndarray | None = None,
-                 metadata: Mapping[str, str] | None = None, compression: str = "zstd") -> None:
+                 metadata: Mapping[str, str] | None = None, compression: str = "zstd", tracks: bool = False) -> None:
         from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
         import crowdsim
@@ -494,7 +519,9 @@ class McapBagWriter:
         self._w.start(profile="ros2", library=f"crowdsim {crowdsim.__version__}; {LIBRARY_IDENTIFIER}")
         schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
-        for topic, msgtype in TOPICS.items():
+        self.tracks = bool(tracks)
+        topics = {**TOPICS, **({TRACKS_TOPIC: "visualization_msgs/msg/MarkerArray"} if self.tracks else {})}
+        for topic, msgtype in topics.items():
             if msgtype not in schemas:
                 schemas[msgtype] = self._w.register_schema(msgtype, "ros2msg", msgdef(msgtype).encode())
             self._channels[topic] = self._w.register_channel(
@@ -546,7 +573,7 @@ class McapBagWriter:
                             sequence=self._count)
 
     # --- per scan ----------------------------------------------------------------------------------
-    def write(self, scan: Scan, gt: GroundTruth, base_twist: Any = (0.0, 0.0, 0.0)) -> None:
+    def write(self, scan: Scan, gt: GroundTruth, base_twist: Any = (0.0, 0.0, 0.0), tracks: Any = None) -> None:
         """Log one scan and its ground truth at the scan's reference time (buffered: see :meth:`flush`).
 
         Args:
@@ -554,9 +581,13 @@ class McapBagWriter:
             gt: its ground truth (laser frame at the reference time; ``scanner_pose`` the true laser pose,
                 ``odom_pose`` the odometry's estimate of it).
             base_twist: (vx, vy, omega) of the base in its own frame (m/s, m/s, rad/s), for ``/odom``.
+            tracks: with ``tracks=True``: the scan's tracks, anything with ``ids`` (T,), ``xy`` (T, 2) and
+                ``velocity`` (T, 2) in the laser frame (a :class:`detector.track.kalman.TrackState`); None: none.
         """
         if self._finished:
             raise RuntimeError("McapBagWriter: write after finish")
+        if tracks is not None and not self.tracks:
+            raise ValueError("McapBagWriter.write: tracks given, but the writer was made without tracks=True")
         if not isinstance(scan, Scan) or not isinstance(gt, GroundTruth):
             raise TypeError(f"McapBagWriter.write: expected a Scan and a GroundTruth, got {type(scan).__name__} "
                             f"and {type(gt).__name__}")
@@ -579,7 +610,9 @@ class McapBagWriter:
         self._last = (t_ns, t_ns + (t_ns - first_ns), map_odom, base, (vx, vy, wz))
         self._pending.append((t_ns, first_ns, ranges_to_ros(scan.ranges, spec, scan.beam_return),
                               _planar(map_odom), _planar(base), (vx, vy, 0.0, 0.0, 0.0, wz),
-                              gt.centers, gt.headings, gt.legs, gt.leg_radii, key, gt.ids, gt.classes))
+                              gt.centers, gt.headings, gt.legs, gt.leg_radii, key, gt.ids, gt.classes,
+                              None if tracks is None else (np.asarray(tracks.ids), np.asarray(tracks.xy),
+                                                           np.asarray(tracks.velocity))))
         if len(self._pending) >= BATCH_SCANS:
             self.flush()
 
@@ -594,12 +627,12 @@ class McapBagWriter:
         return _encoded(_transforms, [(stamp_ns, MAP_FRAME, ODOM_FRAME, _planar(map_odom)),
                                       (stamp_ns, ODOM_FRAME, BASE_FRAME, _planar(moved))])
 
-    def write_world(self, world: Any, scan: Scan, gt: GroundTruth) -> None:
+    def write_world(self, world: Any, scan: Scan, gt: GroundTruth, tracks: Any = None) -> None:
         """:meth:`write` with the base's twist read from ``world.robot``."""
         r = world.robot
         vx, vy, w = r.twist.tolist()
         c, s = math.cos(r.pose[2]), math.sin(r.pose[2])
-        self.write(scan, gt, (c * vx + s * vy, -s * vx + c * vy, w))
+        self.write(scan, gt, (c * vx + s * vy, -s * vx + c * vy, w), tracks)
 
     def _ground_truth_layouts(self, ids: np.ndarray, classes: np.ndarray) -> tuple:
         """The PoseArray layouts (by class) and the MarkerArray layout of one set of agents."""
@@ -631,7 +664,8 @@ class McapBagWriter:
 
     def _write_batch(self, batch: list[tuple]) -> None:
         K = len(batch)
-        t, t_scan, ranges, map_odom, odom, twist, centers, headings, legs2, leg_radii, key, ids, classes = zip(*batch)
+        (t, t_scan, ranges, map_odom, odom, twist, centers, headings, legs2, leg_radii, key, ids, classes,
+         tracks) = zip(*batch)
         if key[0] not in self._agent_layouts:
             if len(self._agent_layouts) >= 64:    # a stream whose agents keep changing: keep the cache small
                 self._agent_layouts.clear()
@@ -666,6 +700,11 @@ class McapBagWriter:
             self._count += 1
             for topic in order:
                 self._add(topic, int(t[k]), out[topic][k])
+            if self.tracks:                      # a marker array a scan (their number changes scan by scan)
+                c = _Cdr()
+                tr = tracks[k] if tracks[k] is not None else (np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2)))
+                _track_markers(c, int(t[k]), *tr)
+                self._add(TRACKS_TOPIC, int(t[k]), c.bytes())
 
     def finish(self) -> None:
         """Write the buffered scans, the last chunk and the summary (indexes, statistics). Idempotent."""
@@ -693,21 +732,22 @@ class McapBagFile:
     untouched.
     """
 
-    def __init__(self, path: str | Path, world: Any, metadata: Mapping[str, str] | None = None) -> None:
+    def __init__(self, path: str | Path, world: Any, metadata: Mapping[str, str] | None = None,
+                 tracks: bool = False) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)      # as for every output: a missing folder is made
         self._tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
         self._fh = open(self._tmp, "xb")
         self._state = "open"
         try:
-            self.writer = McapBagWriter.for_world(self._fh, world, metadata)
+            self.writer = McapBagWriter.for_world(self._fh, world, metadata, tracks=tracks)
         except BaseException:
             self.abort()
             raise
 
-    def write_world(self, world: Any, scan: Scan, gt: GroundTruth) -> None:
+    def write_world(self, world: Any, scan: Scan, gt: GroundTruth, tracks: Any = None) -> None:
         """:meth:`McapBagWriter.write_world`."""
-        self.writer.write_world(world, scan, gt)
+        self.writer.write_world(world, scan, gt, tracks)
 
     def close(self) -> None:
         """Finish the bag and move it to ``path``. Idempotent; after :meth:`abort`, an error."""

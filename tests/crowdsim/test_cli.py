@@ -193,3 +193,29 @@ def test_a_binary_scenario_file_is_named(tmp_path, capsys):
     binary.write_bytes(b"name = 'x'\n\x00\xf0\x9f\xff binary")
     assert main(["--scenario", str(binary), "--no-progress"]) == 2
     _err_line(capsys, f"{binary}: not a text scenario file: byte 12 (b'\\xf0') is not UTF-8")
+
+
+def test_track_runs_a_detector_and_tracker_into_the_bag_and_recording(tmp_path, capsys):
+    """--track legs (no network): the bag holds /tracks/markers every scan, the recording tracks/legs, and the scores
+    against the exact identities are printed; an unknown detector is one line, exit 2, before any output."""
+    import io
+
+    from mcap.reader import make_reader
+
+    bag, rrd = tmp_path / "run.mcap", tmp_path / "run.rrd"
+    rc = main(["--scenario", "hall", "--seconds", "1.6", "--pedestrians", "5", "--seed", "2", "--track", "legs",
+               "--mcap", str(bag), "--rerun", str(rrd), "--no-progress"])
+    out, err = capsys.readouterr()
+    assert rc == 0, err
+    assert "tracks of legs (Kalman + Hungarian" in out and "HOTA" in out and "ID switches" in out
+    topics = [ch.topic for _, ch, _ in make_reader(io.BytesIO(bag.read_bytes())).iter_messages()]
+    assert topics.count("/tracks/markers") == topics.count("/scan") == 20
+    rows = {}
+    for ch in RrdReader(rrd).stream():
+        rows[ch.entity_path] = rows.get(ch.entity_path, 0) + ch.num_rows
+    assert rows["/tracks/legs"] == 20 and rows["/tracks/legs/velocity"] == 20
+    rc = main(["--seconds", "0.5", "--track", "no_such_module:make", "--mcap", str(tmp_path / "x.mcap"),
+               "--no-progress"])
+    out, err = capsys.readouterr()
+    assert rc == 2 and "--track = 'no_such_module:make'" in err and "Traceback" not in err
+    assert not (tmp_path / "x.mcap").exists()

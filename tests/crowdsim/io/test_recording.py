@@ -128,3 +128,30 @@ def test_log_frame_from_geometry_and_errors(tmp_path):
     assert "/world/torsos" not in rows                    # no World: no torso sizes
     with pytest.raises(ValueError, match="does not exist"):
         SimRecorder(tmp_path / "missing" / "x.rrd")
+
+
+def test_tracks_read_back_with_ids_and_velocity_arrows(tmp_path):
+    """log_tracks: tracks/<name> holds the positions labelled by id, a colour per id that stays the id's, and
+    tracks/<name>/velocity the velocity arrows; mismatched inputs are refused."""
+    path = tmp_path / "t.rrd"
+    world = make_world("hall", seed=1, num_pedestrians=3)
+    logged = []
+    with SimRecorder(path) as rec:
+        for k in range(3):
+            scan, gt = world.step()
+            rec.log_world(world, scan, gt)
+            ids = np.array([4, 9]) if k < 2 else np.array([9])
+            xy, v = gt.centers_world[:len(ids)], np.full((len(ids), 2), 0.5 + k)
+            rec.log_tracks("DR-SPAAM", ids, xy, v)
+            logged.append((ids, xy, v))
+        with pytest.raises(ValueError, match="2 ids, 1 positions"):
+            rec.log_tracks("x", [1, 2], [[0.0, 0.0]], [[0.0, 0.0]])
+    _, batches, _ = _read(path)
+    labels = _column(batches["/tracks/DR-SPAAM"], "Points2D:labels")
+    assert labels == [["4", "9"], ["4", "9"], ["9"]]
+    pos = _column(batches["/tracks/DR-SPAAM"], "Points2D:positions")
+    np.testing.assert_allclose(np.array(pos[1]), logged[1][1], atol=1e-5)
+    colors = _column(batches["/tracks/DR-SPAAM"], "Points2D:colors")
+    assert colors[0][1] == colors[2][0] != colors[0][0]                     # id 9 keeps its colour
+    vec = _column(batches["/tracks/DR-SPAAM/velocity"], "Arrows2D:vectors")
+    np.testing.assert_allclose(np.array(vec[2]), [[2.5, 2.5]])

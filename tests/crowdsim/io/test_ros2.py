@@ -426,3 +426,40 @@ def test_odometry_covariance_is_unknown_by_convention():
             for cov in (np.asarray(m.pose.covariance), np.asarray(m.twist.covariance)):
                 assert cov.shape == (36,) and cov[0] == -1.0 and np.all(cov[1:] == 0.0)
     assert "element 0 of both ``pose.covariance`` and ``twist.covariance`` is -1" in " ".join(ros2.__doc__.split())
+
+
+# --- issue 25: tracks out to the robot -------------------------------------------------------------------
+def test_tracks_markers_carry_ids_and_velocities():
+    """A writer made with tracks=True: /tracks/markers per scan, read back by both decoders: a DELETEALL, then per
+    track an arrow from its position along its velocity (1 s) with the track's id, and the id as text; the other
+    topics' bytes are those of a bag without tracks (the topic is only registered when asked for)."""
+    from detector.track.kalman import Tracker
+
+    world, steps = _simulate("hall", 0.4, seed=3)
+    tracker = Tracker()
+    states = [tracker.step(gt.centers[:4], np.ones(min(4, len(gt.ids))), world.scanner.scan_period, gt.odom_pose)
+              for _, gt in steps]
+    assert any(len(s) for s in states)
+    buf = io.BytesIO()
+    with ros2.McapBagWriter.for_world(buf, world, tracks=True) as w:
+        for (scan, gt), st in zip(steps, states):
+            w.write_world(world, scan, gt, st)
+    got = _decoded_both(buf.getvalue())
+    msgs = got[ros2.TRACKS_TOPIC]
+    assert len(msgs) == len(steps)
+    for (log, dec, ros), st, (scan, _) in zip(msgs, states, steps):
+        assert log == ros2.to_nanoseconds(scan.time)
+        for m in (dec, ros):
+            first, rest = m.markers[0], m.markers[1:]
+            assert first.action == ros2.MARKER_DELETEALL and len(rest) == 2 * len(st)
+            arrows, texts = rest[0::2], rest[1::2]
+            assert [a.id for a in arrows] == st.ids.tolist() == [int(t.text) for t in texts]
+            for a, xy, v in zip(arrows, st.xy, st.velocity):
+                assert a.type == ros2.MARKER_ARROW and a.header.frame_id == ros2.LASER_FRAME
+                p0, p1 = a.points
+                np.testing.assert_allclose([p0.x, p0.y, p1.x - p0.x, p1.y - p0.y], [*xy, *v], atol=1e-12)
+    plain = _bag(world, steps)
+    assert ros2.TRACKS_TOPIC not in _decoded_both(plain)
+    with pytest.raises(ValueError, match="tracks=True"):
+        with ros2.McapBagWriter.for_world(io.BytesIO(), world) as w:
+            w.write_world(world, *steps[0], states[0])
