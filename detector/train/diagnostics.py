@@ -153,10 +153,22 @@ class _ShareSums:
     def __init__(self) -> None:
         self.learned = self.uniform = 0.0
         self.counted = 0
+        self.distance = 0.0                 # sum of template distances over the person beams counted
+        self.distance_beams = 0
 
     def add(self, learned: float, uniform: float, counted: int) -> None:
         self.learned, self.uniform = self.learned + learned, self.uniform + uniform
         self.counted += counted
+
+
+def template_distance(new: np.ndarray, template: np.ndarray, hit: np.ndarray) -> tuple[float, int]:
+    """How far DR-SPAAM's template is from the new scan's features where the beams hit an agent: the sum over
+    those beams of ``|x_new - template| / |x_new|`` (block-2 features ``(B, N, C, L)``, the template at the same
+    beam, the one the attention starts from) and their number. A slower scanner moves the person further between
+    the template and the new scan, so the same beam's template describes less of the same leg."""
+    d = np.linalg.norm((new - template).reshape(*new.shape[:2], -1), axis=-1)
+    n = np.maximum(np.linalg.norm(new.reshape(*new.shape[:2], -1), axis=-1), 1e-12)
+    return float((d / n)[hit].sum()), int(hit.sum())
 
 
 @torch.no_grad()
@@ -190,7 +202,8 @@ def stream_validate(net: torch.nn.Module, recordings: Sequence[Recording], devic
 
     Returns:
         ``{"0.3": {...}, "0.5": {...}}`` (:meth:`detector.eval.evaluation.EvalResult.to_dict`), plus
-        ``"attention_share"`` and ``"uniform_share"`` (None without sidecars or for DROW3) and ``"scored"``.
+        ``"attention_share"``, ``"uniform_share"`` and ``"template_distance"`` (:func:`template_distance`, mean
+        over the beams on agents; None without sidecars or for DROW3) and ``"scored"``.
     """
     from detector.eval.evaluation import evaluate_frames
 
@@ -221,6 +234,7 @@ def stream_validate(net: torch.nn.Module, recordings: Sequence[Recording], devic
     res["dont_care"] = int(sum(int(f[3].sum()) for f in frames if f[3] is not None))
     res["attention_share"] = share.learned / share.counted if share.counted else None
     res["uniform_share"] = share.uniform / share.counted if share.counted else None
+    res["template_distance"] = share.distance / share.distance_beams if share.distance_beams else None
     return res
 
 
@@ -229,7 +243,6 @@ def _stream_batch(net: torch.nn.Module, recs: Sequence[Recording], S: int, how: 
     """The first ``S`` scans of ``recs`` streamed in lockstep: every scored annotated scan appended to
     ``frames``, DR-SPAAM's same-agent attention added to ``share``."""
     from detector.nets.cutout import scans_to_cutout_torch
-    from detector.nets.postprocess import postprocess
 
     spaam = hasattr(net, "gate")
     phi = laser_phi(recs[0].num_beams)
@@ -241,27 +254,44 @@ def _stream_batch(net: torch.nn.Module, recs: Sequence[Recording], S: int, how: 
         net.reset()
     fed = np.arange(0, S, how.stride)                                      # the stream's scans
     scans = torch.from_numpy(np.stack([r.scans[fed] for r in recs]))       # (B, S', N)
-    for j, t in enumerate(fed):
-        if t < how.burn_in and not spaam:
-            continue                       # only the template needs the unscored scans
-        rows = [max(0, j - k * how.scan_stride) for k in range(how.num_scans - 1, -1, -1)]  # oldest first
-        x = scans_to_cutout_torch(scans[:, rows], phi, how.cutout).to(how.device)  # (B, N, T, M)
-        out = net(x, inference=True) if spaam else net(x)
-        if spaam and have_objects and t >= how.burn_in and out[2] is not None:
-            now = np.stack([o[t] for o in objects])
-            before = np.stack([o[fed[j - 1]] for o in objects])
-            share.add(*attention_share(out[2].float().cpu().numpy(), now, before, net.gate.window_size))
-        if t < how.burn_in:
+    seen: dict = {}
+    hook = net.gate.register_forward_pre_hook(
+        lambda m, args: seen.update(new=args[0], template=m._memory)) if spaam and have_objects else None
+    try:
+        for j, t in enumerate(fed):
+            if t < how.burn_in and not spaam:
+                continue                       # only the template needs the unscored scans
+            rows = [max(0, j - k * how.scan_stride) for k in range(how.num_scans - 1, -1, -1)]  # oldest first
+            x = scans_to_cutout_torch(scans[:, rows], phi, how.cutout).to(how.device)  # (B, N, T, M)
+            out = net(x, inference=True) if spaam else net(x)
+            if spaam and have_objects and t >= how.burn_in and out[2] is not None:
+                now = np.stack([o[t] for o in objects])
+                before = np.stack([o[fed[j - 1]] for o in objects])
+                share.add(*attention_share(out[2].float().cpu().numpy(), now, before, net.gate.window_size))
+                d, n = template_distance(seen["new"].float().cpu().numpy(), seen["template"].float().cpu().numpy(),
+                                         now >= 0)
+                share.distance, share.distance_beams = share.distance + d, share.distance_beams + n
+            _score_frame(recs, t, how, ann, hits, phi, out, frames)
+    finally:
+        if hook is not None:
+            hook.remove()
+
+
+def _score_frame(recs, t, how, ann, hits, phi, out, frames) -> None:
+    """Post-process and collect the detections of stream scan ``t`` of every recording of the batch (if scored)."""
+    from detector.nets.postprocess import postprocess
+
+    if t < how.burn_in:
+        return
+    cls = torch.sigmoid(out[0][..., 0].float()).cpu().numpy()
+    reg = out[1].float().cpu().numpy()
+    for b, r in enumerate(recs):
+        a = ann[b].get(int(r.seqs[t]))
+        if a is None:
             continue
-        cls = torch.sigmoid(out[0][..., 0].float()).cpu().numpy()
-        reg = out[1].float().cpu().numpy()
-        for b, r in enumerate(recs):
-            a = ann[b].get(int(r.seqs[t]))
-            if a is None:
-                continue
-            dets = postprocess(r.scans[t], phi, cls[b], reg[b])
-            ignore = None if hits[b] is None else hits[b][a] < how.min_beams
-            frames.append((dets[0], dets[1], np.asarray(r.persons[a]), ignore))
+        dets = postprocess(r.scans[t], phi, cls[b], reg[b])
+        ignore = None if hits[b] is None else hits[b][a] < how.min_beams
+        frames.append((dets[0], dets[1], np.asarray(r.persons[a]), ignore))
 
 
 def read_validation(root: Path, split: str) -> list[Recording]:

@@ -555,7 +555,7 @@ def _run_validation(net, data: _Data, args: TrainArgs, device, gate_init) -> tup
                               cutout=data.cutout, stride=stride)
         pre = "" if stride == 1 else f"s{stride}_"
         rec.update({f"{pre}val_ap_0_3": res["0.3"]["ap"], f"{pre}val_ap_0_5": res["0.5"]["ap"]})
-        for k in ("scored", "dont_care", "attention_share", "uniform_share"):
+        for k in ("scored", "dont_care", "attention_share", "uniform_share", "template_distance"):
             if k in res:
                 rec[pre + k] = res[k]
     dist = gate_distance(net, gate_init) if gate_init else None

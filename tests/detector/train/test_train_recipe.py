@@ -515,8 +515,20 @@ def test_val_strides_log_stride_3_beside_the_selecting_stride_1(data, tmp_path):
     for h, r in zip(hist, ref):
         assert h["val_ap_0_5"] == r["val_ap_0_5"] and h["s3_val_ap_0_5"] is not None
         assert 0 < h["s3_scored"] < h["scored"]
-        assert "s3_attention_share" in h
+        assert "s3_attention_share" in h and "s3_template_distance" in h
     assert both["losses"] == plain["losses"]
     for bad in ("3", "1,0", "1,3,3", "1,x", ""):
         with pytest.raises(UsageError, match="--val-strides"):
             T.parse_args([str(data), "--val-strides", bad])
+
+
+def test_template_distance_is_the_relative_feature_distance_on_agent_beams():
+    from detector.train.diagnostics import template_distance
+
+    new = np.ones((1, 3, 2, 2))
+    template = new.copy()
+    template[0, 1] = 0.0                               # beam 1's template: all gone
+    template[0, 2] = 0.5                               # beam 2's: half
+    hit = np.array([[False, True, True]])
+    assert template_distance(new, template, hit) == (pytest.approx(1.0 + 0.5), 2)
+    assert template_distance(new, template, np.array([[True, False, False]])) == (0.0, 1)
