@@ -713,6 +713,8 @@ class _Progress:
     best_state: dict[str, torch.Tensor] | None = None
     losses: list[float] = dataclasses.field(default_factory=list)
     supervised_total: int = 0
+    # the supervised scans of the whole run so far, every invocation (saved, and restored by --resume)
+    supervised_run: int = 0
     train_seconds: float = 0.0
     status: str = "finished"
 
@@ -795,6 +797,11 @@ def _build_run(args: TrainArgs, device: torch.device) -> _Run:
                 final_path=final_path)
 
 
+def _supervised_at(st: _Progress, step: int) -> int | None:
+    """The supervised scans at snapshot ``step`` (its log record), for the files saved with another step's weights."""
+    return next((h.get("supervised_scans") for h in st.history if h.get("global_step") == step), None)
+
+
 def _resume(run: _Run, st: _Progress) -> None:
     """``--resume``: the weights, Adam's state, the RNG states and the position saved in ``--out``; refused where
     it was trained with other trajectory settings (``_RESUME_FIXED``) or holds no optimizer / RNG state."""
@@ -814,6 +821,7 @@ def _resume(run: _Run, st: _Progress) -> None:
     set_rng_state(ck["rng_state"], run.device)
     st.epoch, st.epoch_step, st.global_step = ck["epoch"], ck["epoch_step"], ck["global_step"]
     st.best_ap, st.history = ck["best_val_ap"], list(ck.get("history") or [])
+    st.supervised_run = int(ck.get("supervised_scans") or 0)
     if ck.get("gate_init"):
         st.gate_init = {k: v.float() for k, v in ck["gate_init"].items()}
     if run.best_path.is_file():
@@ -868,6 +876,7 @@ def _save(run: _Run, st: _Progress, path: Path | None = None, model_only: bool =
         rng_state=None if model_only else rng_state(run.device), seed=args.seed, train_set=run.train_set,
         best_val_ap=st.best_ap, half=half,
         extra={"epoch_step": st.epoch_step, "args": dataclasses.asdict(args), "history": st.history,
+               "supervised_scans": st.supervised_run if step is None else _supervised_at(st, step),
                "steps_per_epoch": run.steps_per_epoch, "name": run_name(args), "selected_step": _selected_step(st),
                **({} if model_only or not st.gate_init else {"gate_init": st.gate_init})})
 
@@ -918,6 +927,7 @@ def _train_step(run: _Run, st: _Progress, batch: dict, bar) -> None:
     st.epoch_step += 1
     st.losses.append(float(loss.detach()))
     st.supervised_total += supervised
+    st.supervised_run += supervised
     st.train_seconds += time.perf_counter() - t_step
     bar.update(1)
     bar.set_postfix(loss=f"{st.losses[-1]:.4f}", cls=f"{float(cls_loss.detach()):.4f}",
@@ -950,7 +960,7 @@ def _train_epoch(run: _Run, st: _Progress, bar, stop: _StopRequest,
         if (args.val_every is not None and run.data.val is not None and st.global_step % args.val_every == 0
                 and st.global_step < run.total_steps):
             _snapshot(run, st, {"epoch": st.epoch + 1, "global_step": st.global_step,
-                                "train_loss_last": st.losses[-1]}, bar)
+                                "supervised_scans": st.supervised_run, "train_loss_last": st.losses[-1]}, bar)
             run.net.train()
         if st.global_step % args.checkpoint_every == 0:
             _save(run, st)
@@ -965,6 +975,7 @@ def _end_epoch(run: _Run, st: _Progress, bar) -> None:
     checkpoint at the start of the next."""
     args = run.args
     record: dict[str, Any] = {"epoch": st.epoch + 1, "global_step": st.global_step,
+                              "supervised_scans": st.supervised_run,
                               "train_loss_last": st.losses[-1] if st.losses else None}
     if run.data.val is not None and (args.val_every is None or st.global_step >= run.total_steps):
         _snapshot(run, st, record, bar)
@@ -1015,7 +1026,8 @@ def train(args: TrainArgs, step_callback: Callable[[int, float], None] | None = 
                desc=f"{run_name(args)} epoch {st.epoch + 1}/{run.num_epochs}")
     try:
         if args.val_every is not None and run.data.val is not None and st.global_step == 0 and not st.history:
-            _snapshot(run, st, {"epoch": 0, "global_step": 0, "train_loss_last": None}, bar)    # the starting point
+            # the starting point
+            _snapshot(run, st, {"epoch": 0, "global_step": 0, "supervised_scans": 0, "train_loss_last": None}, bar)
         while st.epoch < run.num_epochs and st.global_step < run.total_steps:
             if not _train_epoch(run, st, bar, stop, step_callback):
                 break

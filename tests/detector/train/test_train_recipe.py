@@ -532,3 +532,18 @@ def test_template_distance_is_the_relative_feature_distance_on_agent_beams():
     hit = np.array([[False, True, True]])
     assert template_distance(new, template, hit) == (pytest.approx(1.0 + 0.5), 2)
     assert template_distance(new, template, np.array([[True, False, False]])) == (0.0, 1)
+
+
+def test_checkpoints_count_the_supervised_scans_across_resumes(data, tmp_path):
+    """``supervised_scans`` in every checkpoint and snapshot record: the run's total so far, the same for a run
+    stopped and resumed as for one that was not (the budget of a shipped model, issue 24)."""
+    whole = run(data, tmp_path / "w.pt", *SEQ_RUN)
+    run(data, tmp_path / "r.pt", *SEQ_RUN, "--max-steps", "3")
+    run(data, tmp_path / "r.pt", *SEQ_RUN, "--resume")
+    a, b = (torch.load(tmp_path / n, weights_only=False) for n in ("w.pt", "r.pt"))
+    assert a["supervised_scans"] == b["supervised_scans"] == whole["supervised_scans"] > 0
+    assert [h["supervised_scans"] for h in a["history"]] == [h["supervised_scans"] for h in b["history"]]
+    assert a["history"][0]["supervised_scans"] == 0 < a["history"][-1]["supervised_scans"] == a["supervised_scans"]
+    best = torch.load(tmp_path / "w.best.pt", weights_only=False)
+    sel = next(h for h in best["history"] if h["global_step"] == best["selected_step"])
+    assert best["supervised_scans"] == sel["supervised_scans"]
