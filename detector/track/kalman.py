@@ -19,8 +19,14 @@ Each scan's output (:class:`TrackState`) holds the confirmed tracks that were hi
 frame of that scan: the position is the filter's (updated) estimate, the velocity its estimate rotated into
 the laser's axes (the person's own velocity, not relative to the moving robot), the score the detection's.
 
-The defaults (:class:`TrackerConfig`) were chosen on the validation split, never on a benchmark suite
-(``benchmarks/tune_tracker.py`` re-runs the search and prints the grid).
+The defaults (:class:`TrackerConfig`) were chosen on a validation split, never on a benchmark suite:
+``python -m benchmarks.tune_tracker data/train/val --ckpt runs/drow3.best.pt`` (``make models``' validation
+recordings, their first 40 scans, strides 1 and 3, the DROW3 of issue 24's ``make models``) tracked the same
+detections with 135 configurations (``min_score`` 0.3-0.7 x ``death_misses`` 2, 3, 5 x ``gate_chi2`` 5.99,
+9.21, 13.8 x ``accel_std`` 1, 2, 4) and ranked them by the mean HOTA of both strides: the best, kept here, 45.2
+(HOTA 44.9 at stride 1, 45.6 at stride 3); the first guess (``min_score`` 0.5, ``accel_std`` 2) 39.2, rank 62.
+The top configurations differ by 0.1-0.2 HOTA except in ``min_score``, which sat at the grid's edge (0.7):
+a wider grid may move it.
 """
 from __future__ import annotations
 
@@ -47,7 +53,7 @@ class TrackerConfig:
         birth_hits: hits before a track is reported (``k``).
         death_misses: scans in a row without a hit after which a track is deleted (``m``).
         accel_std: the white-noise acceleration of the constant-velocity model (m/s^2): walking people turn
-            and change pace by about 1 m/s within a second.
+            and change pace by about 1 m/s within a second (1.0 ranked best of 1, 2, 4 on validation).
         meas_std: the standard deviation of a detection's position (m): DROW-protocol detections of the
             shipped models lie about 0.1 m from the person's centre.
         init_speed_std: the prior standard deviation of a new track's velocity per axis (m/s; DROW's
@@ -58,11 +64,11 @@ class TrackerConfig:
             ``"tracklets+hungarian"`` (the links first, then the Hungarian step for the rest).
     """
 
-    min_score: float = 0.5
+    min_score: float = 0.7
     gate_chi2: float = 9.21
     birth_hits: int = 2
     death_misses: int = 3
-    accel_std: float = 2.0
+    accel_std: float = 1.0
     meas_std: float = 0.1
     init_speed_std: float = 1.0
     association: str = "hungarian"

@@ -108,7 +108,7 @@ def test_tracks_files_scored_with_trackeval_give_the_benchs_figures(track_run):
 def test_the_run_reports_tracking_with_differences_and_its_cost(track_run):
     info, _, out = track_run
     t = info["tracking"]
-    assert t["tracker"]["min_score"] == 0.5 and t["scan_period_s"] == pytest.approx(0.08)
+    assert t["tracker"]["min_score"] == 0.7 and t["scan_period_s"] == pytest.approx(0.08)
     (d,) = t["differences"]
     assert d["stride"] == 3 and set(d) >= {"HOTA", "AssA", "DetA", "IDF1", "vel_rmse"}
     s3, s1 = ({r["stride"]: r for r in t["rows"]}[s] for s in (3, 1))
