@@ -162,12 +162,15 @@ class _Tracking:
         self.tracker = Tracker()
         self.frames: list = []
 
-    def step(self, scan, gt):
+    def step(self, scan, gt, recorder=None):
+        """Detect and track one scan (into ``recorder`` too, when given); its tracks, laser frame."""
         from detector.data.labels import AgentClass
         from detector.track.scoring import TrackFrame
 
         xy, scores = self.det(scan.ranges)
         tracks = self.tracker.step(xy, scores, self.dt, gt.odom_pose)
+        if recorder is not None:
+            recorder.log_tracks(self.entity, tracks.ids, *self.to_world(tracks, gt))
         person = gt.classes == int(AgentClass.PERSON)
         self.frames.append(TrackFrame.of(gt.ids[person], gt.centers[person], gt.velocities[person],
                                          gt.beam_hits[person] < self.MIN_BEAMS, tracks.ids, tracks.xy,
@@ -262,11 +265,9 @@ def _run(argv: Sequence[str] | None) -> int:
                 hit[k] = np.count_nonzero(gt.beam_hits > 0)
                 beams_on[k] = np.count_nonzero((gt.beam_object != NO_OBJECT) & (gt.beam_return == 0))
                 collisions += bool(world.robot_collided)
-                tracks = None if tracking is None else tracking.step(scan, gt)
                 if recorder is not None:
                     recorder.log_world(world, scan, gt)
-                    if tracks is not None:
-                        recorder.log_tracks(tracking.entity, tracks.ids, *tracking.to_world(tracks, gt))
+                tracks = None if tracking is None else tracking.step(scan, gt, recorder)
                 if bag is not None:
                     bag.write_world(world, scan, gt, tracks)
             if bag is not None:

@@ -542,7 +542,7 @@ def _detectors(args) -> tuple[dict[str, CheckedDetector], dict[str, str], dict[s
                 calibration = calibration or _calibration(args)
                 m = onnx_method(m, args.precision, args.cache or default_cache_dir(), calibration)
             detectors[m.name] = m.build(args.precision, args.device, beam_angles, scanner.scan_period,
-                                        associations=args.track)
+                                        **({"associations": True} if args.track else {}))
             built[m.name] = m
         except DetectorError as e:
             failed[m.name] = str(e)

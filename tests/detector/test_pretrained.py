@@ -1,7 +1,7 @@
 """The shipped detectors (detector/weights/): present, small, self-describing, and they have learned.
 
 The learning check is a user's CI test (crowdsim.testing) on a stream that is not in the benchmark suite:
-untrained networks score an AP0.5 of at most 0.01 there, the shipped ones 0.87-0.92 (192 counted persons),
+untrained networks score an AP0.5 of at most 0.01 there, the shipped ones 0.90-0.92 (192 counted persons),
 each bounded 0.03 below its measured AP: a file that was never trained, saved without its weights, or run
 through a degraded pipeline fails.
 """
@@ -21,10 +21,11 @@ BURN_IN = 10     # DR-SPAAM's template and DROW's five scans fill up first
 #   seed=11, num_scans=30)); [print(n, score_detections([d(x.ranges)[:2] for x, _ in s][10:], \
 #   [g for _, g in s][10:], radius=0.5, min_beams=3).ap) for n in ('DR-SPAAM', 'DROW3', 'DROW') \
 #   for d in [load_pretrained(n, precision='float32')]]"
-# DR-SPAAM 0.9114, DROW3 0.8705, DROW 0.9162 (192 counted persons). The floor is 0.03 below: float32 summation
+# DR-SPAAM 0.9021, DROW3 0.9013, DROW 0.9201 (192 counted persons; issue 24's models, 14,400 supervised scans each;
+# the 1,440-scan models before them: 0.9114, 0.8705, 0.9162). The floor is 0.03 below: float32 summation
 # order on another CPU moves it by far less (the weights rounded to bfloat16 move it by 0.0004), while a
 # detector that merely works does not pass (distance NMS at 1 m instead of 0.5 m: DROW3 0.74, DR-SPAAM 0.79).
-MEASURED_AP = {"DR-SPAAM": 0.9114, "DROW3": 0.8705, "DROW": 0.9162}
+MEASURED_AP = {"DR-SPAAM": 0.9021, "DROW3": 0.9013, "DROW": 0.9201}
 AP_MARGIN = 0.03
 
 
@@ -46,6 +47,9 @@ def test_shipped_file_is_small_half_precision_and_self_describing(name):
     assert canonical_model_name(ck["model"]) == PRETRAINED[name][1]
     assert {"num_scans", "window_size", "cutout"} <= set(ck["model_config"])
     assert ck["global_step"] > 0 and ck["train_set"]["recordings"]
+    # issue 24: each network's budget, ten times the 1,440 scans of the models before, and its selection log
+    assert ck["supervised_scans"] >= 14_400
+    assert ck["selected_step"] in [h["global_step"] for h in ck["history"]]
 
 
 @pytest.mark.parametrize("name", list(PRETRAINED))

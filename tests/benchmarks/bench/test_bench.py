@@ -232,7 +232,7 @@ def _one_error_line(capsys, rc: int, *needles: str) -> str:
 def test_every_builtin_suite_has_at_least_12_recordings_every_scan_annotated():
     from crowdsim.generate import GenerateConfig, plan_recordings
 
-    assert set(suites.SUITES) == {"default", "large", "crowd"} and suites.DEFAULT_SUITE == "default"
+    assert set(suites.SUITES) == {"default", "large", "crowd", "track"} and suites.DEFAULT_SUITE == "default"
     defaults = GenerateConfig()
     for name, suite in suites.SUITES.items():
         cfg = suites.suite_config(name)
@@ -343,7 +343,7 @@ def test_suite_folder_not_annotate_all_or_damaged_is_refused_in_one_line(tiny_fo
     plain = tmp_path / "plain" / "test"
     shutil.copytree(tiny_folder / "test", plain)                                 # the files, no manifest
     _one_error_line(capsys, bench.main([*run, "--suite", str(plain)]), "not a data set made by crowdsim-generate")
-    _one_error_line(capsys, bench.main([*run, "--suite", "nosuch"]), "neither a built-in suite (default, large, crowd)")
+    _one_error_line(capsys, bench.main([*run, "--suite", "nosuch"]), "neither a built-in suite (default, large, crowd, track)")
     damaged = tmp_path / "damaged"
     shutil.copytree(tiny_folder, damaged)
     victim = sorted((damaged / "test").glob("*.bag.wp"))[1]
