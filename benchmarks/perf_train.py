@@ -159,6 +159,14 @@ def build_recipes(a: argparse.Namespace) -> list[Recipe]:
         seq_reg = torch.randn(a.chunks, a.sequence, N, 2, generator=gen) * 0.2
         return x, seq_cls, seq_reg
 
+    def shipped(model: str) -> Recipe:
+        """Today's chunked recipe (the burn-in scans run without a loss) of ``model``."""
+        net, opt = _net(model, F)
+        seq = chunk_inputs()
+        return Recipe(model, "shipped", f"{a.chunks} chunks x {a.sequence} scans, burn-in {a.burn_in}, blocks 1-{F} "
+                                        "frozen", lambda: shipped_step(net, opt, *seq, a.burn_in),
+                      N * a.sequence / (a.sequence - a.burn_in))
+
     def sampled(model: str, T: int) -> Recipe:
         net, opt = _net(model, F)
         x, _, reg = _batch(gen, a.drow_batch_size, a.scan_points, T, M)
@@ -178,12 +186,7 @@ def build_recipes(a: argparse.Namespace) -> list[Recipe]:
         recipes.append(Recipe("DR-SPAAM", "plain", f"{a.batch_size} samples x T={a.num_scans}, loss on the newest "
                                                     "scan, nothing frozen",
                               lambda: plain_step(net_p, opt_p, *plain_in), float(N * a.num_scans)))
-        net_s, opt_s = _net("DR-SPAAM", F)
-        seq = chunk_inputs()
-        recipes.append(Recipe("DR-SPAAM", "shipped", f"{a.chunks} chunks x {a.sequence} scans, burn-in {a.burn_in}, "
-                                                      f"blocks 1-{F} frozen",
-                              lambda: shipped_step(net_s, opt_s, *seq, a.burn_in),
-                              N * a.sequence / (a.sequence - a.burn_in)))
+        recipes.append(shipped("DR-SPAAM"))
         net_w, opt_w = _net("DR-SPAAM", F)
         P, L = a.scan_points, a.sequence
         xw, _, _ = _batch(gen, a.chunks, P, L, M)
@@ -198,12 +201,7 @@ def build_recipes(a: argparse.Namespace) -> list[Recipe]:
                                                          a.sample_negatives, a.near_beams, rng_w),
                               P * L / (L - a.burn_in)))
     if "DROW3" in a.networks:
-        net_c, opt_c = _net("DROW3", F)
-        seq3 = chunk_inputs()
-        recipes.append(Recipe("DROW3", "shipped", f"{a.chunks} chunks x {a.sequence} scans, burn-in {a.burn_in}, "
-                                                   f"blocks 1-{F} frozen",
-                              lambda: shipped_step(net_c, opt_c, *seq3, a.burn_in),
-                              N * a.sequence / (a.sequence - a.burn_in)))
+        recipes.append(shipped("DROW3"))
         net_1, opt_1 = _net("DROW3", F)
         one = _batch(gen, a.drow_batch_size, N, 1, M)
         recipes.append(Recipe("DROW3", "samples", f"{a.drow_batch_size} samples x T=1, crops of {N}, blocks 1-{F} "

@@ -30,7 +30,6 @@ a wider grid may move it.
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Iterable, Iterator, Optional, Sequence
@@ -40,7 +39,7 @@ import numpy as np
 #: how detections join tracks (:class:`TrackerConfig`'s ``association``)
 ASSOCIATIONS = ("hungarian", "tracklets", "tracklets+hungarian")
 
-__all__ = ["ASSOCIATIONS", "TrackerConfig", "TrackState", "Tracker", "track_stream", "EMPTY", "replace"]
+__all__ = ["ASSOCIATIONS", "TrackerConfig", "TrackState", "Tracker", "track_stream", "EMPTY"]
 
 
 @dataclass(frozen=True)
@@ -256,8 +255,3 @@ def track_stream(frames: Iterable[tuple], dt: float, config: TrackerConfig | Non
     for frame in frames:
         yield tracker.step(frame[0], frame[1], dt, None if poses is None else next(poses),
                            frame[2] if len(frame) > 2 else None)
-
-
-def replace(config: TrackerConfig, **changes) -> TrackerConfig:
-    """``config`` with ``changes`` (validated again)."""
-    return dataclasses.replace(config, **changes)

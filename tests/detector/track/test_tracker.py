@@ -11,7 +11,9 @@ import math
 import numpy as np
 import pytest
 
-from detector.track.kalman import EMPTY, Tracker, TrackerConfig, replace, track_stream
+import dataclasses
+
+from detector.track.kalman import EMPTY, Tracker, TrackerConfig, track_stream
 from detector.track.scoring import (MATCH_RADIUS, TrackFrame, combine, score_sequence, score_sequences, summary,
                                     trackeval_data)
 
@@ -137,7 +139,7 @@ def test_a_moving_robot_tracks_in_the_odometry_frame():
 def test_gating_birth_death_and_scores():
     """Below min_score nothing is tracked; a detection far outside the gate starts a new identity; a track missed
     for death_misses scans is gone and a return gets a new identity; shorter gaps keep it."""
-    cfg = replace(EXACT, death_misses=3)
+    cfg = dataclasses.replace(EXACT, death_misses=3)
     tr = Tracker(cfg)
     assert len(tr.step([[3.0, 0.0]], [0.4], DT)) == 0 and len(tr.step([[3.0, 0.0]], [0.4], DT)) == 0
     tr = Tracker(cfg)
