@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.installed-stamp
 TORCH_INDEX ?= https://download.pytorch.org/whl/cpu
 TORCH_SPEC  ?= torch==2.13.0
 
-.PHONY: bench demo test models ablations clean
+.PHONY: bench demo test models ablations chunk-strides clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -45,6 +45,10 @@ test: $(STAMP)
 # go at once, one thread each (results depend on the thread count, and across CPUs on their float kernels).
 # Each appends to $(RUNS)/NAME.log and resumes: an interrupted `make models` continues where it stopped.
 # `make ablations`: DR-SPAAM's two ablations (DR-AM; the gate frozen at its initialisation), the same recipe.
+# `make chunk-strides`: a recipe change, marked as such (its own file and name; not a shipped reference row):
+# DR-SPAAM with each chunk's 8 scans 1, 2 or 3 scans apart (drawn per chunk), so that its template learns scans
+# as a slower scanner delivers them; the rest of the recipe is make models' (docs/models.md compares the two).
+# `make -j3 ablations chunk-strides` runs all three at once.
 # On a GPU, benchmarks/train_published.py runs the published recipe instead.
 DATA        ?= data/train
 RUNS        ?= runs
@@ -82,6 +86,12 @@ ablations: $(STAMP) $(DATA)/manifest.json
 	rc=0; for p in $$p1 $$p2; do wait $$p || rc=1; done; [ $$rc = 0 ] || $(FAILED)
 	$(EXPORT) $(RUNS)/frozen_gate.best.pt detector/weights/dr_spaam_frozen_gate_crowdsim.pt
 	$(EXPORT) $(RUNS)/dr_am.best.pt detector/weights/dr_am_crowdsim.pt
+
+chunk-strides: $(STAMP) $(DATA)/manifest.json
+	mkdir -p $(RUNS)
+	$(TRAIN) $(SPAAM) --model DR-SPAAM --window-size 11 --chunk-strides 1,2,3 --out $(RUNS)/chunk_strides.pt \
+	  >> $(RUNS)/chunk_strides.log 2>&1 || $(FAILED)
+	$(EXPORT) $(RUNS)/chunk_strides.best.pt detector/weights/dr_spaam_chunk_strides_crowdsim.pt
 
 clean:
 	rm -rf $(VENV) build *.egg-info

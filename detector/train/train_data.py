@@ -76,7 +76,11 @@ class ChunkItems(torch.utils.data.Dataset):
 
     Recording ``r`` with ``S`` scans holds ``S // length`` chunks; in each epoch they start at an offset
     drawn in ``[0, S - length * (S // length)]`` (``default_rng([seed, epoch, 2**31 + r])``), so that the
-    chunk borders move between epochs. Item::
+    chunk borders move between epochs. With ``strides`` other than ``(1,)`` (a recipe change, off in ``make
+    models``), each chunk's scans lie ``s`` apart, ``s`` drawn uniformly from ``strides`` per chunk and epoch
+    (``default_rng([seed, epoch, 2**32 + index])``), as a scanner ``s`` times slower would deliver them; the
+    chunk starts where its stride-1 chunk starts, moved back where it would run past the recording's end.
+    Item::
 
         input (N', L, M) float32        every scan's own cutouts (DR-SPAAM's fixed cutout)
         target_cls (L, N') int64        the scan's labels; -1 (ignored) on the burn-in and unannotated scans
@@ -86,10 +90,11 @@ class ChunkItems(torch.utils.data.Dataset):
     Args:
         samples: every scan of the split, one scan each (``DrowSamples(..., num_scans=1, all_scans=True)``).
         cutout_config: the network's cutout (fixed).
+        strides: the scan strides a chunk is drawn at (default: consecutive scans only).
     """
 
     def __init__(self, samples: DrowSamples, cutout_config, *, length: int, burn_in: int, seed: int,
-                 crop_points: int, flip_prob: float) -> None:
+                 crop_points: int, flip_prob: float, strides: tuple[int, ...] = (1,)) -> None:
         if not samples.all_scans or samples.num_scans != 1:
             raise ValueError("ChunkItems: samples must hold every scan, one scan each "
                              "(DrowSamples(..., num_scans=1, all_scans=True))")
@@ -105,6 +110,15 @@ class ChunkItems(torch.utils.data.Dataset):
         self._rank = np.concatenate([np.arange(n) for n in per]) if len(per) else np.zeros(0, np.int64)
         self._spare = counts - per * self.length                             # room for the epoch's offset
         self._starts = np.concatenate([[0], np.cumsum(counts)])[:-1]         # first sample of each recording
+        self._counts = counts
+        self.strides = tuple(int(v) for v in strides)
+        if not self.strides or min(self.strides) < 1:
+            raise ValueError(f"ChunkItems: strides = {strides!r} must be positive integers")
+        span = (self.length - 1) * max(self.strides) + 1
+        for r in range(len(counts)):
+            if per[r] and counts[r] < span:
+                raise ValueError(f"{samples.paths[r]}: {int(counts[r])} scans, fewer than a chunk of {self.length} "
+                                 f"scans at stride {max(self.strides)} spans ({span})")
 
     def __len__(self) -> int:
         return int(self._recording.shape[0])
@@ -114,11 +128,17 @@ class ChunkItems(torch.utils.data.Dataset):
         return self.length - self.burn_in
 
     def rows(self, epoch: int, index: int) -> np.ndarray:
-        """Sample indices of chunk ``index`` in ``epoch`` (consecutive scans of one recording)."""
+        """Sample indices of chunk ``index`` in ``epoch``: ``length`` scans of one recording, consecutive or
+        at the chunk's drawn stride."""
         r = int(self._recording[index])
         offset = int(np.random.default_rng([self.seed, epoch, 2 ** 31 + r]).integers(0, self._spare[r] + 1))
-        first = int(self._starts[r]) + offset + int(self._rank[index]) * self.length
-        return np.arange(first, first + self.length)
+        first = offset + int(self._rank[index]) * self.length
+        if self.strides == (1,):
+            return int(self._starts[r]) + np.arange(first, first + self.length)
+        s = int(np.random.default_rng([self.seed, epoch, 2 ** 32 + index]).choice(self.strides))
+        span = (self.length - 1) * s + 1
+        first = min(first, int(self._counts[r]) - span)
+        return int(self._starts[r]) + first + s * np.arange(self.length)
 
     def __getitem__(self, key: tuple[int, int]) -> dict:
         epoch, index = key

@@ -99,7 +99,7 @@ MODEL_CHOICES = ("DR-SPAAM", "DROW3", "DROW", "DR-AM")
 _RESUME_FIXED = ("model", "num_scans", "scan_stride", "epochs", "batch_size", "crop_points", "precision",
                  "seed", "lr_start", "lr_end", "window_size", "flip_prob", "train_split", "init_from", "sequence",
                  "burn_in", "gate_lr_scale", "freeze_blocks", "freeze_steps", "freeze_gate", "lr_hold", "steps",
-                 "gate_bn_batches", "sample_negatives", "near_beams")
+                 "gate_bn_batches", "sample_negatives", "near_beams", "chunk_strides")
 
 
 PROG = "crowdsim-train"
@@ -183,6 +183,9 @@ class TrainArgs:
     sequence: int = _opt(0, "sequence training: chunks of L consecutive scans streamed as at inference, the loss on "
                             "each annotated scan after --burn-in (0: the published samples)")
     burn_in: int = _opt(2, "with --sequence: scans at the start of each chunk without a loss")
+    chunk_strides: str = _opt("1", "with --sequence: each chunk's scans lie s apart, s drawn per chunk from these "
+                                   "strides (comma-separated; a recipe change, marked in the checkpoint; default 1: "
+                                   "consecutive scans, so that the bench's stride test stays the paper's experiment)")
     val_every: int | None = _opt(None, "validation snapshots every N steps and at step 0 (default: each epoch's "
                                        "end)", type=int)
     val_scans: int | None = _opt(None, "streamed validation: at most this many scans of each recording (default: "
@@ -289,6 +292,14 @@ def check_args(a: TrainArgs) -> None:
     if not strides or strides[0] != 1 or any(not 1 <= v <= 100 for v in strides) or len(set(strides)) < len(strides):
         raise UsageError(f"--val-strides = {a.val_strides}: distinct integers in 1-100, comma-separated, 1 first "
                          "(stride 1 selects the snapshot)")
+    try:
+        chunk = [int(v) for v in str(a.chunk_strides).split(",")]
+    except ValueError:
+        chunk = []
+    if not chunk or any(not 1 <= v <= 100 for v in chunk) or len(set(chunk)) < len(chunk):
+        raise UsageError(f"--chunk-strides = {a.chunk_strides}: distinct integers in 1-100, comma-separated")
+    if chunk != [1] and not a.sequence:
+        raise UsageError(f"--chunk-strides = {a.chunk_strides}: needs --sequence (chunks to draw strides for)")
     check_int("--sample-negatives", a.sample_negatives, lo=0, hi=LIMITS["--sample-negatives"])
     check_int("--near-beams", a.near_beams, lo=0, hi=LIMITS["--near-beams"])
     if a.sample_negatives and spaam and not a.sequence:
@@ -389,7 +400,8 @@ def run_name(args: TrainArgs) -> str:
     """The name a run's checkpoints carry (``name`` in their metadata), shown by the Detector and the bench."""
     if args.model == "DROW":
         return f"DROW (T={args.num_scans})"
-    return args.model + (" (frozen gate)" if args.freeze_gate else "")
+    return (args.model + (" (frozen gate)" if args.freeze_gate else "")
+            + (f" (chunk strides {args.chunk_strides})" if args.chunk_strides != "1" else ""))
 
 
 def architecture(args: TrainArgs) -> str:
@@ -519,7 +531,8 @@ def _build_data(args: TrainArgs, root: Path, cutout: CutoutConfig) -> _Data:
         samples = DrowSamples(root, args.train_split, num_scans=1, all_scans=True)
         samples.read_all(keep=args.workers == 0)
         items = ChunkItems(samples, cutout, length=args.sequence, burn_in=args.burn_in, seed=args.seed,
-                           crop_points=args.crop_points, flip_prob=args.flip_prob)
+                           crop_points=args.crop_points, flip_prob=args.flip_prob,
+                           strides=tuple(int(v) for v in args.chunk_strides.split(",")))
         if len(items) == 0:
             raise ValueError(f"{root / args.train_split}: no recording has --sequence = {args.sequence} scans")
         data = _Data(items, collate_chunks, None, args.sequence - args.burn_in, len(samples.paths), cutout)
@@ -770,7 +783,8 @@ def _train_set(args: TrainArgs, root: Path, data: _Data) -> dict[str, Any]:
                  "recordings": [p.name[: -len(".bag.csv")] for p in data.items.samples.paths]
                  if hasattr(data.items, "samples") else None,
                  "num_scans": args.num_scans, "scan_stride": args.scan_stride,
-                 "sequence": args.sequence or None}
+                 "sequence": args.sequence or None,
+                 "chunk_strides": [int(v) for v in args.chunk_strides.split(",")] if args.sequence else None}
     if train_set["recordings"] is None:
         train_set["recordings"] = [p.name[: -len(".bag.csv")] for p in data.items.base.samples.paths]
     return train_set
@@ -835,7 +849,8 @@ def _announce(run: _Run) -> None:
     args, data = run.args, run.data
     root = Path(args.data_dir)
     cut = cut_windows(args.crop_points, 450, args.window_size) if architecture(args) == "DR-SPAAM" else 0.0
-    detail = (f"sequences of {args.sequence} scans, burn-in {args.burn_in}" if args.sequence
+    detail = (f"sequences of {args.sequence} scans, burn-in {args.burn_in}"
+              + (f", chunk strides {args.chunk_strides}" if args.chunk_strides != "1" else "") if args.sequence
               else f"T={args.num_scans}")
     name = run_name(args)
     print(f"{PROG}: {name}" + (f" ({detail})" if detail not in name else "")

@@ -82,6 +82,48 @@ def test_chunk_borders_move_between_epochs(data):
         assert offsets == {0, 1, 2}, f"recording {r}: the chunk borders never move: offsets {offsets}"
 
 
+def test_chunk_strides_space_the_scans_and_stay_inside_the_recording(data):
+    """--chunk-strides 1,2,3 (the recipe change): each chunk's 7 scans lie s apart, s drawn per chunk and
+    epoch from the list (every stride occurs), inside one recording; the stride-1 chunks are unchanged."""
+    samples = DrowSamples(data, "train", num_scans=1, all_scans=True)
+    plain = ChunkItems(samples, CutoutConfig(fixed=True), length=7, burn_in=2, seed=0, crop_points=40,
+                       flip_prob=0.0)
+    ones = ChunkItems(samples, CutoutConfig(fixed=True), length=7, burn_in=2, seed=0, crop_points=40,
+                      flip_prob=0.0, strides=(1,))
+    items = ChunkItems(samples, CutoutConfig(fixed=True), length=7, burn_in=2, seed=0, crop_points=40,
+                       flip_prob=0.0, strides=(1, 2, 3))
+    starts = np.concatenate([[0], np.cumsum(samples.counts)])
+    seen = set()
+    for epoch in range(6):
+        for i in range(len(items)):
+            assert np.array_equal(ones.rows(epoch, i), plain.rows(epoch, i))
+            rows = items.rows(epoch, i)
+            gaps = set(np.diff(rows).tolist())
+            assert len(gaps) == 1 and gaps <= {1, 2, 3}, rows
+            seen |= gaps
+            r = int(np.searchsorted(starts, rows[0], side="right") - 1)
+            assert starts[r] <= rows[0] and rows[-1] < starts[r + 1]            # never across recordings
+            assert len({samples[int(j)].recording for j in rows}) == 1
+        assert np.array_equal(items.rows(epoch, 3), items.rows(epoch, 3))     # deterministic per key
+    assert seen == {1, 2, 3}
+    with pytest.raises(ValueError, match="stride 5 spans"):                  # 6 x 5 + 1 = 31 > 30 scans
+        ChunkItems(samples, CutoutConfig(fixed=True), length=7, burn_in=2, seed=0, crop_points=40,
+                   flip_prob=0.0, strides=(1, 5))
+
+
+def test_chunk_strides_option_is_checked_and_named_in_the_checkpoint(data, tmp_path):
+    from detector.cli import UsageError
+
+    with pytest.raises(UsageError, match="--chunk-strides = 1,1"):
+        T.parse_args([str(data), "--out", str(tmp_path / "a.pt"), *SEQ_RUN, "--chunk-strides", "1,1"])
+    with pytest.raises(UsageError, match="needs --sequence"):
+        T.parse_args([str(data), "--out", str(tmp_path / "a.pt"), "--model", "DR-SPAAM", "--chunk-strides", "1,2"])
+    out = tmp_path / "s.pt"
+    run(data, out, *SEQ_RUN, "--steps", "1", "--val-every", "1", "--chunk-strides", "1,2")
+    ck = load_checkpoint(out)
+    assert ck["name"] == "DR-SPAAM (chunk strides 1,2)" and ck["train_set"]["chunk_strides"] == [1, 2]
+
+
 def test_cut_windows():
     assert cut_windows(224, 450, 11) == pytest.approx(10 / 224) and cut_windows(224, 450, 11) <= 0.05
     assert cut_windows(48, 450, 17) == pytest.approx(16 / 48)
