@@ -1,5 +1,6 @@
 """crowdsim-bench --ray: a 2-worker local Ray cluster gives the local run's results.json (every score, interval,
-difference and breakdown; only the timings differ)."""
+difference, breakdown and, with --track, every tracking figure from the links the shards carry back; only the
+timings differ)."""
 from __future__ import annotations
 
 import json
@@ -32,7 +33,7 @@ def test_a_local_ray_cluster_gives_the_local_results(folder, tmp_path):
     ray = pytest.importorskip("ray")          # an optional extra ("crowdsim[ray]"), installed by `make`
     common = ["--strides", "1,2", "--suite", str(folder), "--no-shipped", "--ckpt", f"d3={GOLDEN / 'golden_drow3_state.pt'}",
               "--ckpt", f"sp={GOLDEN / 'golden_dr_spaam_state.pt'}", "--detector", "legs=legs", "--threads", "1",
-              "--bootstrap", "50", "--quiet"]
+              "--bootstrap", "50", "--track", "--quiet"]
     assert bench.main([*common, "--out", str(tmp_path / "local")]) == 0
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)   # the 2-worker cluster
     try:
@@ -44,6 +45,9 @@ def test_a_local_ray_cluster_gives_the_local_results(folder, tmp_path):
     assert remote["ray"] == "local" and local["ray"] is None
     assert _strip(remote) == _strip(local)
     assert len(local["results"]) == 6 and all(r["status"] == "ok" for r in local["results"])
+    rows = local["tracking"]["rows"]
+    assert {(r["method"], r["stride"]) for r in rows} >= {(m, s) for m in ("d3", "sp", "legs") for s in (1, 2)}
+    assert any(r["HOTA"] > 0 for r in rows)
 
 
 def test_shards_cover_the_recordings_in_order():
