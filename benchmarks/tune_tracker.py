@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 GRID = {"min_score": (0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9), "death_misses": (2, 3, 5), "gate_chi2": (5.99, 9.21, 13.8),
-        "accel_std": (1.0, 2.0, 4.0)}
+        "accel_std": (0.5, 1.0, 2.0, 4.0)}
 STRIDES = (1, 3)
 
 
