@@ -29,8 +29,11 @@ def folder(tmp_path_factory):
     return simulated_folder(tmp_path_factory.mktemp("ray") / "data", 5, 20, seed=12, density=(2.0, 2.5))
 
 
-def test_a_local_ray_cluster_gives_the_local_results(folder, tmp_path):
+def test_a_local_ray_cluster_gives_the_local_results(folder, tmp_path, monkeypatch):
     ray = pytest.importorskip("ray")          # an optional extra ("crowdsim[ray]"), installed by `make`
+    # Ray renices its workers to 15 (RayConfig worker_niceness): beside the other pytest worker they would get
+    # almost no CPU and the test would crawl; the env override reaches the raylet and the workers it starts
+    monkeypatch.setenv("RAY_worker_niceness", "0")
     common = ["--strides", "1,2", "--suite", str(folder), "--no-shipped", "--ckpt", f"d3={GOLDEN / 'golden_drow3_state.pt'}",
               "--ckpt", f"sp={GOLDEN / 'golden_dr_spaam_state.pt'}", "--detector", "legs=legs", "--threads", "1",
               "--bootstrap", "50", "--track", "--quiet"]
