@@ -275,14 +275,16 @@ def load_model_state(module: torch.nn.Module, state: Mapping[str, torch.Tensor],
 def export_model(src: str | os.PathLike, dst: str | os.PathLike, *, half: bool = True) -> Path:
     """A model-only copy of a (training) checkpoint, for shipping: no optimizer or RNG state.
 
-    Keeps the model name and config, epoch, step, seed, training set and best validation AP; ``half``
+    Keeps the model name and config, epoch, step, seed, training set, supervised scans and best validation AP; ``half``
     stores the weights in float16 (about half the size; :func:`load_checkpoint` restores float32).
     """
     ck = load_checkpoint(src)
     if ck.get("model") is None:
         raise CheckpointError(f"checkpoint {src}: no 'model' name in it (not one of ours); cannot export")
-    # the selection log (history, selected_step), the run's name and its recipe (args) travel with the model
-    extra = {k: ck[k] for k in ("history", "name", "selected_step", "args") if ck.get(k) is not None}
+    # the selection log (history, selected_step), the run's name, its recipe (args) and budget (supervised_scans)
+    # travel with the model
+    extra = {k: ck[k] for k in ("history", "name", "selected_step", "args", "supervised_scans")
+             if ck.get(k) is not None}
     if "args" in extra:       # without the trainer's directories
         extra["args"] = {k: (Path(str(v)).name if k in ("data_dir", "out", "init_from") and v else v)
                          for k, v in dict(extra["args"]).items()}

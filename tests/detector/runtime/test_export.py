@@ -95,11 +95,13 @@ def test_export_model_only_half_copy(tmp_path):
     net = DrowNet()
     src = save_checkpoint(tmp_path / "train.pt", net.state_dict(), model="DROW3", model_config={"num_scans": 1},
                           optimizer_state={"state": {}, "param_groups": []}, global_step=7,
-                          train_set={"root": str(tmp_path / "data"), "split": "train"})
+                          train_set={"root": str(tmp_path / "data"), "split": "train"},
+                          extra={"supervised_scans": 168})
     dst = tmp_path / "ship.pt"
     assert ckpt_main([str(src), str(dst)]) == 0
     raw = torch.load(dst, weights_only=True)
     assert raw["half"] and raw["optimizer_state"] is None and raw["global_step"] == 7
+    assert raw["supervised_scans"] == 168                     # the run's budget travels with the model
     assert raw["train_set"]["root"] == "data"
     assert all(v.dtype == torch.float16 for v in raw["model_state"].values() if v.is_floating_point())
     back = load_checkpoint(dst)["model_state"]
