@@ -84,3 +84,17 @@ def test_shipped_ablations_are_what_their_names_say():
     torch.manual_seed(ck["args"]["seed"])                  # the trainer seeds, then builds
     init = gate_parameters(build_model("DR-SPAAM", window_size=ck["model_config"]["window_size"]))
     assert init and all(torch.equal(ck["model_state"][k], v.half()) for k, v in init.items())
+
+
+def test_the_recipe_change_is_marked_as_such():
+    """DR-SPAAM trained on chunks at random strides (issue 24's recipe change) ships beside the reference rows,
+    never as one: its name and metadata say what it is, and it was selected on stride-1 validation as they were."""
+    from detector import Detector
+
+    f = pretrained_path("DR-SPAAM").parent / "dr_spaam_chunk_strides_crowdsim.pt"
+    det = Detector(f)
+    assert det.name == "DR-SPAAM (chunk strides 1,2,3)" and det.window_size == 11
+    ck = load_checkpoint(f)
+    assert ck["train_set"]["chunk_strides"] == [1, 2, 3] and ck["args"]["chunk_strides"] == "1,2,3"
+    assert ck["supervised_scans"] == 24 * ck["selected_step"] and ck["supervised_scans"] >= 9_600
+    assert ck["best_val_ap"] == max(h["val_ap_0_5"] for h in ck["history"])
