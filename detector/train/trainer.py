@@ -532,7 +532,7 @@ def _build_data(args: TrainArgs, root: Path, cutout: CutoutConfig) -> _Data:
         samples.read_all(keep=args.workers == 0)
         items = ChunkItems(samples, cutout, length=args.sequence, burn_in=args.burn_in, seed=args.seed,
                            crop_points=args.crop_points, flip_prob=args.flip_prob,
-                           strides=tuple(int(v) for v in args.chunk_strides.split(",")))
+                           strides=chunk_strides(args))
         if len(items) == 0:
             raise ValueError(f"{root / args.train_split}: no recording has --sequence = {args.sequence} scans")
         data = _Data(items, collate_chunks, None, args.sequence - args.burn_in, len(samples.paths), cutout)
@@ -548,6 +548,11 @@ def _build_data(args: TrainArgs, root: Path, cutout: CutoutConfig) -> _Data:
         # the don't-care rule asked for is applied or refused now, never dropped at the first snapshot
         check_beam_counts(data.val, args.val_min_beams, "--val-min-beams")
     return data
+
+
+def chunk_strides(args: TrainArgs) -> tuple[int, ...]:
+    """``--chunk-strides`` as integers (checked by :func:`check_args`)."""
+    return tuple(int(v) for v in args.chunk_strides.split(","))
 
 
 def val_strides(args: TrainArgs) -> tuple[int, ...]:
@@ -784,7 +789,7 @@ def _train_set(args: TrainArgs, root: Path, data: _Data) -> dict[str, Any]:
                  if hasattr(data.items, "samples") else None,
                  "num_scans": args.num_scans, "scan_stride": args.scan_stride,
                  "sequence": args.sequence or None,
-                 "chunk_strides": [int(v) for v in args.chunk_strides.split(",")] if args.sequence else None}
+                 "chunk_strides": list(chunk_strides(args)) if args.sequence else None}
     if train_set["recordings"] is None:
         train_set["recordings"] = [p.name[: -len(".bag.csv")] for p in data.items.base.samples.paths]
     return train_set

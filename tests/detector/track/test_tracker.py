@@ -6,12 +6,11 @@ Oracles: the scenes' own positions, identities and velocities; ``trackeval`` com
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
-
-import dataclasses
 
 from detector.track.kalman import EMPTY, Tracker, TrackerConfig, track_stream
 from detector.track.scoring import (MATCH_RADIUS, TrackFrame, combine, score_sequence, score_sequences, summary,
