@@ -662,9 +662,11 @@ def load_scenario(path: str | Path) -> Scenario:
     """Read a scenario from a ``.toml`` or ``.json`` file."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as e:
         raise ScenarioError(f"{path}: cannot read scenario file: {e}") from None
+    except UnicodeDecodeError as e:             # a binary or mis-encoded file: TOML and JSON are UTF-8
+        raise ScenarioError(f"{path}: not a scenario file (not UTF-8 text: byte {e.start}: {e.reason})") from None
     try:
         data = json.loads(text) if path.suffix.lower() == ".json" else tomllib.loads(text)
     except (ValueError, tomllib.TOMLDecodeError) as e:

@@ -138,6 +138,10 @@ def test_unreadable_and_malformed_files(tmp_path):
     bad.write_text("name = ")
     with pytest.raises(ValueError, match="not a valid scenario file"):
         load_scenario(bad)
+    binary = tmp_path / "scan.toml"           # a binary file by mistake: was a UnicodeDecodeError traceback
+    binary.write_bytes(b"name = 'x'\n\xff\xfe\x00")
+    with pytest.raises(ValueError, match=rf"^{binary}: not a scenario file \(not UTF-8 text: byte 11: "):
+        load_scenario(binary)
 
 
 def test_programmatic_construction_is_validated_too():
