@@ -536,11 +536,14 @@ def _write_outputs(out: Path, result: dict[str, Any], overall: EvalResult, label
             from detector.eval.breakdown import write_breakdown_csv
 
             write_breakdown_csv(made.add(out / "breakdown.csv"), result["breakdown"])
+        else:                                    # an earlier run's (checked ours under --force): never left stale
+            (out / "breakdown.csv").unlink(missing_ok=True)
         write_json_atomic(made.add(out / "results.json"), result)
     finally:
         for tmp in tmps.values():
             tmp.unlink(missing_ok=True)
-    print(f"wrote {out / 'results.json'}, {out / 'curves.npz'}, {out / 'pr_curve.png'}")
+    extra = f", {out / 'breakdown.csv'}" if result.get("breakdown") else ""
+    print(f"wrote {out / 'results.json'}, {out / 'curves.npz'}, {out / 'pr_curve.png'}{extra}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

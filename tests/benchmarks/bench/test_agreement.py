@@ -144,3 +144,22 @@ def test_eval_gives_the_benchs_breakdowns_on_a_simulated_folder(folder, tmp_path
     strip = lambda rows: [{k: v for k, v in r.items() if k != "data"} for r in rows]  # noqa: E731
     assert len(theirs) > 20 and strip(theirs) == strip(ours)          # every bin, interval and cause the same
     assert res["breakdown"] and {r["attribute"] for r in res["breakdown"]} >= {"distance", "motion"}
+
+
+def test_eval_force_on_a_plain_folder_leaves_no_stale_breakdown(folder, tmp_path):
+    """--force over a simulated folder's run with a plain DROW folder's: its breakdown.csv was left beside the new
+    results.json (whose breakdown is empty), the old run's bins passing for the new run's."""
+    import shutil
+
+    out = tmp_path / "e"
+    evalcli.run([str(folder), "--split", "test", "--detector", "legs", "--out", str(out), "--no-progress"])
+    assert (out / "breakdown.csv").is_file()
+    copy = tmp_path / "copy"
+    shutil.copytree(folder, copy)
+    for f in (copy / "test").glob("*.labels.npz"):
+        f.unlink()
+    (copy / "manifest.json").unlink()                           # a plain DROW folder now
+    res = evalcli.run([str(copy), "--split", "test", "--detector", "legs", "--out", str(out), "--force",
+                       "--no-progress"])
+    assert not res["breakdown"] and not (out / "breakdown.csv").exists()
+    assert (out / "results.json").is_file() and (out / "curves.npz").is_file()
