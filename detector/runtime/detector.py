@@ -72,7 +72,7 @@ import torch
 from detector.runtime.checkpoint import CheckpointError, load_checkpoint, load_model_state
 from detector.runtime.execution import (MAX_PASS_STREAMS, ExecutionChoice, ExecutionKey, choose_execution,
                                         forced_choice, parse_execution, resolve_execution)
-from detector.runtime.modelfile import build_model, canonical_model_name
+from detector.runtime.modelfile import MODEL_NAMES, build_model, canonical_model_name
 from detector.nets.models import cpu_has_bf16
 from detector.nets.cutout import CutoutConfig, scans_to_cutout
 from detector.data.drow import laser_phi
@@ -274,19 +274,18 @@ class Detector:
         else:
             ckpt = load_checkpoint(ckpt_path, map_location="cpu")
         saved = ckpt.get("model")
-        if self.model_name is None:             # the file's own model, else DR-SPAAM (the published default)
-            try:
-                self.model_name = canonical_model_name(saved if saved is not None else "DR-SPAAM")
-            except ValueError:
-                self.model_name = "DR-SPAAM"
+        saved_c = None
         if saved is not None:
             try:
                 saved_c = canonical_model_name(saved)
-            except ValueError:
-                saved_c = None
-            # DROW3 and DROW share the network; only DR-SPAAM vs DrowNet is a real mismatch
-            if saved_c is not None and (saved_c == "DR-SPAAM") != (self.model_name == "DR-SPAAM"):
-                raise CheckpointError(f"checkpoint {ckpt_path} holds a {saved} model, not {self.model_name}")
+            except ValueError:                  # never run as another network (checkpoint_model's rule)
+                raise CheckpointError(f"checkpoint {ckpt_path}: model = {saved!r}: not one of "
+                                      f"{', '.join(MODEL_NAMES)} (a file of another program, or edited)") from None
+        if self.model_name is None:             # the file's own model, else DR-SPAAM (the published default)
+            self.model_name = saved_c or "DR-SPAAM"
+        # DROW3 and DROW share the network; only DR-SPAAM vs DrowNet is a real mismatch
+        if saved_c is not None and (saved_c == "DR-SPAAM") != (self.model_name == "DR-SPAAM"):
+            raise CheckpointError(f"checkpoint {ckpt_path} holds a {saved} model, not {self.model_name}")
         return ckpt
 
     def _configure_scans(self, num_scans, window_size, cfg: dict) -> None:

@@ -45,3 +45,16 @@ def test_the_plugin_path_names_the_file(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and want in err, err
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("asked", [None, "DROW3"])
+def test_the_detector_refuses_a_checkpoints_unknown_model(tmp_path, asked):
+    """Detector(ckpt) ran a file naming 'DROW7' as DR-SPAAM (asked for nothing) or as whatever was asked for: the
+    same refusal as checkpoint_model's now, naming the file."""
+    from detector.runtime.detector import Detector
+
+    path = _with_model(tmp_path / "m.pt", "DROW7")
+    with pytest.raises(CheckpointError, match=rf"checkpoint {path}: model = 'DROW7': not one of DR-SPAAM, DROW3, DROW"):
+        Detector(str(path), model=asked)
+    # the same weights under their own name load
+    assert Detector(str(_with_model(tmp_path / "ok.pt", "DROW3")), model=asked).model_name == "DROW3"
