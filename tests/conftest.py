@@ -1,7 +1,16 @@
 """Fixtures shared by the test modules."""
 from __future__ import annotations
 
+import signal
+
 import pytest
+
+# A suite started in the background of a non-interactive shell (`make test &`, nohup) inherits SIGINT ignored, and
+# Python then installs no KeyboardInterrupt handler: the Ctrl-C tests (test_fail_fast, the plug-in and eval tests)
+# failed, one leaving its bench subprocess running. Put back what an interactive run has; a handler (unlike an
+# ignored signal) is reset on exec, so the tests' subprocesses get Python's default too.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture(scope="module")
