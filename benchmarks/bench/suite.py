@@ -22,11 +22,10 @@ from typing import Any, Callable, Collection
 
 import numpy as np
 
-from detector.data.labels import AgentClass
 from crowdsim.sensor.scanner import ScannerSpec, get_scanner
 from detector.cli import UsageError, check_int
 from detector.data import drow, sidecar
-from detector.eval.scored import scored_rows
+from detector.eval.scored import read_scored
 from detector.data.manifest import (MANIFEST_FILE, PLAN_FILE, DatasetError, check_dataset, dataset_problems,
                                     read_metadata)
 
@@ -382,54 +381,23 @@ class BenchSequence:
         return self.annotated_rows
 
 
-def _odometry(rec: drow.Recording, end: int) -> np.ndarray | None:
-    """``(S, 3)`` the odometry pose ``(x, y, theta)`` of each of the first ``end`` scans from the recording's
-    ``.odom2`` (matched by seq), or None where it has none for some scan."""
-    odo, seqs = rec.odometry, rec.seqs[:end]
-    if odo is None or not len(odo):
-        return None
-    at = np.searchsorted(odo[:, 0], seqs)
-    if np.any(at >= len(odo)) or not np.array_equal(odo[np.minimum(at, len(odo) - 1), 0], seqs):
-        return None
-    return np.ascontiguousarray(odo[at][:, 2:5], np.float64)
-
-
 def load_sequences(split_dir: Path, with_beams: bool, max_scans: int | None = None,
                    burn_in: int = 0, names: Collection[str] | None = None) -> list[BenchSequence]:
-    """Read every recording of a DROW-format split (or those ``names``, in the split's order); with the crowdsim
-    sidecar (``with_beams``), also each person's beam count and the simulator's truth
-    (:class:`detector.data.sidecar.SceneTruth`).
+    """Every recording of a DROW-format split (or those ``names``, in the split's order), read by
+    :func:`detector.eval.scored.read_scored` (crowdsim-eval's reader): with the crowdsim sidecar (``with_beams``,
+    required: a simulated suite), also each person's beam count and the simulator's truth
+    (:class:`detector.data.sidecar.SceneTruth`); without it, none read (the real DROW split).
 
     ``burn_in``: annotated scans in the first rows are not scored. ``max_scans`` keeps only the first
     scans of each recording (for smoke runs).
     """
-
-    seqs = []
     paths = drow.list_recordings(split_dir)
     if names is not None:
         paths = [p for p in paths if p.name[: -len(".bag.csv")] in names]
         if len(paths) != len(names):
             raise ValueError(f"{split_dir}: {len(names) - len(paths)} of its {len(names)} recordings are missing")
-    for csv_path in paths:
-        rec = drow.read_recording(csv_path)
-        rows = rec.annotation_index()
-        persons = [rec.persons[i] for i in range(rec.num_annotated)]
-        end = rec.num_scans if max_scans is None else max_scans
-        keep = scored_rows(rows, burn_in, end)
-        beams = truth = None
-        if with_beams:
-            side = sidecar.read_labels(csv_path)
-            m = side["agent_written"] & (side["agent_class"] == int(AgentClass.PERSON))
-            for s, p in zip(rec.annotated_seqs, persons):        # the same persons, in the same order
-                mine = side["agent_rphi"][m & (side["agent_seq"] == s)]
-                if not np.array_equal(mine, np.asarray(p).reshape(-1, 2)):
-                    raise ValueError(f"{csv_path}: the sidecar's persons of seq {s} differ from the .wp file's")
-            beams = sidecar.person_beams(side, rec.annotated_seqs, persons)
-            truth = sidecar.scene_truth(side, list(rec.annotated_seqs), keep, min(end, rec.num_scans))
-        rows, persons = rows[keep], [p for p, k in zip(persons, keep) if k]
-        beams = None if beams is None else [b for b, k in zip(beams, keep) if k]
-        seqs.append(BenchSequence(rec.name, rec.scans[:end], rec.seqs[:end], rows, persons, beams, truth,
-                                  _odometry(rec, end)))
+    recs = read_scored(paths, burn_in=burn_in, max_scans=max_scans, sidecars="required" if with_beams else "ignored")
+    seqs = [BenchSequence(r.name, r.scans, r.seqs, r.rows, r.persons, r.beams, r.truth, r.odometry) for r in recs]
     if not seqs:
         raise ValueError(f"{split_dir}: no DROW recordings (*.bag.csv) found")
     return seqs

@@ -41,39 +41,76 @@ class ScoredRecording:
     per scored scan (None: no beam counts)."""
 
     name: str
-    seqs: np.ndarray
-    scans: np.ndarray
-    times: np.ndarray
-    rows: np.ndarray
-    persons: list
-    ignore: list
-    beams: list | None
+    seqs: np.ndarray                 # (S,) the recording's seq numbers
+    scans: np.ndarray                # (S, N) float32
+    times: np.ndarray                # (S,) seconds
+    rows: np.ndarray                 # (A,) rows of the scored scans
+    persons: list                    # A arrays (k, 2) of (r, phi)
+    ignore: list                     # A arrays (k,) bool: don't-care (min_beams)
+    beams: list | None               # A arrays (k,) beams on each person, or None
     truth: object | None = None      # detector.data.sidecar.SceneTruth of a crowdsim recording, else None
+    odometry: np.ndarray | None = None   # (S, 3) each scan's odometry pose (x, y, theta), else None
 
     def annotation_index(self) -> np.ndarray:
         return self.rows
 
 
-def read_scored(paths: Sequence[Path], *, burn_in: int = 0, min_beams: int = 0) -> list[ScoredRecording]:
-    """Read DROW recordings and keep what a score counts (see the module docstring); beam counts come from the
-    crowdsim label sidecar beside each recording where there is one."""
-    from detector.data import drow, sidecar
+#: ``read_scored(sidecars=)``: where the crowdsim label sidecar comes from
+SIDECARS = ("auto", "required", "ignored")
 
+
+def read_scored(paths: Sequence[Path], *, burn_in: int = 0, min_beams: int = 0, max_scans: int | None = None,
+                sidecars: str = "auto") -> list[ScoredRecording]:
+    """Read DROW recordings and keep what a score counts (see the module docstring): the one reader of
+    ``crowdsim-eval``, ``crowdsim-bench`` and the tuning scripts.
+
+    ``max_scans``: only each recording's first scans (smoke runs, tuning). ``sidecars``: ``"auto"`` (crowdsim-eval)
+    reads beam counts and the simulator's truth from the label sidecar where there is one that describes these
+    persons; ``"required"`` (a simulated bench suite) refuses a recording without one, or whose sidecar's persons
+    differ from its ``.wp`` file's (a damaged suite, never scored as if whole); ``"ignored"`` reads none (the
+    real DROW split)."""
+    from detector.data import drow, sidecar
+    from detector.data.labels import AgentClass
+
+    if sidecars not in SIDECARS:
+        raise ValueError(f"read_scored: sidecars = {sidecars!r}: not one of {SIDECARS}")
     out = []
     for p in paths:
         rec = drow.read_recording(p)
+        end = rec.num_scans if max_scans is None else min(int(max_scans), rec.num_scans)
         rows = rec.annotation_index()
         persons = [np.asarray(rec.persons[i], np.float64).reshape(-1, 2) for i in range(rec.num_annotated)]
         beams = truth = None
-        keep = scored_rows(rows, burn_in)
-        if Path(f"{drow.recording_prefix(p)}.{sidecar.LABELS_SUFFIX}").is_file():
-            side = sidecar.read_labels(p)
+        keep = scored_rows(rows, burn_in, end)
+        has_side = sidecars == "required" or (
+            sidecars == "auto" and Path(f"{drow.recording_prefix(p)}.{sidecar.LABELS_SUFFIX}").is_file())
+        if has_side:
+            side = sidecar.read_labels(p)         # "required" and missing: DrowFormatError naming the file
+            if sidecars == "required":
+                m = side["agent_written"] & (side["agent_class"] == int(AgentClass.PERSON))
+                for s, x in zip(rec.annotated_seqs, persons):        # the same persons, in the same order
+                    if not np.array_equal(side["agent_rphi"][m & (side["agent_seq"] == s)], x):
+                        raise ValueError(f"{p}: the sidecar's persons of seq {s} differ from the .wp file's")
             beams = sidecar.person_beams(side, rec.annotated_seqs, persons)
+            if beams is None and sidecars == "required":
+                raise ValueError(f"{p}: its label sidecar has no beam counts for its persons (not crowdsim-generate's)")
             if beams is not None:             # the sidecar describes these very persons: its truth is theirs
-                truth = sidecar.scene_truth(side, list(rec.annotated_seqs), keep, rec.num_scans)
+                truth = sidecar.scene_truth(side, list(rec.annotated_seqs), keep, end)
         persons = [x for x, k in zip(persons, keep) if k]
         beams = None if beams is None else [b for b, k in zip(beams, keep) if k]
         ignore = [dont_care(None if beams is None else beams[i], len(x), min_beams) for i, x in enumerate(persons)]
-        out.append(ScoredRecording(rec.name, rec.seqs, rec.scans, rec.times, rows[keep], persons, ignore, beams,
-                                   truth))
+        out.append(ScoredRecording(rec.name, rec.seqs[:end], rec.scans[:end], rec.times[:end], rows[keep], persons,
+                                   ignore, beams, truth, _odometry(rec, end)))
     return out
+
+
+def _odometry(rec, end: int) -> np.ndarray | None:
+    """``(S, 3)`` the odometry pose ``(x, y, theta)`` of each of the first ``end`` scans from the recording's
+    ``.odom2`` (matched by seq), or None where it has none for some scan."""
+    odo, seqs = rec.odometry, rec.seqs[:end]
+    if odo is None or not len(odo):
+        return None
+    at = np.searchsorted(odo[:, 0], seqs)
+    if np.any(at >= len(odo)) or not np.array_equal(odo[np.minimum(at, len(odo) - 1), 0], seqs):
+        return None
+    return np.ascontiguousarray(odo[at][:, 2:5], np.float64)
