@@ -70,7 +70,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from crowdsim.sim.crowd import SocialForceParams
-from crowdsim.errors import ScenarioError
+from crowdsim.errors import ScenarioError, not_text
 from detector.data.labels import AgentClass
 from crowdsim.sim.maps import Map
 from crowdsim.sim.spawn import Point, Spawner, walking_speed
@@ -666,7 +666,7 @@ def load_scenario(path: str | Path) -> Scenario:
     except OSError as e:
         raise ScenarioError(f"{path}: cannot read scenario file: {e}") from None
     except UnicodeDecodeError as e:             # a binary or mis-encoded file: TOML and JSON are UTF-8
-        raise ScenarioError(f"{path}: not a scenario file (not UTF-8 text: byte {e.start}: {e.reason})") from None
+        raise not_text(path, e) from None
     try:
         data = json.loads(text) if path.suffix.lower() == ".json" else tomllib.loads(text)
     except (ValueError, tomllib.TOMLDecodeError) as e:

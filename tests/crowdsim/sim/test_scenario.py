@@ -140,7 +140,7 @@ def test_unreadable_and_malformed_files(tmp_path):
         load_scenario(bad)
     binary = tmp_path / "scan.toml"           # a binary file by mistake: was a UnicodeDecodeError traceback
     binary.write_bytes(b"name = 'x'\n\xff\xfe\x00")
-    with pytest.raises(ValueError, match=rf"^{binary}: not a scenario file \(not UTF-8 text: byte 11: "):
+    with pytest.raises(ValueError, match=rf"^{binary}: not a text scenario file: byte 11 \(b'\\xff'\) is not UTF-8"):
         load_scenario(binary)
 
 
