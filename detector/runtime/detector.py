@@ -72,7 +72,7 @@ import torch
 from detector.runtime.checkpoint import CheckpointError, load_checkpoint, load_model_state
 from detector.runtime.execution import (MAX_PASS_STREAMS, ExecutionChoice, ExecutionKey, choose_execution,
                                         forced_choice, parse_execution, resolve_execution)
-from detector.runtime.modelfile import MODEL_NAMES, build_model, canonical_model_name
+from detector.runtime.modelfile import build_model, canonical_model_name, file_model_name
 from detector.nets.models import cpu_has_bf16
 from detector.nets.cutout import CutoutConfig, scans_to_cutout
 from detector.data.drow import laser_phi
@@ -274,13 +274,7 @@ class Detector:
         else:
             ckpt = load_checkpoint(ckpt_path, map_location="cpu")
         saved = ckpt.get("model")
-        saved_c = None
-        if saved is not None:
-            try:
-                saved_c = canonical_model_name(saved)
-            except ValueError:                  # never run as another network (checkpoint_model's rule)
-                raise CheckpointError(f"checkpoint {ckpt_path}: model = {saved!r}: not one of "
-                                      f"{', '.join(MODEL_NAMES)} (a file of another program, or edited)") from None
+        saved_c = None if saved is None else file_model_name(saved, ckpt_path)
         if self.model_name is None:             # the file's own model, else DR-SPAAM (the published default)
             self.model_name = saved_c or "DR-SPAAM"
         # DROW3 and DROW share the network; only DR-SPAAM vs DrowNet is a real mismatch

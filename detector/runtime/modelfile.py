@@ -38,6 +38,19 @@ def build_model(model: str, *, window_size: int = 17, panoramic_scan: bool = Fal
 # ----------------------------------------------------------------------------------------------
 # checkpoints (--ckpt): the shipped network family
 # ----------------------------------------------------------------------------------------------
+def file_model_name(model: Any, path: object) -> str:
+    """The canonical name of the model a checkpoint file names (its ``model`` entry); a
+    :class:`~detector.runtime.checkpoint.CheckpointError` naming the file if it is none of ours: never run as
+    another network."""
+    from detector.runtime.checkpoint import CheckpointError
+
+    try:
+        return canonical_model_name(model)
+    except ValueError:
+        raise CheckpointError(f"checkpoint {path}: model = {model!r}: not one of {', '.join(MODEL_NAMES)} (a file "
+                              "of another program, or edited)") from None
+
+
 def checkpoint_model(path: str) -> tuple[str, dict[str, Any]]:
     """The Detector model of a checkpoint and its kwargs: from its metadata, or from its keys (DR-SPAAM has a gate).
 
@@ -48,18 +61,14 @@ def checkpoint_model(path: str) -> tuple[str, dict[str, Any]]:
         meta = read_metadata(path)          # checked there: a known model, whole numbers (the file named if not)
         model = canonical_model_name(meta["crowdsim.model"])
         return model, ({"num_scans": int(meta["crowdsim.num_scans"])} if model == "DROW" else {})
-    from detector.runtime.checkpoint import CheckpointError, load_checkpoint
+    from detector.runtime.checkpoint import load_checkpoint
 
     ckpt = load_checkpoint(path)
     model = ckpt.get("model")
     cfg = ckpt.get("model_config") or {}
     if model is None:
         model = "DR-SPAAM" if any(k.startswith("gate.") for k in ckpt["model_state"]) else "DROW3"
-    try:
-        model = canonical_model_name(model)
-    except ValueError:                  # never run as another network; the file named
-        raise CheckpointError(f"checkpoint {path}: model = {model!r}: not one of {', '.join(MODEL_NAMES)} (a file "
-                              "of another program, or edited)") from None
+    model = file_model_name(model, path)
     kwargs: dict[str, Any] = {}
     if model == "DROW":
         kwargs["num_scans"] = int(cfg.get("num_scans", 5))

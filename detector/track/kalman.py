@@ -24,7 +24,7 @@ The defaults (:class:`TrackerConfig`) were chosen on a validation split, never o
 their first 40 scans, strides 1 and 3, the shipped DROW3 of issue 24) tracked the same detections with 252
 configurations (``min_score`` 0.3-0.9 x ``death_misses`` 2, 3, 5 x ``gate_chi2`` 5.99, 9.21, 13.8 x
 ``accel_std`` 0.5, 1, 2, 4) and ranked them by the mean HOTA of both strides. ``min_score`` decides: the best
-per value 35.9 (0.3), 39.5 (0.5), 42.2 (0.6), 45.3 (0.7), 43.9 (0.8), 7.5 (0.9), a peak inside the grid. The
+per value 35.9 (0.3), 37.7 (0.4), 39.5 (0.5), 42.2 (0.6), 45.3 (0.7), 43.9 (0.8), 7.5 (0.9), a peak inside the grid. The
 rest is flat: the best configuration (``accel_std`` 0.5) 45.33, the defaults kept here 45.28 (rank 4; HOTA 44.9
 at stride 1, 45.6 at stride 3); the first guess (``min_score`` 0.5, ``accel_std`` 2) 39.2. The same grid on the
 shipped DR-SPAAM (``--detector DR-SPAAM``) peaks at ``min_score`` 0.7 too (best 45.47 with ``death_misses`` 5,
